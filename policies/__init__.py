@@ -1,0 +1,1 @@
+"""Torch networks and learners: diffusion actor, MADDPG/HG-MADDPG, MAPPO (issue 3; empty so far)."""

@@ -1,0 +1,489 @@
+"""The slot-level world of SPEC §1–§6, vectorised over W worlds.
+
+Each world has its own random stream (world w of seed s draws from
+SeedSequence(s, spawn_key=(w,))), so its episodes do not depend on W. All
+randomness of an episode — layout, tasks, GER availability, channel draws —
+is drawn at reset in a few calls per world; the slots then run as pure numpy
+over the batch. The world never decides: `step` executes the areas, targets
+and shares the controller chose.
+"""
+
+from __future__ import annotations
+
+import copy
+from dataclasses import dataclass
+
+import numpy as np
+
+from . import channel, energy, geometry, latency
+from .scenario import Scenario
+from .view import WorldView
+
+_PLACEMENT_TRIES = 8
+
+
+@dataclass
+class ChannelDraws:
+    """Small-scale fading |𝓗|² (S5) and shadowing 𝓕 in dB (S6) per link candidate.
+
+    Each array is (W, U, K + 1): one entry per GER slot of the UAV's subarea and
+    one for the airship (index K). The draws are i.i.d. per link per slot, so
+    indexing by candidate slot instead of GER id changes no distribution.
+    """
+
+    fading_los: np.ndarray
+    fading_nlos: np.ndarray
+    shadow_los_db: np.ndarray
+    shadow_nlos_db: np.ndarray
+
+    @staticmethod
+    def mean(shape: tuple[int, ...], scenario: Scenario) -> "ChannelDraws":
+        """The mean channel (p̄ fading, 0 dB shadowing) used by `greedy`."""
+        p = np.full(shape, scenario.channel.mean_fading)
+        z = np.zeros(shape)
+        return ChannelDraws(p, p, z, z)
+
+    def gather(self, target: np.ndarray) -> "ChannelDraws":
+        """The draws of the chosen candidates, target (W, U, C) → (W, U, C)."""
+        return ChannelDraws(
+            *(np.take_along_axis(a, target, axis=-1) for a in
+              (self.fading_los, self.fading_nlos, self.shadow_los_db, self.shadow_nlos_db))
+        )
+
+
+@dataclass
+class SlotOutcome:
+    """What one slot did, per world and UAV; arrays (W, U, C), C = 1 for `World.step`."""
+
+    area: np.ndarray
+    target: np.ndarray
+    """Candidate index: k < K the k-th GER of the subarea, K the airship."""
+    ger: np.ndarray
+    """GER index that served the task, −1 for airship or local only."""
+    airship: np.ndarray
+    """True where the airship served (selected, or fallback from a GER without compute)."""
+    fallback: np.ndarray
+    local_share: np.ndarray
+    start_xy: np.ndarray
+    end_xy: np.ndarray
+    path: np.ndarray
+    """(W, U, C, 4, 2) horizontal polyline actually flown (cut at the reach)."""
+    distance: np.ndarray
+    speed: np.ndarray
+    rate_bps: np.ndarray
+    remote_hz: np.ndarray
+    t_local: np.ndarray
+    t_tran: np.ndarray
+    t_comp: np.ndarray
+    t_remote: np.ndarray
+    latency: np.ndarray
+    success: np.ndarray
+    e_tran: np.ndarray
+    e_comp: np.ndarray
+    e_prop: np.ndarray
+    e_dete: np.ndarray
+    separation_pushed: np.ndarray
+
+    @property
+    def energy_j(self) -> np.ndarray:
+        """E^tota = E^tran + E^comp + E^prop + E^dete (§6)."""
+        return self.e_tran + self.e_comp + self.e_prop + self.e_dete
+
+    @property
+    def energy_wh(self) -> np.ndarray:
+        return self.energy_j / energy.J_PER_WH
+
+    def squeeze(self) -> "SlotOutcome":
+        """Drop the candidate axis of a C = 1 outcome: arrays become (W, U)."""
+        out = {}
+        for name, value in self.__dict__.items():
+            out[name] = value[:, :, 0] if value.ndim >= 3 else value
+        return SlotOutcome(**out)
+
+
+def evaluate_slot(
+    view: WorldView,
+    areas: np.ndarray,
+    target: np.ndarray,
+    local_share: np.ndarray,
+    draws: ChannelDraws,
+    airship_users: np.ndarray | None = None,
+    keep_separation: bool = False,
+) -> SlotOutcome:
+    """Execute a slot's decisions on a view with given channel draws (§3–§6).
+
+    areas (W, U); target and local_share (W, U, C) for C candidate decisions per
+    UAV (C = 1 when stepping); draws already gathered to (W, U, C).
+    airship_users (W, C) overrides n_g, the number of UAVs sharing the airship
+    (default: counted from the decisions, over the UAV axis).
+    keep_separation applies the minimum-separation push to the leg ends
+    (only meaningful for C = 1).
+    """
+    scn = view.scenario
+    uav, ger_cfg = scn.uav, scn.ger
+    w_count, u_count = areas.shape
+    k_max = view.cell_gers.shape[1]
+    wi = np.arange(w_count)[:, None, None]
+
+    # -- where each leg goes (§3) -------------------------------------------------
+    ger_idx = view.cell_gers[areas[..., None], np.minimum(target, k_max - 1)]
+    to_ger = (target < k_max) & (ger_idx >= 0)
+    if np.any((target < k_max) & (ger_idx < 0)):
+        raise ValueError("a decision selects a padded GER slot (masked in S26)")
+    ger_idx = np.where(to_ger, ger_idx, -1)
+    ger_xy = view.ger_xy[wi, np.maximum(ger_idx, 0)]
+    start = np.broadcast_to(view.uav_xy[:, :, None, :], target.shape + (2,))
+    away = start - ger_xy
+    dist = np.linalg.norm(away, axis=-1, keepdims=True)
+    standoff = ger_xy + away / np.maximum(dist, 1e-9) * uav.standoff_m
+    standoff = np.where(dist > uav.standoff_m, standoff, start)
+    lo, hi = view.grid.bounds()
+    inset = np.minimum(uav.min_separation_m / 2, view.grid.cell_size / 4)
+    cell_lo, cell_hi = lo[areas][:, :, None, :] + inset, hi[areas][:, :, None, :] - inset
+    goal = np.where(to_ger[..., None], np.clip(standoff, cell_lo, cell_hi),
+                    view.grid.centres()[areas][:, :, None, :])
+
+    # -- the path around tall solids, cut at the reach v_max·δ (S1, §3) ----------
+    c = target.shape[2]
+    flat = lambda a: a.reshape((w_count, u_count * c) + a.shape[3:])  # noqa: E731
+    tall = view.obstacle_height > uav.altitude_m
+    inflated = view.obstacle_radius + uav.obstacle_clearance_m
+    path = geometry.plan_path(
+        flat(start), flat(goal), view.obstacle_xy[:, None], inflated[:, None], tall[:, None]
+    ).reshape(target.shape + (4, 2))
+    cum = geometry.path_lengths(path)
+    reach = uav.v_max * scn.episode.slot_s
+    distance = np.minimum(cum[..., -1], reach)
+    end = geometry.point_at(path, cum, distance[..., None])[..., 0, :]
+    pushed = np.zeros(target.shape, dtype=bool)
+    if keep_separation:
+        end, pushed = _keep_separation(end, uav.min_separation_m)
+    path = _cut_path(path, cum, distance, end)
+    speed = distance / scn.episode.slot_s  # lowest constant speed reaching the end
+
+    # -- S19 detection along m equal segments of the flown leg -------------------
+    m = uav.detection_segments
+    s = (np.arange(1, m + 1) - 0.5) / m * distance[..., None]
+    centres = geometry.point_at(path, geometry.path_lengths(path), s)
+    e_dete = energy.detection_energy(
+        uav.detection_j_per_m, centres, view.obstacle_xy[:, None, None], uav.sensing_radius_m
+    )
+
+    # -- the node that serves and its link (S3–S9, §5 airship fallback) ----------
+    f_ger = np.where(to_ger, view.ger_available_hz[wi, np.maximum(ger_idx, 0)], 0.0)
+    fallback = to_ger & (f_ger <= 0.0)
+    airship = ~to_ger | fallback
+    offloads = local_share < 1.0
+    if airship_users is None:
+        airship_users = (airship & offloads).sum(axis=1)  # (W, C)
+    n_g = np.maximum(airship_users, 1)[:, None, :]
+    tx = np.concatenate([end, np.full(end.shape[:-1] + (1,), uav.altitude_m)], axis=-1)
+    ger_xyz = np.concatenate([ger_xy, np.full(ger_xy.shape[:-1] + (1,), ger_cfg.height_m)], axis=-1)
+    rx = np.where(airship[..., None], view.airship_xyz, ger_xyz)
+    gain = link_gain(view, tx, rx, draws)
+    bandwidth = np.where(airship, scn.airship.bandwidth_hz / n_g, view.uav_bandwidth_hz[:, :, None])
+    power = view.uav_tx_power_w[:, :, None]
+    rate = channel.rate(bandwidth, power, gain, channel.dbm_to_w(scn.channel.noise_dbm))
+    remote_hz = np.where(airship, scn.airship.compute_hz / n_g, f_ger)
+
+    # -- latency S10–S14 and energy S16–S18 --------------------------------------
+    data = view.subarea_data_bits[np.arange(w_count)[:, None], areas][..., None]
+    intensity = view.subarea_intensity[np.arange(w_count)[:, None], areas][..., None]
+    t_local = latency.local_time(local_share, data, intensity, uav.compute_hz)
+    t_tran = latency.transmission_time(local_share, data, rate)
+    t_comp = latency.remote_compute_time(local_share, data, intensity, remote_hz)
+    t_remote = latency.remote_time(t_tran, t_comp)
+    t_task = latency.completion_time(t_local, t_remote, scn.episode.latency_mode)
+    return SlotOutcome(
+        area=np.broadcast_to(areas[..., None], target.shape),
+        target=target,
+        ger=np.where(airship, -1, ger_idx),
+        airship=airship & offloads,
+        fallback=fallback,
+        local_share=local_share,
+        start_xy=start,
+        end_xy=end,
+        path=path,
+        distance=distance,
+        speed=speed,
+        rate_bps=rate,
+        remote_hz=remote_hz,
+        t_local=t_local,
+        t_tran=t_tran,
+        t_comp=t_comp,
+        t_remote=t_remote,
+        latency=t_task,
+        success=t_task <= scn.tasks.deadline_s,
+        e_tran=energy.transmission_energy(power, t_tran),
+        e_comp=energy.computation_energy(uav.kappa, uav.compute_hz, local_share, data, intensity),
+        e_prop=energy.propulsion_energy(uav.propulsion_coeff, speed),
+        e_dete=e_dete,
+        separation_pushed=pushed,
+    )
+
+
+def link_gain(view: WorldView, tx: np.ndarray, rx: np.ndarray, draws: ChannelDraws) -> np.ndarray:
+    """S3–S8: the channel gain l of each tx→rx link (…, 3) under the given draws."""
+    ch = view.scenario.channel
+    d = np.linalg.norm(rx - tx, axis=-1)
+    if ch.los == "geometric":
+        w = tx.shape[0]
+        flat_tx, flat_rx = tx.reshape(w, -1, 3), rx.reshape(w, -1, 3)
+        p_los = geometry.line_of_sight(
+            flat_tx, flat_rx, view.obstacle_xy[:, None], view.obstacle_radius[:, None],
+            view.obstacle_height[:, None],
+        ).reshape(d.shape).astype(float)
+    else:
+        p_los = channel.los_probability(channel.elevation_deg(tx, rx), ch.los_a, ch.los_b)
+    loss_los = channel.path_loss(d, ch.path_loss_exp_los, ch.carrier_hz, ch.ref_distance_m)
+    loss_nlos = channel.path_loss(d, ch.path_loss_exp_nlos, ch.carrier_hz, ch.ref_distance_m)
+    gain_los = channel.link_gain(draws.fading_los, loss_los, draws.shadow_los_db)
+    gain_nlos = channel.link_gain(draws.fading_nlos, loss_nlos, draws.shadow_nlos_db)
+    return channel.channel_gain(p_los, gain_los, gain_nlos)
+
+
+def _keep_separation(end: np.ndarray, min_sep: float) -> tuple[np.ndarray, np.ndarray]:
+    """Push leg ends (W, U, 1, 2) apart to the minimum separation D (§3, all pairs).
+
+    Goals lie D/2 inside distinct cells, so only legs that ran out of reach
+    en route can come this close; the later UAV of a pair moves radially.
+    """
+    end = end.copy()
+    pushed = np.zeros(end.shape[:-1], dtype=bool)
+    u_count = end.shape[1]
+    if u_count < 2 or min_sep <= 0:
+        return end, pushed
+    for _ in range(3):
+        gap = end[:, :, None, 0] - end[:, None, :, 0]  # (W, U, U, 2)
+        dist = np.linalg.norm(gap, axis=-1)
+        close = (dist < min_sep) & np.tri(u_count, k=-1, dtype=bool)  # pairs (u > u')
+        if not close.any():
+            break
+        for u in range(1, u_count):
+            rows = close[:, u].any(axis=-1)
+            if not rows.any():
+                continue
+            other = np.argmax(close[:, u], axis=-1)
+            w = np.nonzero(rows)[0]
+            vec = end[w, u, 0] - end[w, other[w], 0]
+            norm = np.linalg.norm(vec, axis=-1, keepdims=True)
+            vec = np.where(norm > 1e-9, vec / np.maximum(norm, 1e-9), np.array([1.0, 0.0]))
+            end[w, u, 0] = end[w, other[w], 0] + vec * min_sep * 1.001
+            pushed[w, u, 0] = True
+    return end, pushed
+
+
+def _cut_path(path, cum, distance, end):
+    """The flown part of each polyline: vertices past the reach collapse onto the end."""
+    beyond = cum > distance[..., None] + 1e-6
+    out = np.where(beyond[..., None], end[..., None, :], path)
+    out[..., -1, :] = end
+    return out
+
+
+class World:
+    """W independent worlds of one scenario, stepped together slot by slot."""
+
+    def __init__(self, scenario: Scenario, num_worlds: int = 1, seed: int = 0):
+        self.scenario = scenario
+        self.num_worlds = num_worlds
+        cols, rows = scenario.grid
+        self.grid = geometry.Grid(scenario.zone.width_m, scenario.zone.height_m, cols, rows)
+        counts = scenario.gers_per_subarea
+        self.k_max = scenario.k_max
+        self.cell_gers = np.full((self.grid.count, self.k_max), -1, dtype=np.int64)
+        self.ger_cell = np.empty(scenario.ger.count, dtype=np.int64)
+        j = 0
+        for b, n in enumerate(counts):
+            self.cell_gers[b, :n] = np.arange(j, j + n)
+            self.ger_cell[j:j + n] = b
+            j += n
+        self.start_xy = self._start_positions()
+        self.seed(seed)
+
+    # -- seeding and reset ----------------------------------------------------------
+    def seed(self, seed: int) -> None:
+        self.base_seed = seed
+        self._rngs = [
+            np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(w,)))
+            for w in range(self.num_worlds)
+        ]
+        self.reset()
+
+    def _start_positions(self) -> np.ndarray:
+        scn = self.scenario
+        if scn.uav.start_xy is not None:
+            return np.asarray(scn.uav.start_xy, dtype=float)
+        u = scn.uav.count
+        x = (np.arange(u) + 0.5) / u * scn.zone.width_m
+        return np.stack([x, np.zeros(u)], axis=-1)
+
+    def _draw(self) -> dict[str, np.ndarray]:
+        """All of an episode's randomness: four generator calls per world."""
+        scn = self.scenario
+        z, j, b, u, i = (scn.obstacles.count, scn.ger.count, self.grid.count,
+                         scn.uav.count, scn.episode.slots)
+        t, links = _PLACEMENT_TRIES, (i, u, self.k_max + 1)
+        uniform_shapes = {
+            "obstacle_xy": (z, t, 2), "obstacle_radius": (z,), "obstacle_height": (z,),
+            "ger_xy": (j, t, 2), "ger_fmax": (j,), "ger_busy0": (j,), "ger_level0": (j,),
+            "data": (b,), "intensity": (b,), "power": (u,), "bandwidth": (u,),
+            "switch": (i, j), "level": (i, j),
+        }
+        normal_shapes = {"shadow_los": links, "shadow_nlos": links}
+        n_uni = sum(int(np.prod(s)) for s in uniform_shapes.values())
+        n_norm = sum(int(np.prod(s)) for s in normal_shapes.values())
+        n_link = int(np.prod(links))
+        w_los, w_nlos = scn.channel.nakagami_los, scn.channel.nakagami_nlos
+        uni = np.empty((self.num_worlds, n_uni))
+        nor = np.empty((self.num_worlds, n_norm))
+        g_los = np.empty((self.num_worlds, n_link))
+        g_nlos = np.empty((self.num_worlds, n_link))
+        for w, rng in enumerate(self._rngs):
+            uni[w] = rng.random(n_uni)
+            nor[w] = rng.standard_normal(n_norm)
+            g_los[w] = rng.standard_gamma(w_los, n_link)
+            g_nlos[w] = rng.standard_gamma(w_nlos, n_link)
+        out = _carve(uni, uniform_shapes)
+        out.update(_carve(nor, normal_shapes))
+        out["gamma_los"] = g_los.reshape((self.num_worlds,) + links)
+        out["gamma_nlos"] = g_nlos.reshape((self.num_worlds,) + links)
+        return out
+
+    def reset(self) -> WorldView:
+        """A new episode in every world: layout, tasks, availability and channel (§2)."""
+        scn = self.scenario
+        r = self._draw()
+        span = lambda x, rng: rng[0] + x * (rng[1] - rng[0])  # noqa: E731
+        size = np.array([scn.zone.width_m, scn.zone.height_m])
+
+        # Risk sources keep clear of cell centres and UAV starts (leg goals).
+        self.obstacle_radius = span(r["obstacle_radius"], scn.obstacles.radius_m)
+        self.obstacle_height = span(r["obstacle_height"], scn.obstacles.height_m)
+        keep_clear = np.concatenate([self.grid.centres(), self.start_xy])
+        margin = self.obstacle_radius + scn.uav.obstacle_clearance_m + scn.uav.standoff_m
+        self.obstacle_xy = _place(r["obstacle_xy"] * size, lambda xy, wi, ni: (
+            np.linalg.norm(xy[:, None] - keep_clear, axis=-1).min(axis=-1) > margin[wi, ni]
+        ))
+
+        # GERs stand in their cell, clear of every solid by its radius + stand-off.
+        lo, hi = self.grid.bounds()
+        cand = lo[self.ger_cell][:, None] + r["ger_xy"] * (hi - lo)[self.ger_cell][:, None]
+        clear = self.obstacle_radius + scn.uav.obstacle_clearance_m + scn.uav.standoff_m + 10.0
+        self.ger_xy = _place(cand, lambda xy, wi, ni: (
+            np.linalg.norm(xy[:, None] - self.obstacle_xy[wi], axis=-1) > clear[wi]
+        ).all(axis=-1))
+        self.ger_fmax = span(r["ger_fmax"], scn.ger.compute_hz)
+        self.ger_busy = r["ger_busy0"] < 0.5  # the chain's stationary law
+        self.ger_level = np.where(self.ger_busy, span(r["ger_level0"], scn.ger.busy_level), 1.0)
+        self._switch, self._level = r["switch"], r["level"]
+
+        self.data_bits = span(r["data"], scn.tasks.data_bytes) * 8.0
+        self.intensity = span(r["intensity"], scn.tasks.intensity_cycles_per_bit)
+        self.tx_power = span(r["power"], scn.uav.tx_power_w)
+        self.bandwidth = span(r["bandwidth"], scn.uav.bandwidth_hz)
+        sh = scn.channel
+        self._draws = ChannelDraws(
+            fading_los=r["gamma_los"] * sh.mean_fading / sh.nakagami_los,
+            fading_nlos=r["gamma_nlos"] * sh.mean_fading / sh.nakagami_nlos,
+            shadow_los_db=r["shadow_los"] * sh.shadowing_db_los,
+            shadow_nlos_db=r["shadow_nlos"] * sh.shadowing_db_nlos,
+        )
+
+        w = self.num_worlds
+        self.slot = 0
+        self.uav_xy = np.broadcast_to(self.start_xy, (w,) + self.start_xy.shape).copy()
+        self.energy_used_wh = np.zeros((w, scn.uav.count))
+        self.visited = np.zeros((w, self.grid.count), dtype=bool)
+        return self.view()
+
+    # -- state ------------------------------------------------------------------------
+    @property
+    def ger_available_hz(self) -> np.ndarray:
+        """f_j(t_i) = f_j^max · a_j(t_i) (§2)."""
+        return self.ger_fmax * self.ger_level
+
+    @property
+    def done(self) -> bool:
+        return self.slot >= self.scenario.episode.slots
+
+    def view(self) -> WorldView:
+        scn = self.scenario
+        return WorldView(
+            scenario=scn, grid=self.grid, slot=self.slot,
+            uav_xy=self.uav_xy.copy(),
+            battery_wh=np.maximum(scn.uav.battery_wh - self.energy_used_wh, 0.0),
+            visited=self.visited.copy(),
+            subarea_data_bits=self.data_bits, subarea_intensity=self.intensity,
+            ger_xy=self.ger_xy, ger_available_hz=self.ger_available_hz,
+            cell_gers=self.cell_gers,
+            uav_tx_power_w=self.tx_power, uav_bandwidth_hz=self.bandwidth,
+            obstacle_xy=self.obstacle_xy, obstacle_radius=self.obstacle_radius,
+            obstacle_height=self.obstacle_height,
+        )
+
+    def realised_draws(self) -> ChannelDraws:
+        """This slot's channel draws, (W, U, K + 1): privileged, for the oracle only."""
+        i = min(self.slot, self.scenario.episode.slots - 1)
+        d = self._draws
+        return ChannelDraws(d.fading_los[:, i], d.fading_nlos[:, i],
+                            d.shadow_los_db[:, i], d.shadow_nlos_db[:, i])
+
+    def clone(self) -> "World":
+        return copy.deepcopy(self)
+
+    # -- the slot ---------------------------------------------------------------------
+    def step(self, areas: np.ndarray, target: np.ndarray, local_share: np.ndarray) -> SlotOutcome:
+        """Run slot i with the controller's decisions, all (W, U); advance to i + 1 (S27)."""
+        if self.done:
+            raise RuntimeError("episode is over; call reset()")
+        areas = np.asarray(areas, dtype=np.int64)
+        target = np.asarray(target, dtype=np.int64)[..., None]
+        share = np.clip(np.asarray(local_share, dtype=float), 0.0, 1.0)[..., None]
+        view = self.view()
+        draws = self.realised_draws().gather(target)
+        out = evaluate_slot(view, areas, target, share, draws, keep_separation=True).squeeze()
+
+        self.uav_xy = out.end_xy.copy()
+        self.energy_used_wh += out.energy_wh
+        np.put_along_axis(self.visited, areas, True, axis=1)
+        self._advance_availability()
+        self.slot += 1
+        return out
+
+    def _advance_availability(self) -> None:
+        """The two-state GER availability chain (§2): switch w.p. p, busy level redrawn."""
+        i = self.slot
+        cfg = self.scenario.ger
+        flip = self._switch[:, i] < cfg.switch_prob
+        self.ger_busy = self.ger_busy ^ flip
+        busy_level = cfg.busy_level[0] + self._level[:, i] * (cfg.busy_level[1] - cfg.busy_level[0])
+        self.ger_level = np.where(self.ger_busy, busy_level, 1.0)
+
+
+def _carve(flat: np.ndarray, shapes: dict[str, tuple[int, ...]]) -> dict[str, np.ndarray]:
+    out, at = {}, 0
+    for name, shape in shapes.items():
+        n = int(np.prod(shape))
+        out[name] = flat[:, at:at + n].reshape((flat.shape[0],) + shape)
+        at += n
+    return out
+
+
+def _place(candidates: np.ndarray, ok) -> np.ndarray:
+    """Rejection sampling over pre-drawn tries: candidates (W, N, T, 2) → (W, N, 2).
+
+    `ok(xy (M, 2), world_idx (M,), item_idx (M,))` says which points are valid.
+    Tries are taken in order, each only for the items still unplaced; an item
+    with no valid try (negligible at the default densities) keeps its last.
+    """
+    w, n, t, _ = candidates.shape
+    out = candidates[:, :, t - 1].copy()
+    wi, ni = np.nonzero(np.ones((w, n), dtype=bool))
+    for k in range(t):
+        good = ok(candidates[wi, ni, k], wi, ni)
+        out[wi[good], ni[good]] = candidates[wi[good], ni[good], k]
+        wi, ni = wi[~good], ni[~good]
+        if wi.size == 0:
+            break
+    return out
