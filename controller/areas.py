@@ -13,34 +13,44 @@ _REVISIT_PENALTY = 1e6
 
 
 def _minmax(term: np.ndarray, candidates: np.ndarray) -> np.ndarray:
-    """Min–max normalise (W, U, B) over each world's candidate columns (deviation in S24)."""
-    big = np.where(candidates, term, np.inf).min(axis=(1, 2), keepdims=True)
-    top = np.where(candidates, term, -np.inf).max(axis=(1, 2), keepdims=True)
-    span = top - big
-    return np.where(span > 0, (term - big) / np.where(span > 0, span, 1.0), 0.0)
+    """Min–max normalise a term over each world's candidate entries (deviation in S24).
+
+    term and candidates broadcast to (W, U, B); a term may keep size-1 axes
+    (a per-subarea or a per-UAV term), which keeps the work small.
+    """
+    axes = (1, 2)
+    low = np.where(candidates, term, np.inf).min(axis=axes, keepdims=True)
+    top = np.where(candidates, term, -np.inf).max(axis=axes, keepdims=True)
+    span = top - low
+    return np.where(span > 0, (term - low) / np.where(span > 0, span, 1.0), 0.0)
 
 
 def area_costs(view: WorldView) -> np.ndarray:
     """S24: c_{u,b} = ‖L_u − L_b‖ + D_b + C_b − e_u^rem − f_b, each term min–max normalised.
 
     Returns (W, U, B); visited subareas carry a penalty that keeps them last.
+    The candidate matrix is the unvisited columns (all columns once fewer
+    unvisited subareas remain than UAVs).
     """
-    w, u = view.uav_xy.shape[:2]
-    b = view.grid.count
+    u = view.uav_xy.shape[1]
     unvisited = ~view.visited
     enough = unvisited.sum(axis=1) >= u
-    candidates = np.where(enough[:, None], unvisited, True)[:, None, :].repeat(u, axis=1)
-    shape = (w, u, b)
-    distance = np.linalg.norm(view.uav_xy[:, :, None, :] - view.grid.centres()[None, None], axis=-1)
-    terms = (
-        distance,
-        np.broadcast_to(view.subarea_data_bits[:, None, :], shape),
-        np.broadcast_to(view.subarea_intensity[:, None, :], shape),
-        -np.broadcast_to(view.battery_wh[:, :, None], shape),
-        -np.broadcast_to(view.subarea_mean_compute()[:, None, :], shape),
+    columns = np.where(enough[:, None], unvisited, True)[:, None, :]  # (W, 1, B)
+    centres = view.grid.centres()
+    dx = view.uav_xy[:, :, None, 0] - centres[:, 0]
+    dy = view.uav_xy[:, :, None, 1] - centres[:, 1]
+    rows = np.ones((1, u, 1), dtype=bool)
+    cost = (
+        _minmax(np.sqrt(dx * dx + dy * dy), columns)
+        + _minmax(view.subarea_data_bits[:, None, :], columns)
+        + _minmax(view.subarea_intensity[:, None, :], columns)
+        + _minmax(-view.battery_wh[:, :, None], rows)
+        + _minmax(-view.subarea_mean_compute()[:, None, :], columns)
     )
-    cost = sum(_minmax(t, candidates) for t in terms)
-    return cost + np.where(view.visited[:, None, :], _REVISIT_PENALTY, 0.0)
+    # Visited columns lie outside the normalisation span while enough unvisited
+    # remain, so their normalised terms are unbounded: clip them to the span.
+    visited = view.visited[:, None, :]
+    return np.where(visited, _REVISIT_PENALTY + np.clip(cost, 0.0, 5.0), cost)
 
 
 def select_areas(view: WorldView) -> np.ndarray:
@@ -50,8 +60,6 @@ def select_areas(view: WorldView) -> np.ndarray:
     per world. With U·I ≥ B every subarea is visited once per episode.
     """
     cost = area_costs(view)
-    areas = np.empty(cost.shape[:2], dtype=np.int64)
-    for w in range(cost.shape[0]):
-        rows, cols = linear_sum_assignment(cost[w])
-        areas[w, rows] = cols
-    return areas
+    # With U ≤ B every row is assigned and row indices come back sorted, so
+    # the column indices are the areas of UAVs 0…U−1 in order.
+    return np.array([linear_sum_assignment(c)[1] for c in cost], dtype=np.int64)

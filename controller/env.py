@@ -39,10 +39,10 @@ class StepResult:
 class RescueEnv:
     """W worlds × U agents, all stepped in one call."""
 
-    def __init__(self, scenario: Scenario, num_worlds: int = 1, seed: int = 0):
+    def __init__(self, scenario: Scenario, num_worlds: int = 1, seed: int = 0, first_world: int = 0):
         self.scenario = scenario
         self.num_worlds = num_worlds
-        self.world = World(scenario, num_worlds, seed)
+        self.world = World(scenario, num_worlds, seed, first_world)
         self.queues = q.EnergyQueues(num_worlds, scenario.uav.count, scenario.energy_budget_wh)
         self.k_max = scenario.k_max
         self.obs_size = observation_size(self.k_max)

@@ -26,7 +26,11 @@ def detection_energy(per_metre, segment_centres, obstacle_centres, sensing_radiu
     """S19: E^dete = Σ_{z within r_s} ϖ Σ_k d_{z,k}.
 
     segment_centres (…, m, 2): centres of the leg's m equal segments;
-    obstacle_centres (…, Z, 2). A pair (z, k) counts when d_{z,k} ≤ r_s.
+    obstacle_centres (…, Z, 2), broadcastable against the leading axes.
+    A pair (z, k) counts when d_{z,k} ≤ r_s. Returns (…,) joules.
     """
-    d = np.linalg.norm(segment_centres[..., :, None, :] - obstacle_centres[..., None, :, :], axis=-1)
+    c = segment_centres[..., :, None, :]
+    o = obstacle_centres[..., None, :, :]
+    dx, dy = c[..., 0] - o[..., 0], c[..., 1] - o[..., 1]
+    d = np.sqrt(dx * dx + dy * dy)
     return per_metre * np.where(d <= sensing_radius, d, 0.0).sum(axis=(-1, -2))

@@ -56,11 +56,12 @@ def circle_entry(p0: np.ndarray, p1: np.ndarray, centre: np.ndarray, radius: np.
     Returns (hit, t_in, t_out): hit (…, Z) bool, and the segment parameters in
     [0, 1] of the part inside the disc (undefined where not hit).
     """
-    d = p1 - p0
-    f = p0 - centre
-    a = np.einsum("...k,...k->...", d, d)
-    b = 2.0 * np.einsum("...k,...k->...", f, d)
-    c = np.einsum("...k,...k->...", f, f) - radius**2
+    # Component-wise: einsum/norm over a trailing axis of 2 is slow at these sizes.
+    dx, dy = p1[..., 0] - p0[..., 0], p1[..., 1] - p0[..., 1]
+    fx, fy = p0[..., 0] - centre[..., 0], p0[..., 1] - centre[..., 1]
+    a = dx * dx + dy * dy
+    b = 2.0 * (fx * dx + fy * dy)
+    c = fx * fx + fy * fy - radius**2
     disc = b * b - 4.0 * a * c
     sq = np.sqrt(np.maximum(disc, 0.0))
     safe_a = np.where(a > _EPS, a, 1.0)
@@ -80,15 +81,15 @@ def segment_hits_cylinders(
 
     p0, p1: (…, 3) segment ends; centre (…, Z, 2), radius (…, Z), height (…, Z)
     cylinders standing on z = 0. Returns (…, Z) bool. The segment meets the
-    solid when it crosses the disc at a parameter where its height is ≤ the top;
-    z is linear in t, so the lowest point of the crossing is at an end of it.
+    solid when the part of it over the disc reaches the slab 0 ≤ z ≤ top; z is
+    linear in t, so that part's lowest and highest points are at its ends.
     """
     a = p0[..., None, :]
     b = p1[..., None, :]
     hit, t_in, t_out = circle_entry(a[..., :2], b[..., :2], centre, radius)
     z0, z1 = a[..., 2], b[..., 2]
-    z_low = np.minimum(z0 + t_in * (z1 - z0), z0 + t_out * (z1 - z0))
-    return hit & (z_low <= height) & (np.maximum(z0, z1) >= 0.0)
+    z_in, z_out = z0 + t_in * (z1 - z0), z0 + t_out * (z1 - z0)
+    return hit & (np.minimum(z_in, z_out) <= height) & (np.maximum(z_in, z_out) >= 0.0)
 
 
 def line_of_sight(p0, p1, centre, radius, height) -> np.ndarray:
@@ -120,31 +121,42 @@ def plan_path(start, goal, centre, radius, blocking):
     A path still blocked after the detour is cut just before the solid, so no
     leg ever passes through one.
     """
+    path = np.stack([start, start, start, goal], axis=-2)
     hit, first, _ = _first_block(start, goal, centre, radius, blocking)
-    c = np.take_along_axis(centre, first[..., None, None], axis=-2)[..., 0, :]
-    r = np.take_along_axis(np.broadcast_to(radius, first.shape + radius.shape[-1:]), first[..., None], axis=-1)[..., 0]
-    d = goal - start
-    dn = d / np.maximum(np.linalg.norm(d, axis=-1, keepdims=True), _EPS)
-    normal = np.stack([-dn[..., 1], dn[..., 0]], axis=-1)
-    side = np.sign(np.einsum("...k,...k->...", start - c, normal))
-    side = np.where(side == 0, 1.0, side)[..., None]
-    half = (r * 1.05)[..., None]
-    w1 = c + side * normal * half - dn * half
-    w2 = c + side * normal * half + dn * half
-    hit3 = hit[..., None]
-    path = np.stack(
-        [start, np.where(hit3, w1, start), np.where(hit3, w2, start), goal], axis=-2
-    )
+    if not hit.any():
+        return path
+    # Only the blocked legs (a few per cent) need the detour and the re-check.
+    n, leg = np.nonzero(hit)
+    p0, p1 = start[n, leg], goal[n, leg]
+    cen, rad, blk = centre[n, 0], radius[n, 0], blocking[n, 0]  # (H, Z, …)
+    k = first[n, leg]
+    c, r = cen[np.arange(n.size), k], rad[np.arange(n.size), k]
+    d = p1 - p0
+    dn = d / np.maximum(np.sqrt((d * d).sum(axis=-1, keepdims=True)), _EPS)
+    normal = np.stack([-dn[:, 1], dn[:, 0]], axis=-1)
+    side = np.sign(((p0 - c) * normal).sum(axis=-1))
+    side = np.where(side == 0, 1.0, side)[:, None]
+    half = (r * 1.05)[:, None]
+    detour = np.stack([p0, c + (side * normal - dn) * half, c + (side * normal + dn) * half, p1], axis=1)
     # Cut any segment that still enters a blocking solid: the UAV stops there.
-    for k in range(3):
-        a, b = path[..., k, :], path[..., k + 1, :]
-        blocked, _, t = _first_block(a, b, centre, radius, blocking)
-        cut = a + np.clip(t - 1e-3, 0.0, 1.0)[..., None] * (b - a)
-        stop = np.where(blocked[..., None], cut, b)
-        path[..., k + 1, :] = stop
-        for later in range(k + 2, 4):
-            path[..., later, :] = np.where(blocked[..., None], stop, path[..., later, :])
+    for j in range(3):
+        a, b = detour[:, j], detour[:, j + 1]
+        blocked, _, t = _first_block(a, b, cen, rad, blk)
+        stop = np.where(blocked[:, None], a + np.clip(t - 1e-3, 0.0, 1.0)[:, None] * (b - a), b)
+        detour[:, j + 1] = stop
+        detour[:, j + 2:] = np.where(blocked[:, None, None], stop[:, None], detour[:, j + 2:])
+    path[n, leg] = detour
     return path
+
+
+def segment_distance(p: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Horizontal distance from points p to segments a→b, all (…, 2) broadcastable → (…,)."""
+    ux, uy = b[..., 0] - a[..., 0], b[..., 1] - a[..., 1]
+    vx, vy = p[..., 0] - a[..., 0], p[..., 1] - a[..., 1]
+    uu = ux * ux + uy * uy
+    t = np.clip((vx * ux + vy * uy) / np.where(uu > _EPS, uu, 1.0), 0.0, 1.0)
+    ex, ey = vx - t * ux, vy - t * uy
+    return np.sqrt(ex * ex + ey * ey)
 
 
 def path_lengths(path: np.ndarray) -> np.ndarray:
@@ -154,13 +166,13 @@ def path_lengths(path: np.ndarray) -> np.ndarray:
 
 
 def point_at(path: np.ndarray, cum: np.ndarray, s: np.ndarray) -> np.ndarray:
-    """Points at arc lengths s (…, M) along polylines (…, P, 2) with lengths cum (…, P)."""
-    p = cum.shape[-1]
-    k = (s[..., None] >= cum[..., None, 1:]).sum(axis=-1)  # segment index (…, M)
-    k = np.minimum(k, p - 2)
-    c0 = np.take_along_axis(cum, k, axis=-1)
-    c1 = np.take_along_axis(cum, k + 1, axis=-1)
-    frac = np.clip((s - c0) / np.maximum(c1 - c0, _EPS), 0.0, 1.0)[..., None]
-    a = np.take_along_axis(path, k[..., None].repeat(2, axis=-1), axis=-2)
-    b = np.take_along_axis(path, (k + 1)[..., None].repeat(2, axis=-1), axis=-2)
-    return a + frac * (b - a)
+    """Points at arc lengths s (…, M) along polylines (…, P, 2) with lengths cum (…, P).
+
+    Sum of the progress made along each segment: exact for a polyline, and
+    free of gathers (which are slow at these sizes).
+    """
+    seg = path[..., 1:, :] - path[..., :-1, :]                # (…, P−1, 2)
+    length = np.diff(cum, axis=-1)                            # (…, P−1)
+    frac = (s[..., :, None] - cum[..., None, :-1]) / np.maximum(length, _EPS)[..., None, :]
+    frac = np.clip(frac, 0.0, 1.0)                            # (…, M, P−1)
+    return path[..., None, 0, :] + np.einsum("...mk,...kd->...md", frac, seg)

@@ -1,10 +1,12 @@
 """The slot-level world of SPEC §1–§6, vectorised over W worlds.
 
 Each world has its own random stream (world w of seed s draws from
-SeedSequence(s, spawn_key=(w,))), so its episodes do not depend on W. All
-randomness of an episode — layout, tasks, GER availability, channel draws —
-is drawn at reset in a few calls per world; the slots then run as pure numpy
-over the batch. The world never decides: `step` executes the areas, targets
+SeedSequence(s, spawn_key=(w,))), so its episodes do not depend on W or on
+how a run is split into batches (`first_world`). A world's
+map (risk sources, GERs, their peak compute) is drawn when it is seeded and
+kept for its lifetime; the randomness of an episode (tasks, UAV radios, GER
+availability, channel draws) is drawn at reset in two generator calls per
+world; the slots then run as pure numpy over the batch. The world never decides: `step` executes the areas, targets
 and shares the controller chose.
 """
 
@@ -165,9 +167,21 @@ def evaluate_slot(
     m = uav.detection_segments
     s = (np.arange(1, m + 1) - 0.5) / m * distance[..., None]
     centres = geometry.point_at(path, geometry.path_lengths(path), s)
-    e_dete = energy.detection_energy(
-        uav.detection_j_per_m, centres, view.obstacle_xy[:, None, None], uav.sensing_radius_m
-    )
+    # Only solids within r_s of the path's bounding box can be within r_s of a
+    # segment centre (the centres lie on the path): a safe prefilter that keeps
+    # S19's work sparse; S19 itself then applies the exact r_s test.
+    corners = [path[..., v, :] for v in range(path.shape[-2])]
+    box_lo = np.minimum.reduce(corners)[..., None, :] - uav.sensing_radius_m
+    box_hi = np.maximum.reduce(corners)[..., None, :] + uav.sensing_radius_m
+    o = view.obstacle_xy[:, None, None]  # (W, 1, 1, Z, 2)
+    near = ((o[..., 0] >= box_lo[..., 0]) & (o[..., 0] <= box_hi[..., 0])
+            & (o[..., 1] >= box_lo[..., 1]) & (o[..., 1] <= box_hi[..., 1]))  # (W, U, C, Z)
+    pw, pu, pc, pz = np.nonzero(near)
+    e_dete = np.zeros(target.shape)
+    np.add.at(e_dete, (pw, pu, pc), energy.detection_energy(
+        uav.detection_j_per_m, centres[pw, pu, pc], view.obstacle_xy[pw, pz][:, None],
+        uav.sensing_radius_m,
+    ))
 
     # -- the node that serves and its link (S3–S9, §5 airship fallback) ----------
     f_ger = np.where(to_ger, view.ger_available_hz[wi, np.maximum(ger_idx, 0)], 0.0)
@@ -284,9 +298,10 @@ def _cut_path(path, cum, distance, end):
 class World:
     """W independent worlds of one scenario, stepped together slot by slot."""
 
-    def __init__(self, scenario: Scenario, num_worlds: int = 1, seed: int = 0):
+    def __init__(self, scenario: Scenario, num_worlds: int = 1, seed: int = 0, first_world: int = 0):
         self.scenario = scenario
         self.num_worlds = num_worlds
+        self.first_world = first_world
         cols, rows = scenario.grid
         self.grid = geometry.Grid(scenario.zone.width_m, scenario.zone.height_m, cols, rows)
         counts = scenario.gers_per_subarea
@@ -303,11 +318,13 @@ class World:
 
     # -- seeding and reset ----------------------------------------------------------
     def seed(self, seed: int) -> None:
+        """Restart every world's stream: a new map per world, then a new episode."""
         self.base_seed = seed
         self._rngs = [
             np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(w,)))
-            for w in range(self.num_worlds)
+            for w in range(self.first_world, self.first_world + self.num_worlds)
         ]
+        self._draw_layout()
         self.reset()
 
     def _start_positions(self) -> np.ndarray:
@@ -318,52 +335,29 @@ class World:
         x = (np.arange(u) + 0.5) / u * scn.zone.width_m
         return np.stack([x, np.zeros(u)], axis=-1)
 
-    def _draw(self) -> dict[str, np.ndarray]:
-        """All of an episode's randomness: four generator calls per world."""
-        scn = self.scenario
-        z, j, b, u, i = (scn.obstacles.count, scn.ger.count, self.grid.count,
-                         scn.uav.count, scn.episode.slots)
-        t, links = _PLACEMENT_TRIES, (i, u, self.k_max + 1)
-        uniform_shapes = {
-            "obstacle_xy": (z, t, 2), "obstacle_radius": (z,), "obstacle_height": (z,),
-            "ger_xy": (j, t, 2), "ger_fmax": (j,), "ger_busy0": (j,), "ger_level0": (j,),
-            "data": (b,), "intensity": (b,), "power": (u,), "bandwidth": (u,),
-            "switch": (i, j), "level": (i, j),
-        }
-        normal_shapes = {"shadow_los": links, "shadow_nlos": links}
-        n_uni = sum(int(np.prod(s)) for s in uniform_shapes.values())
-        n_norm = sum(int(np.prod(s)) for s in normal_shapes.values())
-        n_link = int(np.prod(links))
-        w_los, w_nlos = scn.channel.nakagami_los, scn.channel.nakagami_nlos
-        uni = np.empty((self.num_worlds, n_uni))
-        nor = np.empty((self.num_worlds, n_norm))
-        g_los = np.empty((self.num_worlds, n_link))
-        g_nlos = np.empty((self.num_worlds, n_link))
+    def _uniform(self, shapes: dict[str, tuple[int, ...]]) -> dict[str, np.ndarray]:
+        """One generator call per world for a set of uniform arrays, each (W, *shape)."""
+        n = sum(int(np.prod(s)) for s in shapes.values())
+        flat = np.empty((self.num_worlds, n))
         for w, rng in enumerate(self._rngs):
-            uni[w] = rng.random(n_uni)
-            nor[w] = rng.standard_normal(n_norm)
-            g_los[w] = rng.standard_gamma(w_los, n_link)
-            g_nlos[w] = rng.standard_gamma(w_nlos, n_link)
-        out = _carve(uni, uniform_shapes)
-        out.update(_carve(nor, normal_shapes))
-        out["gamma_los"] = g_los.reshape((self.num_worlds,) + links)
-        out["gamma_nlos"] = g_nlos.reshape((self.num_worlds,) + links)
-        return out
+            flat[w] = rng.random(n)
+        return _carve(flat, shapes)
 
-    def reset(self) -> WorldView:
-        """A new episode in every world: layout, tasks, availability and channel (§2)."""
+    def _draw_layout(self) -> None:
+        """A world's map, fixed for its lifetime: risk sources, GERs and their f_j^max (§1–§2)."""
         scn = self.scenario
-        r = self._draw()
-        span = lambda x, rng: rng[0] + x * (rng[1] - rng[0])  # noqa: E731
+        z, j, t = scn.obstacles.count, scn.ger.count, _PLACEMENT_TRIES
+        r = self._uniform({"obstacle_xy": (z, t, 2), "obstacle_radius": (z,),
+                           "obstacle_height": (z,), "ger_xy": (j, t, 2), "ger_fmax": (j,)})
         size = np.array([scn.zone.width_m, scn.zone.height_m])
 
         # Risk sources keep clear of cell centres and UAV starts (leg goals).
-        self.obstacle_radius = span(r["obstacle_radius"], scn.obstacles.radius_m)
-        self.obstacle_height = span(r["obstacle_height"], scn.obstacles.height_m)
+        self.obstacle_radius = _span(r["obstacle_radius"], scn.obstacles.radius_m)
+        self.obstacle_height = _span(r["obstacle_height"], scn.obstacles.height_m)
         keep_clear = np.concatenate([self.grid.centres(), self.start_xy])
         margin = self.obstacle_radius + scn.uav.obstacle_clearance_m + scn.uav.standoff_m
         self.obstacle_xy = _place(r["obstacle_xy"] * size, lambda xy, wi, ni: (
-            np.linalg.norm(xy[:, None] - keep_clear, axis=-1).min(axis=-1) > margin[wi, ni]
+            _dist2(xy[:, None], keep_clear).min(axis=-1) > margin[wi, ni] ** 2
         ))
 
         # GERs stand in their cell, clear of every solid by its radius + stand-off.
@@ -371,24 +365,52 @@ class World:
         cand = lo[self.ger_cell][:, None] + r["ger_xy"] * (hi - lo)[self.ger_cell][:, None]
         clear = self.obstacle_radius + scn.uav.obstacle_clearance_m + scn.uav.standoff_m + 10.0
         self.ger_xy = _place(cand, lambda xy, wi, ni: (
-            np.linalg.norm(xy[:, None] - self.obstacle_xy[wi], axis=-1) > clear[wi]
+            _dist2(xy[:, None], self.obstacle_xy[wi]) > clear[wi] ** 2
         ).all(axis=-1))
-        self.ger_fmax = span(r["ger_fmax"], scn.ger.compute_hz)
-        self.ger_busy = r["ger_busy0"] < 0.5  # the chain's stationary law
-        self.ger_level = np.where(self.ger_busy, span(r["ger_level0"], scn.ger.busy_level), 1.0)
-        self._switch, self._level = r["switch"], r["level"]
+        self.ger_fmax = _span(r["ger_fmax"], scn.ger.compute_hz)
 
-        self.data_bits = span(r["data"], scn.tasks.data_bytes) * 8.0
-        self.intensity = span(r["intensity"], scn.tasks.intensity_cycles_per_bit)
-        self.tx_power = span(r["power"], scn.uav.tx_power_w)
-        self.bandwidth = span(r["bandwidth"], scn.uav.bandwidth_hz)
-        sh = scn.channel
+    def reset(self) -> WorldView:
+        """A new episode in every world: tasks, UAV radios, GER availability, channel (§2)."""
+        scn = self.scenario
+        j, b, u, i = scn.ger.count, self.grid.count, scn.uav.count, scn.episode.slots
+        links = (i, u, self.k_max + 1)
+        n_link = int(np.prod(links))
+        ch = scn.channel
+        shapes = (ch.nakagami_los, ch.nakagami_nlos)
+        erlang = all(float(k).is_integer() and k <= 8 for k in shapes)
+        r = self._uniform({
+            "data": (b,), "intensity": (b,), "power": (u,), "bandwidth": (u,),
+            "busy0": (j,), "level0": (j,), "switch": (i, j), "level": (i, j),
+            "shadow": (2, n_link, 2),
+            **({"erlang_los": (n_link, int(shapes[0])), "erlang_nlos": (n_link, int(shapes[1]))}
+               if erlang else {}),
+        })
+        # S5 |𝓗|² ~ Gamma(w, p̄/w): for integer w a sum of w unit exponentials
+        # (exact), else the generator's gamma sampler.
+        if erlang:
+            gamma = np.stack([-np.log1p(-r["erlang_los"]).sum(axis=-1),
+                              -np.log1p(-r["erlang_nlos"]).sum(axis=-1)], axis=1)
+        else:
+            gamma = np.empty((self.num_worlds, 2, n_link))
+            for w, rng in enumerate(self._rngs):
+                gamma[w] = rng.standard_gamma(np.array(shapes)[:, None], (2, n_link))
+        # S6 shadowing ~ N(0, σ²) from the uniforms by Box–Muller.
+        u1, u2 = 1.0 - r["shadow"][..., 0], r["shadow"][..., 1]
+        normal = np.sqrt(-2.0 * np.log(u1)) * np.cos(2.0 * np.pi * u2)
         self._draws = ChannelDraws(
-            fading_los=r["gamma_los"] * sh.mean_fading / sh.nakagami_los,
-            fading_nlos=r["gamma_nlos"] * sh.mean_fading / sh.nakagami_nlos,
-            shadow_los_db=r["shadow_los"] * sh.shadowing_db_los,
-            shadow_nlos_db=r["shadow_nlos"] * sh.shadowing_db_nlos,
+            fading_los=gamma[:, 0].reshape((-1,) + links) * ch.mean_fading / ch.nakagami_los,
+            fading_nlos=gamma[:, 1].reshape((-1,) + links) * ch.mean_fading / ch.nakagami_nlos,
+            shadow_los_db=normal[:, 0].reshape((-1,) + links) * ch.shadowing_db_los,
+            shadow_nlos_db=normal[:, 1].reshape((-1,) + links) * ch.shadowing_db_nlos,
         )
+
+        self.ger_busy = r["busy0"] < 0.5  # the availability chain's stationary law
+        self.ger_level = np.where(self.ger_busy, _span(r["level0"], scn.ger.busy_level), 1.0)
+        self._switch, self._level = r["switch"], r["level"]
+        self.data_bits = _span(r["data"], scn.tasks.data_bytes) * 8.0
+        self.intensity = _span(r["intensity"], scn.tasks.intensity_cycles_per_bit)
+        self.tx_power = _span(r["power"], scn.uav.tx_power_w)
+        self.bandwidth = _span(r["bandwidth"], scn.uav.bandwidth_hz)
 
         w = self.num_worlds
         self.slot = 0
@@ -459,6 +481,17 @@ class World:
         self.ger_busy = self.ger_busy ^ flip
         busy_level = cfg.busy_level[0] + self._level[:, i] * (cfg.busy_level[1] - cfg.busy_level[0])
         self.ger_level = np.where(self.ger_busy, busy_level, 1.0)
+
+
+def _span(unit: np.ndarray, bounds: tuple[float, float]) -> np.ndarray:
+    """Map U[0, 1) draws onto U[low, high)."""
+    return bounds[0] + unit * (bounds[1] - bounds[0])
+
+
+def _dist2(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Squared horizontal distance of broadcastable (…, 2) points."""
+    dx, dy = a[..., 0] - b[..., 0], a[..., 1] - b[..., 1]
+    return dx * dx + dy * dy
 
 
 def _carve(flat: np.ndarray, shapes: dict[str, tuple[int, ...]]) -> dict[str, np.ndarray]:

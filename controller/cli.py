@@ -1,0 +1,170 @@
+"""The `rescue-ctl` command line (DESIGN.md: command-line contract).
+
+Exit codes: 0 success; 2 bad input, with one line naming the problem; 1 a
+runtime failure. Progress goes to stderr so that `--json` output stays clean.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+import typer
+from rich.console import Console
+from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+from rich.table import Table
+
+from sitl.model import scenario as scenario_mod
+from sitl.model.scenario import ScenarioError
+
+from .baselines import POLICIES
+
+LEARNED = ("hg-maddpg", "maddpg", "mappo")
+
+app = typer.Typer(
+    name="rescue-ctl",
+    help="Learned UAV rescue mission control (HG-MADDPG): slot model, baselines, SITL.",
+    add_completion=False,
+    no_args_is_help=True,
+    pretty_exceptions_enable=False,
+)
+scenario_app = typer.Typer(help="Inspect and check scenario files.", no_args_is_help=True)
+app.add_typer(scenario_app, name="scenario")
+
+err = Console(stderr=True)
+out = Console()
+
+
+class UsageProblem(ValueError):
+    """A user's mistake on the command line (exit 2)."""
+
+
+def _positive(name: str, value: int) -> int:
+    if value < 1:
+        raise UsageProblem(f"{name} = {value}: must be ≥ 1")
+    return value
+
+
+# -- scenario -------------------------------------------------------------------
+
+
+@scenario_app.command("show")
+def scenario_show(name: str = typer.Argument(..., help="Preset name or TOML file.")) -> None:
+    """Print the resolved scenario as TOML, with its derived values."""
+    scn = scenario_mod.load(name)
+    out.print(scn.to_toml(), markup=False, highlight=False, end="")
+    cols, rows = scn.grid
+    out.print(
+        f"\n# derived: grid {cols}×{rows}, K_max {scn.k_max}, energy budget Ē_u "
+        f"{scn.energy_budget_wh:g} Wh, airship at {list(scn.airship_xyz)}, digest {scn.digest()}",
+        markup=False, highlight=False,
+    )
+
+
+@scenario_app.command("validate")
+def scenario_validate(path: Path = typer.Argument(..., help="Scenario TOML file.")) -> None:
+    """Check a scenario file; exit 2 with one line naming the problem."""
+    scn = scenario_mod.load(str(path))
+    out.print(f"{path}: ok ({scn.name}, digest {scn.digest()})", markup=False, highlight=False)
+
+
+# -- evaluate -------------------------------------------------------------------
+
+
+@app.command()
+def evaluate(
+    policy: str = typer.Option("greedy", help=f"One of {', '.join(POLICIES)}."),
+    scenario: str = typer.Option("default", help="Preset name or TOML file."),
+    episodes: int = typer.Option(100, help="Number of episodes."),
+    seed: int = typer.Option(0, help="Seed: episode e uses stream (seed, e)."),
+    batch: int = typer.Option(256, help="Worlds stepped together."),
+    json_out: bool = typer.Option(False, "--json", help="Print the report as JSON."),
+) -> None:
+    """Roll out a policy and report latency, completion, energy, queues and P3 cost with 95 % intervals."""
+    from .evaluate import METRICS, evaluate as run
+
+    if policy in LEARNED:
+        raise UsageProblem(f"policy '{policy}': learned policies are not shipped yet; "
+                           f"use one of {', '.join(POLICIES)}")
+    if policy not in POLICIES:
+        raise UsageProblem(f"policy '{policy}': unknown; use one of {', '.join(POLICIES)}")
+    _positive("--episodes", episodes)
+    _positive("--batch", batch)
+    scn = scenario_mod.load(scenario)
+    total = episodes * scn.episode.slots
+    with Progress(TextColumn(f"{policy} on {scn.name}"), BarColumn(), MofNCompleteColumn(),
+                  TextColumn("episode-slots"), TimeElapsedColumn(), console=err,
+                  transient=True, disable=not err.is_terminal) as bar:
+        task = bar.add_task("eval", total=total)
+        report = run(scn, policy, episodes, seed, batch, progress=lambda n: bar.advance(task, n))
+    if json_out:
+        print(json.dumps(report, indent=2))
+        return
+    table = Table(title=f"{policy} on {scn.name}: {episodes} episodes, seed {seed}")
+    table.add_column("metric")
+    table.add_column("mean", justify="right")
+    table.add_column("95 % interval", justify="right")
+    for key, label in METRICS.items():
+        m = report["metrics"][key]
+        if m["mean"] is None:
+            table.add_row(label, "—", "—")
+            continue
+        lo, hi = m["ci95"]
+        table.add_row(label, f"{m['mean']:.4g}", f"[{lo:.4g}, {hi:.4g}]")
+    out.print(table)
+    out.print(f"tasks {report['tasks']}, failed (deadline missed) {report['failures']}")
+
+
+# -- bench ----------------------------------------------------------------------
+
+
+@app.command()
+def bench(
+    json_out: bool = typer.Option(False, "--json", help="Print the figures as JSON."),
+    quick: bool = typer.Option(False, "--quick", help="Short measurements (for smoke tests)."),
+) -> None:
+    """Performance figures, each a ratio against an anchor measured in the same run."""
+    from .bench import run_all
+
+    figures = run_all(quick=quick, log=lambda s: err.print(s, markup=False, highlight=False))
+    if json_out:
+        print(json.dumps(figures, indent=2))
+        return
+    table = Table(title="rescue-ctl bench")
+    for col in ("figure", "value", "anchor", "ratio", "target"):
+        table.add_column(col, justify="left" if col == "figure" else "right")
+    for f in figures["figures"]:
+        table.add_row(f["name"], f"{f['value']:.4g} {f['unit']}", f"{f['anchor']:.4g} {f['unit']}",
+                      f"{f['ratio']:.2f}×", f.get("target", ""))
+    out.print(table)
+
+
+# -- entry point ----------------------------------------------------------------
+
+
+def _fail(message: str) -> None:
+    """One line on stderr, exit code 2 (bad input)."""
+    print("rescue-ctl: " + " ".join(message.split()), file=sys.stderr)
+    sys.exit(2)
+
+
+def main(argv: list[str] | None = None) -> None:
+    command = typer.main.get_command(app)
+    try:
+        code = command.main(args=argv, prog_name="rescue-ctl", standalone_mode=False)
+    except (ScenarioError, UsageProblem) as exc:
+        _fail(str(exc))
+    except typer.Abort:
+        print("rescue-ctl: interrupted", file=sys.stderr)
+        sys.exit(130)
+    except typer.TyperException as exc:  # usage errors from the parser
+        if type(exc).__name__ == "NoArgsIsHelpError":  # help was shown: not an error
+            sys.exit(0)
+        message = exc.format_message() if hasattr(exc, "format_message") else str(exc)
+        _fail(f"{message} (see rescue-ctl --help)")
+    sys.exit(code if isinstance(code, int) else 0)
+
+
+if __name__ == "__main__":
+    main()
