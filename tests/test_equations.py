@@ -462,28 +462,32 @@ def test_s24_visited_never_chosen_while_enough_unvisited():
 
 
 def test_s24_fewer_unvisited_than_uavs():
-    # Only cell 4 is unvisited with U = 2: one UAV takes it, the other a (distinct) visited one.
+    # Only cell 4 is unvisited (1 < U = 2): the candidate matrix is then every column
+    # (areas.py's documented reading), so the normalised costs are those of
+    # test_s24_area_costs_all_terms_by_hand, plus 1e6 on the visited columns:
+    #   cell 4: u0 2.632456, u1 1.632456;  u0 → cell 0 costs 1e6 + 1.5, u1 → cell 2 1e6 + 1.0
+    # Options: u0 → 4 + u1 → 2 = 1e6 + 3.632456;  u1 → 4 + u0 → 0 = 1e6 + 3.132456 (best)
     visited = np.array([[True, True, True, True, False, True]])
-    pick = areas_mod.select_areas(_s24_full_view(visited))[0]
-    assert 4 in pick.tolist()
-    assert pick[0] != pick[1]
+    view = _s24_full_view(visited)
+    cost = areas_mod.area_costs(view)
+    assert cost[0, :, 4] == pytest.approx([2.632456, 1.632456], abs=1e-5)
+    assert cost[0, 0, 0] == pytest.approx(1e6 + 1.5, abs=1e-5)
+    assert cost[0, 1, 2] == pytest.approx(1e6 + 1.0, abs=1e-5)
+    assert areas_mod.select_areas(view).tolist() == [[0, 4]]
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="S24 bug: visited columns are min–max normalised with the candidates' min/span, "
-    "so with a tiny candidate span their terms go arbitrarily negative and beat _REVISIT_PENALTY",
-)
 def test_s24_visited_never_chosen_even_with_tiny_candidate_span():
-    # Candidates {1, 3, 4, 5} have D_b = 2e11, 2e11, 2e11, 2e11 + 8 (span 8 bit); the visited
-    # cells 0 and 2 have D_b = 1e11. Their normalised D term is (1e11 − 2e11)/8 = −1.25e10,
-    # far below the +1e6 penalty, so a visited cell wins. Expected (SPEC §8): only
-    # unvisited cells, since 4 ≥ U = 2 remain.
+    # Regression (found by this file against b424966, fixed in 005e268): candidates
+    # {1, 3, 4, 5} have D_b = 2e11, 2e11, 2e11, 2e11 + 8 (span 8 bit); the visited cells 0
+    # and 2 have D_b = 1e11, so their unclipped normalised D term would be
+    # (1e11 − 2e11)/8 = −1.25e10, far below the +1e6 penalty. SPEC §8: 4 ≥ U = 2 unvisited
+    # remain, so only unvisited cells may be chosen, and visited columns stay ≥ 1e6.
     visited = np.array([[True, False, True, False, False, False]])
     view = _tiny_view(
         visited=visited,
         subarea_data_bits=np.array([[1e11, 2e11, 1e11, 2e11, 2e11, 2e11 + 8]]),
     )
+    assert (areas_mod.area_costs(view)[0, :, [0, 2]] >= 1e6).all()
     pick = areas_mod.select_areas(view)[0]
     assert not visited[0, pick].any()
 
@@ -571,6 +575,10 @@ def test_segment_hits_cylinders_hand_cases():
     assert not _hits((5, 0, 60), (5, 0, 200), 50.0)
     # Vertical segment at (20, 0), outside the footprint → no hit
     assert not _hits((20, 0, 10), (20, 0, 200), 50.0)
+    # Level segment underground (z = −20) through the footprint: the solid is 0 ≤ z ≤ 100
+    # → no hit; the same segment at z = 0 touches the solid's base → hit
+    assert not _hits((-100, 0, -20), (100, 0, -20), 100.0)
+    assert _hits((-100, 0, 0), (100, 0, 0), 100.0)
 
 
 def test_line_of_sight():

@@ -1,0 +1,120 @@
+"""Invariants of the slot model and the pipeline, checked with hypothesis.
+
+Queues ≥ 0; shares in [0, 1]; at most one UAV per GER per slot; every subarea
+visited once per episode when U·I ≥ B; no negative energy; legs never pass
+through a solid taller than H; the oracle's slot cost ≤ every other policy's
+on the same realised slot.
+"""
+
+from __future__ import annotations
+
+import copy
+
+import numpy as np
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from controller.baselines import POLICIES, make_policy
+from controller.env import RescueEnv
+from sitl.model import geometry
+from sitl.model.scenario import from_dict, load
+
+SETTINGS = settings(max_examples=25, deadline=None, derandomize=True,
+                    suppress_health_check=[HealthCheck.too_slow])
+
+
+@st.composite
+def scenarios(draw):
+    """Presets and variations: both latency and LoS modes, tight budgets so queues grow."""
+    base = draw(st.sampled_from(["tiny", "default", "paper-fig9"]))
+    over: dict = {"base": base, "episode": {}, "channel": {}, "uav": {}}
+    over["episode"]["latency_mode"] = draw(st.sampled_from(["sum", "parallel"]))
+    over["episode"]["latency_weight"] = draw(st.sampled_from([0.1, 0.5, 2.0, 10.0]))
+    over["channel"]["los"] = draw(st.sampled_from(["probabilistic", "geometric"]))
+    over["uav"]["energy_budget_wh"] = draw(st.sampled_from([5.0, 20.0, 40.0]))
+    return from_dict(over, "hypothesis")
+
+
+def _rollout(scn, policy_name: str, seed: int, worlds: int = 4):
+    env = RescueEnv(scn, worlds, seed)
+    policy = make_policy(policy_name, seed)
+    steps = []
+    while True:
+        ctx = env.context()
+        decision = policy(ctx)
+        steps.append((ctx, decision, env.step(decision)))
+        if steps[-1][2].done:
+            return env, steps
+
+
+@SETTINGS
+@given(scn=scenarios(), seed=st.integers(0, 2**31 - 1),
+       policy=st.sampled_from(["random", "nearest", "greedy", "oracle"]))
+def test_slot_invariants(scn, seed, policy):
+    env, steps = _rollout(scn, policy, seed)
+    u, b, i = scn.uav.count, scn.subareas.count, scn.episode.slots
+    visits = np.zeros((env.num_worlds, b), dtype=int)
+    for ctx, decision, r in steps:
+        o = r.outcome
+        assert (r.queue_wh >= 0).all()
+        assert ((o.local_share >= 0) & (o.local_share <= 1)).all()
+        for term in (o.e_tran, o.e_comp, o.e_prop, o.e_dete):
+            assert (term >= 0).all()
+        # One UAV per GER per slot (constraint c).
+        for w in range(env.num_worlds):
+            served = o.ger[w][o.ger[w] >= 0]
+            assert served.size == np.unique(served).size
+            # A served GER belongs to the UAV's own subarea.
+            for uav, g in enumerate(o.ger[w]):
+                if g >= 0:
+                    assert g in ctx.view.cell_gers[o.area[w, uav]]
+        # Distinct subareas per slot.
+        assert all(np.unique(row).size == u for row in o.area)
+        np.add.at(visits, (np.arange(env.num_worlds)[:, None], o.area), 1)
+        # Legs never enter a solid taller than H, and stay within reach.
+        tall = ctx.view.obstacle_height > scn.uav.altitude_m
+        for k in range(o.path.shape[-2] - 1):
+            hit, _, _ = geometry.circle_entry(
+                o.path[:, :, None, k], o.path[:, :, None, k + 1],
+                ctx.view.obstacle_xy[:, None], ctx.view.obstacle_radius[:, None])
+            assert not (hit & tall[:, None]).any()
+        assert (o.distance <= scn.uav.v_max * scn.episode.slot_s + 1e-6).all()
+        # Minimum separation between all pairs at the leg ends.
+        gap = np.linalg.norm(o.end_xy[:, :, None] - o.end_xy[:, None], axis=-1)
+        off_diag = ~np.eye(u, dtype=bool)
+        assert (gap[:, off_diag] >= scn.uav.min_separation_m * 0.999).all()
+    if u * i >= b:
+        assert (visits >= 1).all()
+        if u * i == b:
+            assert (visits == 1).all()
+
+
+@SETTINGS
+@given(scn=scenarios(), seed=st.integers(0, 2**31 - 1), warmup=st.integers(0, 2))
+def test_oracle_is_a_lower_bound_on_the_realised_slot(scn, seed, warmup):
+    """From one state and one realised channel, no policy beats the oracle's slot cost."""
+    warmup = min(warmup, scn.episode.slots - 1)
+    env = RescueEnv(scn, 4, seed)
+    rand = make_policy("random", seed)
+    for _ in range(warmup):  # reach a state with non-zero queues
+        env.step(rand(env.context()))
+    results = {}
+    for name in POLICIES:
+        trial = copy.deepcopy(env)
+        r = trial.step(make_policy(name, seed + 1)(trial.context()))
+        results[name] = (r.cost.sum(axis=1), r.outcome.separation_pushed.any(axis=1))
+    oracle_cost, oracle_pushed = results["oracle"]
+    for name, (cost, pushed) in results.items():
+        keep = ~(pushed | oracle_pushed)  # the oracle does not model the separation push
+        slack = 1e-9 * np.maximum(1.0, np.abs(cost))
+        assert (oracle_cost[keep] <= cost[keep] + slack[keep]).all(), name
+
+
+def test_every_subarea_once_with_the_default_preset():
+    """U·I = B = 15: each of the 15 subareas is visited exactly once in every episode."""
+    scn = load("default")
+    env, steps = _rollout(scn, "greedy", seed=3, worlds=16)
+    visits = np.zeros((16, scn.subareas.count), dtype=int)
+    for _, _, r in steps:
+        np.add.at(visits, (np.arange(16)[:, None], r.outcome.area), 1)
+    assert (visits == 1).all()
