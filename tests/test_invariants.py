@@ -2,7 +2,7 @@
 
 Queues ≥ 0; shares in [0, 1]; at most one UAV per GER per slot; every subarea
 visited once per episode when U·I ≥ B; no negative energy; legs never pass
-through a solid taller than H; the oracle's slot cost ≤ every other policy's
+through a solid taller than H and never leave the zone; the oracle's slot cost ≤ every other policy's
 on the same realised slot.
 """
 
@@ -79,6 +79,9 @@ def test_slot_invariants(scn, seed, policy):
                 ctx.view.obstacle_xy[:, None], ctx.view.obstacle_radius[:, None])
             assert not (hit & tall[:, None]).any()
         assert (o.distance <= scn.uav.v_max * scn.episode.slot_s + 1e-6).all()
+        # Every leg stays inside the rescue zone.
+        assert (o.path >= 0).all()
+        assert (o.path <= [scn.zone.width_m, scn.zone.height_m]).all()
         # Minimum separation between all pairs at the leg ends.
         gap = np.linalg.norm(o.end_xy[:, :, None] - o.end_xy[:, None], axis=-1)
         off_diag = ~np.eye(u, dtype=bool)

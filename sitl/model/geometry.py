@@ -110,7 +110,7 @@ def _first_block(p0, p1, centre, radius, blocking):
     return np.isfinite(t_first), first, t_first
 
 
-def plan_path(start, goal, centre, radius, blocking):
+def plan_path(start, goal, centre, radius, blocking, zone=None):
     """The leg's horizontal path from start to goal around solids taller than H (§3).
 
     start, goal: (N, L, 2); centre (N, 1, Z, 2), radius (N, 1, Z) already
@@ -119,7 +119,8 @@ def plan_path(start, goal, centre, radius, blocking):
     leg detours once around the first solid on the side nearer the line,
     through two corners of the square that circumscribes the inflated disc.
     A path still blocked after the detour is cut just before the solid, so no
-    leg ever passes through one.
+    leg ever passes through one. `zone` (width, height) keeps the detour
+    corners inside the rescue zone.
     """
     path = np.stack([start, start, start, goal], axis=-2)
     hit, first, _ = _first_block(start, goal, centre, radius, blocking)
@@ -138,6 +139,8 @@ def plan_path(start, goal, centre, radius, blocking):
     side = np.where(side == 0, 1.0, side)[:, None]
     half = (r * 1.05)[:, None]
     detour = np.stack([p0, c + (side * normal - dn) * half, c + (side * normal + dn) * half, p1], axis=1)
+    if zone is not None:
+        detour[:, 1:3] = np.clip(detour[:, 1:3], 0.0, np.asarray(zone, dtype=float))
     # Cut any segment that still enters a blocking solid: the UAV stops there.
     for j in range(3):
         a, b = detour[:, j], detour[:, j + 1]

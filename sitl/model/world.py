@@ -151,7 +151,8 @@ def evaluate_slot(
     tall = view.obstacle_height > uav.altitude_m
     inflated = view.obstacle_radius + uav.obstacle_clearance_m
     path = geometry.plan_path(
-        flat(start), flat(goal), view.obstacle_xy[:, None], inflated[:, None], tall[:, None]
+        flat(start), flat(goal), view.obstacle_xy[:, None], inflated[:, None], tall[:, None],
+        zone=(scn.zone.width_m, scn.zone.height_m),
     ).reshape(target.shape + (4, 2))
     cum = geometry.path_lengths(path)
     reach = uav.v_max * scn.episode.slot_s
@@ -160,6 +161,7 @@ def evaluate_slot(
     pushed = np.zeros(target.shape, dtype=bool)
     if keep_separation:
         end, pushed = _keep_separation(end, uav.min_separation_m)
+        end = np.clip(end, 0.0, [scn.zone.width_m, scn.zone.height_m])
     path = _cut_path(path, cum, distance, end)
     speed = distance / scn.episode.slot_s  # lowest constant speed reaching the end
 
