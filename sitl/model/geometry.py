@@ -174,8 +174,9 @@ def point_at(path: np.ndarray, cum: np.ndarray, s: np.ndarray) -> np.ndarray:
     Sum of the progress made along each segment: exact for a polyline, and
     free of gathers (which are slow at these sizes).
     """
-    seg = path[..., 1:, :] - path[..., :-1, :]                # (…, P−1, 2)
-    length = np.diff(cum, axis=-1)                            # (…, P−1)
-    frac = (s[..., :, None] - cum[..., None, :-1]) / np.maximum(length, _EPS)[..., None, :]
-    frac = np.clip(frac, 0.0, 1.0)                            # (…, M, P−1)
-    return path[..., None, 0, :] + np.einsum("...mk,...kd->...md", frac, seg)
+    out = np.broadcast_to(path[..., None, 0, :], s.shape + (2,)).copy()
+    for k in range(path.shape[-2] - 1):
+        length = np.maximum(cum[..., k + 1] - cum[..., k], _EPS)[..., None]
+        frac = np.clip((s - cum[..., k, None]) / length, 0.0, 1.0)[..., None]  # (…, M, 1)
+        out += frac * (path[..., None, k + 1, :] - path[..., None, k, :])
+    return out

@@ -5,8 +5,8 @@ SeedSequence(s, spawn_key=(w,))), so its episodes do not depend on W or on
 how a run is split into batches (`first_world`). A world's
 map (risk sources, GERs, their peak compute) is drawn when it is seeded and
 kept for its lifetime; the randomness of an episode (tasks, UAV radios, GER
-availability, channel draws) is drawn at reset in two generator calls per
-world; the slots then run as pure numpy over the batch. The world never decides: `step` executes the areas, targets
+availability, channel draws) is drawn at reset in two or three generator
+calls per world; the slots then run as pure numpy over the batch. The world never decides: `step` executes the areas, targets
 and shares the controller chose.
 """
 
@@ -383,7 +383,6 @@ class World:
         r = self._uniform({
             "data": (b,), "intensity": (b,), "power": (u,), "bandwidth": (u,),
             "busy0": (j,), "level0": (j,), "switch": (i, j), "level": (i, j),
-            "shadow": (2, n_link, 2),
             **({"erlang_los": (n_link, int(shapes[0])), "erlang_nlos": (n_link, int(shapes[1]))}
                if erlang else {}),
         })
@@ -396,9 +395,10 @@ class World:
             gamma = np.empty((self.num_worlds, 2, n_link))
             for w, rng in enumerate(self._rngs):
                 gamma[w] = rng.standard_gamma(np.array(shapes)[:, None], (2, n_link))
-        # S6 shadowing ~ N(0, σ²) from the uniforms by Box–Muller.
-        u1, u2 = 1.0 - r["shadow"][..., 0], r["shadow"][..., 1]
-        normal = np.sqrt(-2.0 * np.log(u1)) * np.cos(2.0 * np.pi * u2)
+        # S6 shadowing 𝓕 ~ N(0, σ²): one more generator call per world.
+        normal = np.empty((self.num_worlds, 2, n_link))
+        for w, rng in enumerate(self._rngs):
+            normal[w] = rng.standard_normal((2, n_link))
         self._draws = ChannelDraws(
             fading_los=gamma[:, 0].reshape((-1,) + links) * ch.mean_fading / ch.nakagami_los,
             fading_nlos=gamma[:, 1].reshape((-1,) + links) * ch.mean_fading / ch.nakagami_nlos,
