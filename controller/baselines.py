@@ -42,16 +42,25 @@ def local_policy(ctx: SlotContext) -> Decision:
 
 
 class RandomPolicy:
-    """A uniformly random valid target and a uniform ς ∈ [0, 1]."""
+    """A uniformly random valid target and a uniform ς ∈ [0, 1].
 
-    def __init__(self, seed: int = 0):
-        self.rng = np.random.default_rng(seed)
+    World w draws from its own stream SeedSequence(seed, spawn_key=(first_world + w, 1)),
+    so a world's decisions do not depend on how many worlds run beside it.
+    """
+
+    def __init__(self, seed: int = 0, first_world: int = 0):
+        self.seed, self.first_world = seed, first_world
+        self._rngs: list[np.random.Generator] = []
 
     def __call__(self, ctx: SlotContext) -> Decision:
         valid = np.concatenate([ctx.mask, np.ones(ctx.mask.shape[:-1] + (1,), bool)], axis=-1)
-        scores = np.where(valid, self.rng.random(valid.shape), -1.0)
-        share = self.rng.random(ctx.areas.shape)
-        return Decision(np.argmax(scores, axis=-1), share)
+        w, u, c = valid.shape
+        if len(self._rngs) != w:
+            self._rngs = [np.random.default_rng(np.random.SeedSequence(
+                self.seed, spawn_key=(self.first_world + i, 1))) for i in range(w)]
+        draws = np.stack([rng.random(u * (c + 1)) for rng in self._rngs]).reshape(w, u, c + 1)
+        scores = np.where(valid, draws[..., :c], -1.0)
+        return Decision(np.argmax(scores, axis=-1), draws[..., c])
 
 
 def nearest_policy(ctx: SlotContext) -> Decision:
@@ -80,26 +89,32 @@ def oracle_policy(ctx: SlotContext) -> Decision:
 # -- the exact slot minimiser ------------------------------------------------------
 
 
-def _share_points(t_local_full, t_remote_full, tau):
-    """Candidate ς where a piecewise-linear slot cost can be minimal, and their feasibility.
+# An offloading decision's largest share: ς = 1 means local processing, whose
+# leg goes to the subarea centre (§3), so "almost all on board but still at the
+# GER" is ς = 1 − 10⁻⁹, which closes the offloading options' interval in effect.
+_MAX_OFFLOAD_SHARE = 1.0 - 1e-9
 
-    With a fixed target, T^UAV = ς·a and T^GER = (1 − ς)·b (S10–S13 are linear in
-    ς), energy is linear in ς (S16–S17), so the cost is linear (sum mode) or
-    convex piecewise linear with one kink at ς* = b / (a + b) (parallel mode).
-    Constraint (d), T^UAV ≤ τ and T^GER ≤ τ, keeps ς in [1 − τ/b, τ/a] ∩ [0, 1].
-    A linear or convex piecewise-linear function on an interval attains its
-    minimum at an end of the interval or at a kink, so the minimum over these
-    five points is the exact minimum over ς.
+
+def _share_points(t_local_full, t_remote_full, tau, cap: float):
+    """Candidate ς ≤ cap where a piecewise-linear slot cost can be minimal, and their feasibility.
+
+    With a fixed target and leg, T^UAV = ς·a and T^GER = (1 − ς)·b (S10–S13 are
+    linear in ς), energy is linear in ς (S16–S17), so the cost is linear (sum
+    mode) or convex piecewise linear with one kink at ς* = b / (a + b)
+    (parallel mode). Constraint (d), T^UAV ≤ τ and T^GER ≤ τ, keeps ς in
+    [1 − τ/b, τ/a] ∩ [0, cap]. A linear or convex piecewise-linear function on
+    an interval attains its minimum at an end of the interval or at a kink, so
+    the minimum over these five points is the exact minimum over ς.
     """
     a, b = np.broadcast_arrays(t_local_full, t_remote_full)
     with np.errstate(divide="ignore", invalid="ignore"):
-        hi = np.clip(np.where(a > 0, tau / a, np.inf), 0.0, 1.0)
-        lo = np.clip(np.where(b > 0, 1.0 - tau / b, -np.inf), 0.0, 1.0)
-        kink = np.clip(np.where(a + b > 0, b / (a + b), 0.0), 0.0, 1.0)
-    zeros, ones = np.zeros_like(a), np.ones_like(a)
-    pts = np.stack([zeros, ones, hi, lo, kink], axis=-1)
+        hi = np.clip(np.where(a > 0, tau / a, np.inf), 0.0, cap)
+        lo = np.clip(np.where(b > 0, 1.0 - tau / b, -np.inf), 0.0, cap)
+        kink = np.clip(np.where(a + b > 0, b / (a + b), 0.0), 0.0, cap)
+    zeros, top = np.zeros_like(a), np.full_like(a, cap)
+    pts = np.stack([zeros, top, hi, lo, kink], axis=-1)
     feasible = (pts >= lo[..., None] - 1e-12) & (pts <= hi[..., None] + 1e-12)
-    # No feasible ς: the task misses its deadline anyway; minimise over [0, 1].
+    # No feasible ς: the task misses its deadline anyway; minimise over [0, cap].
     feasible |= ~feasible.any(axis=-1, keepdims=True)
     return pts, feasible
 
@@ -111,11 +126,9 @@ def _cost_at(share, a, b, e_local, e_remote, e_fixed, queue, scn):
     return scn.episode.latency_weight * t + queue * (e - scn.energy_budget_wh)
 
 
-def _best(a, b, e_local, e_remote, e_fixed, queue, scn, offload_only: bool):
-    """Minimum over ς of the slot cost: (cost, ς), elementwise."""
-    pts, feasible = _share_points(a, b, scn.tasks.deadline_s)
-    if offload_only:  # an airship user must offload something
-        feasible &= pts < 1.0
+def _best_offload(a, b, e_local, e_remote, e_fixed, queue, scn):
+    """Minimum over offloading shares ς ∈ [0, 1 − 10⁻⁹] of the slot cost: (cost, ς)."""
+    pts, feasible = _share_points(a, b, scn.tasks.deadline_s, _MAX_OFFLOAD_SHARE)
     ex = lambda x: x[..., None]  # noqa: E731
     cost = _cost_at(pts, ex(a), ex(b), ex(e_local), ex(e_remote), ex(e_fixed), ex(queue), scn)
     cost = np.where(feasible, cost, np.inf)
@@ -148,27 +161,29 @@ def minimise_slot_cost(ctx: SlotContext, realised: bool) -> Decision:
         draws = ChannelDraws.mean(target.shape, scn)
     out = evaluate_slot(view, ctx.areas, target, share, draws,
                         airship_users=np.ones((w, target.shape[-1]), dtype=np.int64))
-    full_off = slice(0, k + 1)
-    full_on = slice(k + 1, 2 * (k + 1))
-    a = out.t_local[..., full_on]          # ς = 1: D C / f_u
-    b1 = out.t_remote[..., full_off]       # ς = 0, one airship user
+    full_off = slice(0, k + 1)             # ς = 0 at each candidate: its leg and link
+    full_on = slice(k + 1, 2 * (k + 1))    # ς = 1: local, the leg to the subarea centre
+    a = out.t_local[..., full_on]          # D C / f_u
+    b1 = out.t_remote[..., full_off]       # one airship user
     e_local = out.e_comp[..., full_on] / 3600.0
     e_remote1 = out.e_tran[..., full_off] / 3600.0
-    e_fixed = (out.e_prop + out.e_dete)[..., full_off] / 3600.0
+    e_leg = (out.e_prop + out.e_dete)[..., full_off] / 3600.0
+    e_centre = (out.e_prop + out.e_dete)[..., full_on] / 3600.0
     is_air = out.airship[..., full_off]
     q = ctx.queue_wh[:, :, None]
 
-    # Options without the airship: any ς at a GER, or ς = 1 at an airship-bound leg.
-    c_ger, s_ger = _best(a, b1, e_local, e_remote1, e_fixed, q, scn, offload_only=False)
-    c_loc = _cost_at(1.0, a, b1, e_local, e_remote1, e_fixed, q, scn)
-    c_plain = np.where(valid & ~is_air, c_ger, np.where(valid, c_loc, np.inf))
-    s_plain = np.where(is_air, 1.0, s_ger)
+    # Options without the airship: offloading to a GER of the subarea, or local
+    # processing (ς = 1, the same leg whatever the target: candidate K).
+    c_ger, s_ger = _best_offload(a, b1, e_local, e_remote1, e_leg, q, scn)
+    c_loc = _cost_at(1.0, a, b1, e_local, e_remote1, e_centre, q, scn)[..., k:]
+    c_plain = np.concatenate([np.where(valid & ~is_air, c_ger, np.inf)[..., :k], c_loc], axis=-1)
+    s_plain = np.concatenate([s_ger[..., :k], np.ones((w, u, 1))], axis=-1)
     best_plain = np.argmin(c_plain, axis=-1)
     n_plain = np.take_along_axis(c_plain, best_plain[..., None], -1)[..., 0]  # (W, U)
 
-    # Airship options for n = 1…U users.
+    # Airship options (selected, or a GER without compute) for n = 1…U users.
     n = np.arange(1, u + 1)[:, None, None, None]  # (U, 1, 1, 1) over (W, U, K + 1)
-    c_air, s_air = _best(a, n * b1, e_local, n * e_remote1, e_fixed, q, scn, offload_only=True)
+    c_air, s_air = _best_offload(a, n * b1, e_local, n * e_remote1, e_leg, q, scn)
     c_air = np.where(valid & is_air, c_air, np.inf)  # (n, W, U, K + 1)
     best_air = np.argmin(c_air, axis=-1)
     a_cost = np.take_along_axis(c_air, best_air[..., None], -1)[..., 0]  # (n, W, U)
@@ -196,11 +211,15 @@ def minimise_slot_cost(ctx: SlotContext, realised: bool) -> Decision:
 POLICIES = ("local", "random", "nearest", "greedy", "oracle")
 
 
-def make_policy(name: str, seed: int = 0):
-    """A heuristic or the oracle by name (learned policies come from `policies/`)."""
+def make_policy(name: str, seed: int = 0, first_world: int = 0):
+    """A heuristic or the oracle by name (learned policies come from `policies/`).
+
+    `first_world` is the index of the first world the policy will act in (for
+    the random policy's per-world streams).
+    """
     table = {
         "local": lambda: local_policy,
-        "random": lambda: RandomPolicy(seed),
+        "random": lambda: RandomPolicy(seed, first_world),
         "nearest": lambda: nearest_policy,
         "greedy": lambda: greedy_policy,
         "oracle": lambda: oracle_policy,

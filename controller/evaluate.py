@@ -58,19 +58,24 @@ class EpisodeStats:
 
 def run_episodes(
     scenario: Scenario,
-    policy: Callable[[SlotContext], Decision],
+    make_batch_policy: Callable[[int], Callable[[SlotContext], Decision]],
     episodes: int,
     seed: int,
     batch: int = 256,
     progress: Callable[[int], None] | None = None,
 ) -> EpisodeStats:
-    """Roll out `episodes` episodes of a policy, `batch` worlds at a time."""
+    """Roll out `episodes` episodes, `batch` worlds at a time.
+
+    `make_batch_policy(first_world)` gives the policy for the batch whose first
+    world (episode) is `first_world`.
+    """
     slots = scenario.episode.slots
     parts: dict[str, list] = {k: [] for k in METRICS}
     tasks = failures = 0
     for first in range(0, episodes, batch):
         w = min(batch, episodes - first)
         env = RescueEnv(scenario, w, seed, first_world=first)
+        policy = make_batch_policy(first)
         lat_sum = np.zeros(w)
         ok = np.zeros(w)
         energy = np.zeros(w)
@@ -106,8 +111,8 @@ def evaluate(
     batch: int = 256, progress: Callable[[int], None] | None = None,
 ) -> dict:
     """The report of `rescue-ctl evaluate`: every metric with its 95 % interval."""
-    policy = make_policy(policy_name, seed)
-    ep = run_episodes(scenario, policy, episodes, seed, batch, progress)
+    ep = run_episodes(scenario, lambda first: make_policy(policy_name, seed, first),
+                      episodes, seed, batch, progress)
     return {
         "policy": policy_name,
         "scenario": scenario.name,

@@ -47,9 +47,8 @@ def observation_bounds(k_max: int) -> tuple[np.ndarray, np.ndarray]:
     [0, e_max] and energies are non-negative; a GER's available compute
     f_j^max·a_j with a_j ∈ [0, 1] is at most the top of its range; the validity
     flag is 0/1 (padded GER slots are all zeros). The queue is ≥ 0 and
-    unbounded above. Positions are not provably inside the zone (detours
-    round risk sources near an edge and the separation push can leave it), so
-    the absolute and relative positions are left unbounded.
+    unbounded above. Leg ends are clipped into the zone, but the bounds here
+    are kept loose: the absolute and relative positions are left unbounded.
     """
     own_lo = {"x": -np.inf, "y": -np.inf, "compute": 0.0, "tx_power": 0.0, "bandwidth": 0.0,
               "centre_dx": -np.inf, "centre_dy": -np.inf, "data": 0.0, "intensity": 0.0,

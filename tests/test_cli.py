@@ -109,10 +109,11 @@ def test_p3_cost_orders_oracle_greedy_random_on_paper_fig9():
     assert cost["oracle"] <= cost["greedy"] <= cost["random"], cost
 
 
-def test_evaluate_does_not_depend_on_batching():
+@pytest.mark.parametrize("policy", ["greedy", "random"])
+def test_evaluate_does_not_depend_on_batching(policy):
     scn = load("tiny")
-    a = evaluate(scn, "greedy", episodes=12, seed=5, batch=12)
-    b = evaluate(scn, "greedy", episodes=12, seed=5, batch=5)
+    a = evaluate(scn, policy, episodes=12, seed=5, batch=12)
+    b = evaluate(scn, policy, episodes=12, seed=5, batch=5)
     assert a["metrics"] == b["metrics"]
 
 

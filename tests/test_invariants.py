@@ -32,6 +32,8 @@ def scenarios(draw):
     over["episode"]["latency_weight"] = draw(st.sampled_from([0.1, 0.5, 2.0, 10.0]))
     over["channel"]["los"] = draw(st.sampled_from(["probabilistic", "geometric"]))
     over["uav"]["energy_budget_wh"] = draw(st.sampled_from([5.0, 20.0, 40.0]))
+    if draw(st.integers(0, 4)) == 0:
+        over["obstacles"] = {"count": 0}  # an open zone is a valid scenario too
     return from_dict(over, "hypothesis")
 
 

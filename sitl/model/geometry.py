@@ -105,6 +105,9 @@ def _first_block(p0, p1, centre, radius, blocking):
     hit, t_in, _ = circle_entry(p0[..., None, :], p1[..., None, :], centre, radius)
     hit &= blocking
     t = np.where(hit, t_in, np.inf)
+    if t.shape[-1] == 0:  # no risk sources at all
+        none = np.zeros(t.shape[:-1])
+        return none.astype(bool), none.astype(np.int64), none + np.inf
     first = np.argmin(t, axis=-1)
     t_first = np.take_along_axis(t, first[..., None], axis=-1)[..., 0]
     return np.isfinite(t_first), first, t_first

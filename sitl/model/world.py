@@ -61,7 +61,7 @@ class SlotOutcome:
     target: np.ndarray
     """Candidate index: k < K the k-th GER of the subarea, K the airship."""
     ger: np.ndarray
-    """GER index that served the task, −1 for airship or local only."""
+    """GER index that served the task, −1 for the airship or when nothing was offloaded."""
     airship: np.ndarray
     """True where the airship served (selected, or fallback from a GER without compute)."""
     fallback: np.ndarray
@@ -142,7 +142,9 @@ def evaluate_slot(
     lo, hi = view.grid.bounds()
     inset = np.minimum(uav.min_separation_m / 2, view.grid.cell_size / 4)
     cell_lo, cell_hi = lo[areas][:, :, None, :] + inset, hi[areas][:, :, None, :] - inset
-    goal = np.where(to_ger[..., None], np.clip(standoff, cell_lo, cell_hi),
+    # Local processing (ς = 1) and the airship send the leg to the subarea centre.
+    offloads = local_share < 1.0
+    goal = np.where((to_ger & offloads)[..., None], np.clip(standoff, cell_lo, cell_hi),
                     view.grid.centres()[areas][:, :, None, :])
 
     # -- the path around tall solids, cut at the reach v_max·δ (S1, §3) ----------
@@ -189,14 +191,13 @@ def evaluate_slot(
     f_ger = np.where(to_ger, view.ger_available_hz[wi, np.maximum(ger_idx, 0)], 0.0)
     fallback = to_ger & (f_ger <= 0.0)
     airship = ~to_ger | fallback
-    offloads = local_share < 1.0
     if airship_users is None:
         airship_users = (airship & offloads).sum(axis=1)  # (W, C)
     n_g = np.maximum(airship_users, 1)[:, None, :]
     tx = np.concatenate([end, np.full(end.shape[:-1] + (1,), uav.altitude_m)], axis=-1)
     ger_xyz = np.concatenate([ger_xy, np.full(ger_xy.shape[:-1] + (1,), ger_cfg.height_m)], axis=-1)
     rx = np.where(airship[..., None], view.airship_xyz, ger_xyz)
-    gain = link_gain(view, tx, rx, draws)
+    gain = link_gain(view, tx, rx, draws, always_los=airship)
     bandwidth = np.where(airship, scn.airship.bandwidth_hz / n_g, view.uav_bandwidth_hz[:, :, None])
     power = view.uav_tx_power_w[:, :, None]
     rate = channel.rate(bandwidth, power, gain, channel.dbm_to_w(scn.channel.noise_dbm))
@@ -213,7 +214,7 @@ def evaluate_slot(
     return SlotOutcome(
         area=np.broadcast_to(areas[..., None], target.shape),
         target=target,
-        ger=np.where(airship, -1, ger_idx),
+        ger=np.where(airship | ~offloads, -1, ger_idx),
         airship=airship & offloads,
         fallback=fallback,
         local_share=local_share,
@@ -238,8 +239,12 @@ def evaluate_slot(
     )
 
 
-def link_gain(view: WorldView, tx: np.ndarray, rx: np.ndarray, draws: ChannelDraws) -> np.ndarray:
-    """S3–S8: the channel gain l of each tx→rx link (…, 3) under the given draws."""
+def link_gain(view: WorldView, tx: np.ndarray, rx: np.ndarray, draws: ChannelDraws,
+              always_los: np.ndarray | bool = False) -> np.ndarray:
+    """S3–S8: the channel gain l of each tx→rx link (…, 3) under the given draws.
+
+    `always_los` marks links that use the LoS parameters only (§4: the U2A link).
+    """
     ch = view.scenario.channel
     d = np.linalg.norm(rx - tx, axis=-1)
     if ch.los == "geometric":
@@ -251,6 +256,7 @@ def link_gain(view: WorldView, tx: np.ndarray, rx: np.ndarray, draws: ChannelDra
         ).reshape(d.shape).astype(float)
     else:
         p_los = channel.los_probability(channel.elevation_deg(tx, rx), ch.los_a, ch.los_b)
+    p_los = np.where(always_los, 1.0, p_los)
     loss_los = channel.path_loss(d, ch.path_loss_exp_los, ch.carrier_hz, ch.ref_distance_m)
     loss_nlos = channel.path_loss(d, ch.path_loss_exp_nlos, ch.carrier_hz, ch.ref_distance_m)
     gain_los = channel.link_gain(draws.fading_los, loss_los, draws.shadow_los_db)
