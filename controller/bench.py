@@ -16,8 +16,11 @@ from scipy.optimize import linear_sum_assignment
 
 from sitl.model.scenario import load
 
+from sitl.model.world import ChannelDraws, SlotOutcome, evaluate_slot
+
 from .areas import area_costs, select_areas
 from .env import RescueEnv
+from .observation import build_observation, decode_action
 
 
 def _rate(work: Callable[[], int], seconds: float) -> float:
@@ -47,23 +50,73 @@ def _episode_runner(env: RescueEnv, rng: np.random.Generator) -> Callable[[], in
     return run
 
 
-def env_throughput(preset: str, worlds: int, seconds: float) -> dict:
-    """Agent-slots/s at W worlds against the same env at W = 1 stepped world by world.
+def _uav_loop_runner(env: RescueEnv, rng: np.random.Generator) -> Callable[[], int]:
+    """The issue's anchor: one world whose slot is stepped UAV by UAV.
 
-    The anchor keeps the UAV axis vectorised, so it is faster than a loop over
-    UAVs would be; the ratio is therefore a conservative one.
+    The same functions as the batched env (S24 once per slot, as it is a joint
+    assignment; S25, S26 and the slot physics per UAV; S20 and the commit once),
+    with n_g counted from all UAVs' decisions first. It skips the separation
+    push, so it does slightly less work than the batched step.
+    """
+    world, scn = env.world, env.scenario
+    u, k = scn.uav.count, env.k_max
+
+    def run() -> int:
+        env.reset()
+        steps = 0
+        while not world.done:
+            view = world.view()
+            areas = select_areas(view)
+            draws = world.realised_draws()
+            decisions = []
+            for i in range(u):
+                one = slice(i, i + 1)
+                _, mask = build_observation(view.for_uavs(one), areas[:, one], env.queues.q[:, one])
+                decisions.append(decode_action(rng.uniform(-1, 1, (1, 1, env.act_size)), mask))
+            target = np.concatenate([d.target for d in decisions], axis=1)[..., None]
+            share = np.concatenate([d.local_share for d in decisions], axis=1)[..., None]
+            ger = view.cell_gers[areas[..., None], np.minimum(target, k - 1)]
+            no_compute = view.ger_available_hz[0, np.maximum(ger, 0)] <= 0
+            n_g = (((target == k) | no_compute) & (share < 1)).sum(axis=1)
+            chosen = draws.gather(target)
+            parts = []
+            for i in range(u):
+                one = slice(i, i + 1)
+                mine = ChannelDraws(*(a[:, one] for a in (
+                    chosen.fading_los, chosen.fading_nlos, chosen.shadow_los_db, chosen.shadow_nlos_db)))
+                parts.append(evaluate_slot(view.for_uavs(one), areas[:, one], target[:, one],
+                                           share[:, one], mine, airship_users=n_g).squeeze())
+            out = SlotOutcome(**{name: np.concatenate([getattr(p, name) for p in parts], axis=1)
+                                 for name in parts[0].__dict__})
+            env.queues.update(out.energy_wh)
+            world.advance(areas, out)
+            steps += 1
+        return steps * u
+
+    return run
+
+
+def env_throughput(preset: str, worlds: int, seconds: float) -> dict:
+    """Agent-slots/s at W worlds against one world stepped in a Python loop over UAVs.
+
+    A second, stricter anchor is reported beside it: the same env at W = 1
+    stepped world by world, with its UAV axis vectorised.
     """
     scn = load(preset)
     rng = np.random.default_rng(0)
     batched = _rate(_episode_runner(RescueEnv(scn, worlds, seed=0), rng), seconds)
-    anchor = _rate(_episode_runner(RescueEnv(scn, 1, seed=0), rng), seconds)
+    anchor = _rate(_uav_loop_runner(RescueEnv(scn, 1, seed=0), rng), seconds)
+    strict = _rate(_episode_runner(RescueEnv(scn, 1, seed=0), rng), seconds)
     return {
         "name": f"env throughput {preset} W={worlds}",
         "unit": "agent-slots/s",
         "value": batched,
         "anchor": anchor,
-        "anchor_is": "same env, W=1, stepped world by world",
+        "anchor_is": "one world stepped in a Python loop over UAVs",
         "ratio": batched / anchor,
+        "strict_anchor": strict,
+        "strict_anchor_is": "same env, W=1, stepped world by world (UAV axis vectorised)",
+        "strict_ratio": batched / strict,
         "target": "≥ 20×" + (", ≥ 200000/s" if preset == "paper-fig9" else ""),
     }
 

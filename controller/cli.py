@@ -137,6 +137,9 @@ def bench(
     for f in figures["figures"]:
         table.add_row(f["name"], f"{f['value']:.4g} {f['unit']}", f"{f['anchor']:.4g} {f['unit']}",
                       f"{f['ratio']:.2f}×", f.get("target", ""))
+        if "strict_anchor" in f:
+            table.add_row("  vs stricter anchor (W=1, UAVs vectorised)", "",
+                          f"{f['strict_anchor']:.4g} {f['unit']}", f"{f['strict_ratio']:.2f}×", "")
     out.print(table)
 
 

@@ -8,7 +8,7 @@ Arrays carry a leading world axis W.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -73,3 +73,9 @@ class WorldView:
         """GER indices (W, U, K) and validity mask of each UAV's assigned subarea."""
         idx = self.cell_gers[areas]
         return idx, idx >= 0
+
+    def for_uavs(self, uavs: slice) -> "WorldView":
+        """The same view restricted to some UAVs (per-UAV arrays sliced on their axis)."""
+        return replace(self, uav_xy=self.uav_xy[:, uavs], battery_wh=self.battery_wh[:, uavs],
+                       uav_tx_power_w=self.uav_tx_power_w[:, uavs],
+                       uav_bandwidth_hz=self.uav_bandwidth_hz[:, uavs])

@@ -473,13 +473,16 @@ class World:
         view = self.view()
         draws = self.realised_draws().gather(target)
         out = evaluate_slot(view, areas, target, share, draws, keep_separation=True).squeeze()
+        self.advance(areas, out)
+        return out
 
+    def advance(self, areas: np.ndarray, out: SlotOutcome) -> None:
+        """Commit an executed slot (W, U): move the UAVs, drain batteries, mark visits (S27)."""
         self.uav_xy = out.end_xy.copy()
         self.energy_used_wh += out.energy_wh
         np.put_along_axis(self.visited, areas, True, axis=1)
         self._advance_availability()
         self.slot += 1
-        return out
 
     def _advance_availability(self) -> None:
         """The two-state GER availability chain (§2): switch w.p. p, busy level redrawn."""
