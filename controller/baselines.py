@@ -16,7 +16,7 @@ from sitl.model import latency
 from sitl.model.view import WorldView
 from sitl.model.world import ChannelDraws, World, evaluate_slot
 
-from .observation import Decision
+from .observation import Decision, candidate_mask
 
 
 @dataclass
@@ -53,7 +53,7 @@ class RandomPolicy:
         self._rngs: list[np.random.Generator] = []
 
     def __call__(self, ctx: SlotContext) -> Decision:
-        valid = np.concatenate([ctx.mask, np.ones(ctx.mask.shape[:-1] + (1,), bool)], axis=-1)
+        valid = candidate_mask(ctx.mask)
         w, u, c = valid.shape
         if len(self._rngs) != w:
             self._rngs = [np.random.default_rng(np.random.SeedSequence(
@@ -151,7 +151,7 @@ def minimise_slot_cost(ctx: SlotContext, realised: bool) -> Decision:
     view, scn = ctx.view, ctx.view.scenario
     w, u = ctx.areas.shape
     k = ctx.mask.shape[-1]
-    valid = np.concatenate([ctx.mask, np.ones((w, u, 1), bool)], axis=-1)  # (W, U, K + 1)
+    valid = candidate_mask(ctx.mask)  # (W, U, K + 1)
     cands = np.where(valid, np.arange(k + 1), k)
     target = np.concatenate([cands, cands], axis=-1)
     share = np.concatenate([np.zeros((w, u, k + 1)), np.ones((w, u, k + 1))], axis=-1)

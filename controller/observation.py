@@ -68,12 +68,16 @@ class Decision:
     local_share: np.ndarray
 
 
+def candidate_mask(mask: np.ndarray) -> np.ndarray:
+    """Valid targets (…, K + 1): the subarea's real GER slots, then the airship (always valid)."""
+    return np.concatenate([mask, np.ones(mask.shape[:-1] + (1,), bool)], axis=-1)
+
+
 def decode_action(action: np.ndarray, mask: np.ndarray) -> Decision:
     """S26: target = arg-max of the valid scores (masked GERs never win), ς = (x₀[last] + 1)/2."""
     action = np.clip(np.asarray(action, dtype=float), -1.0, 1.0)
     k = mask.shape[-1]
-    scores = np.where(np.concatenate([mask, np.ones(mask.shape[:-1] + (1,), bool)], axis=-1),
-                      action[..., :k + 1], -np.inf)
+    scores = np.where(candidate_mask(mask), action[..., :k + 1], -np.inf)
     return Decision(np.argmax(scores, axis=-1), (action[..., k + 1] + 1.0) / 2.0)
 
 
