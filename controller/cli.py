@@ -16,11 +16,11 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, T
 from rich.table import Table
 
 from sitl.model import scenario as scenario_mod
+from policies.checkpoint import CheckpointError
 from sitl.model.scenario import ScenarioError
 
 from .baselines import POLICIES
-
-LEARNED = ("hg-maddpg", "maddpg", "mappo")
+from .learned import LEARNED, checkpoint_path
 
 app = typer.Typer(
     name="rescue-ctl",
@@ -74,7 +74,7 @@ def scenario_validate(path: Path = typer.Argument(..., help="Scenario TOML file.
 
 @app.command()
 def evaluate(
-    policy: str = typer.Option("greedy", help=f"One of {', '.join(POLICIES)}."),
+    policy: str = typer.Option("greedy", help=f"One of {', '.join(POLICIES + LEARNED)}, or a checkpoint file."),
     scenario: str = typer.Option("default", help="Preset name or TOML file."),
     episodes: int = typer.Option(100, help="Number of episodes."),
     seed: int = typer.Option(0, help="Seed: episode e uses stream (seed, e)."),
@@ -84,11 +84,12 @@ def evaluate(
     """Roll out a policy and report latency, completion, energy, queues and P3 cost with 95 % intervals."""
     from .evaluate import METRICS, evaluate as run
 
-    if policy in LEARNED:
-        raise UsageProblem(f"policy '{policy}': learned policies are not shipped yet; "
-                           f"use one of {', '.join(POLICIES)}")
-    if policy not in POLICIES:
-        raise UsageProblem(f"policy '{policy}': unknown; use one of {', '.join(POLICIES)}")
+    if policy not in POLICIES and policy not in LEARNED and not Path(policy).exists():
+        raise UsageProblem(f"policy '{policy}': not a policy name ({', '.join(POLICIES + LEARNED)}) "
+                           "nor a checkpoint file")
+    if policy in LEARNED and not checkpoint_path(policy).is_file():
+        raise UsageProblem(f"policy '{policy}': no shipped checkpoint at {checkpoint_path(policy)}; "
+                           f"train one with rescue-ctl train --algo {policy}")
     _positive("--episodes", episodes)
     _positive("--batch", batch)
     scn = scenario_mod.load(scenario)
@@ -114,6 +115,73 @@ def evaluate(
         table.add_row(label, f"{m['mean']:.4g}", f"[{lo:.4g}, {hi:.4g}]")
     out.print(table)
     out.print(f"tasks {report['tasks']}, failed (deadline missed) {report['failures']}")
+
+
+# -- train ----------------------------------------------------------------------
+
+
+@app.command()
+def train(
+    algo: str = typer.Option("hg-maddpg", help="hg-maddpg, maddpg or mappo."),
+    scenario: str = typer.Option("paper-fig9", help="Preset name or TOML file."),
+    episodes: int = typer.Option(300, help="Episodes in total (W run in parallel per iteration)."),
+    seed: int = typer.Option(0, help="Seeds numpy, torch and the worlds."),
+    out: Path = typer.Option(Path("runs/train"), help="Directory for checkpoint.pt, policy.pt, scalars.csv."),
+    resume: bool = typer.Option(False, "--resume", help="Continue from out/checkpoint.pt."),
+    worlds: int = typer.Option(16, help="Worlds stepped together (episodes per iteration)."),
+    batch: int = typer.Option(0, help="Mini-batch size (0: the algorithm's default)."),
+    lr: float = typer.Option(0.0, help="Learning rate for actor and critic (0: default)."),
+    diffusion_steps: int = typer.Option(0, help="T of the diffusion actor (0: default 5)."),
+    threads: int = typer.Option(2, help="torch CPU threads."),
+    bc_weight: float = typer.Option(-1.0, help="hg-maddpg: weight of the S37 denoising loss on "
+                                    "high-value replay actions (−1: default)."),
+) -> None:
+    """Train HG-MADDPG, MADDPG or MAPPO on the vectorised environment, with resumable checkpoints."""
+    import torch
+
+    from .train import ALGOS, train as run
+
+    if algo not in ALGOS:
+        raise UsageProblem(f"--algo '{algo}': use one of {', '.join(ALGOS)}")
+    _positive("--episodes", episodes)
+    _positive("--worlds", worlds)
+    _positive("--threads", threads)
+    overrides: dict = {}
+    if batch:
+        overrides["batch"] = _positive("--batch", batch)
+    if lr:
+        if lr < 0:
+            raise UsageProblem(f"--lr = {lr}: must be > 0")
+        overrides.update({"lr_actor": lr, "lr_critic": lr} if algo != "mappo" else {"lr": lr})
+    if diffusion_steps:
+        if algo != "hg-maddpg":
+            raise UsageProblem("--diffusion-steps applies to hg-maddpg only")
+        overrides["diffusion_steps"] = _positive("--diffusion-steps", diffusion_steps)
+    if bc_weight >= 0:
+        if algo != "hg-maddpg":
+            raise UsageProblem("--bc-weight applies to hg-maddpg only")
+        overrides["bc_weight"] = bc_weight
+    if resume and not (out / "checkpoint.pt").is_file():
+        raise UsageProblem(f"--resume: no checkpoint at {out / 'checkpoint.pt'}")
+    torch.set_num_threads(threads)
+    scn = scenario_mod.load(scenario)
+    with Progress(TextColumn(f"{algo} on {scn.name}"), BarColumn(), MofNCompleteColumn(),
+                  TextColumn("episodes {task.fields[info]}"), TimeElapsedColumn(),
+                  console=err, disable=not err.is_terminal) as bar:
+        task = bar.add_task("train", total=episodes, info="")
+
+        def progress(n: int, row: dict) -> None:
+            info = (f"reward {row['charts/episode_reward']:.3g}  P3 {row['charts/p3_cost']:.4g}  "
+                    f"critic {row.get('losses/critic', row.get('losses/value', float('nan'))):.3g}  "
+                    f"{row['charts/updates_per_s']:.1f} upd/s")
+            bar.update(task, advance=n, info=info)
+
+        row = run(algo, scn, episodes, seed, out, resume=resume, worlds=worlds,
+                  overrides=overrides, progress=progress)
+    out_print = (f"trained {algo} on {scn.name}: {row.get('episodes')} episodes, "
+                 f"last P3 cost {row.get('charts/p3_cost', float('nan')):.4g}, "
+                 f"{row.get('charts/wall_s', 0):.0f} s; wrote {out}/policy.pt, checkpoint.pt, scalars.csv")
+    print(out_print)
 
 
 # -- bench ----------------------------------------------------------------------
@@ -156,7 +224,7 @@ def main(argv: list[str] | None = None) -> None:
     command = typer.main.get_command(app)
     try:
         code = command.main(args=argv, prog_name="rescue-ctl", standalone_mode=False)
-    except (ScenarioError, UsageProblem) as exc:
+    except (ScenarioError, UsageProblem, CheckpointError) as exc:
         _fail(str(exc))
     except typer.Abort:
         print("rescue-ctl: interrupted", file=sys.stderr)

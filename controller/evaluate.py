@@ -14,7 +14,7 @@ from scipy import stats
 
 from sitl.model.scenario import Scenario
 
-from .baselines import SlotContext, make_policy
+from .baselines import POLICIES, SlotContext, make_policy
 from .env import RescueEnv
 from .observation import Decision
 
@@ -111,8 +111,14 @@ def evaluate(
     batch: int = 256, progress: Callable[[int], None] | None = None,
 ) -> dict:
     """The report of `rescue-ctl evaluate`: every metric with its 95 % interval."""
-    ep = run_episodes(scenario, lambda first: make_policy(policy_name, seed, first),
-                      episodes, seed, batch, progress)
+    if policy_name in POLICIES:
+        make = lambda first: make_policy(policy_name, seed, first)  # noqa: E731
+    else:  # a learned policy: shipped name or checkpoint path, loaded once
+        from .learned import load_policy
+
+        learned = load_policy(policy_name, scenario, seed)
+        make = lambda first: learned  # noqa: E731
+    ep = run_episodes(scenario, make, episodes, seed, batch, progress)
     return {
         "policy": policy_name,
         "scenario": scenario.name,

@@ -73,7 +73,7 @@ def test_show_prints_every_preset_resolved(name: str):
         (["evaluate", "--episodes", "0"], "--episodes = 0"),
         (["evaluate", "--episodes", "ten"], "'--episodes'"),
         (["evaluate", "--scenario", "nowhere.toml"], "no such file"),
-        (["evaluate", "--policy", "hg-maddpg"], "not shipped yet"),
+        (["evaluate", "--policy", "nowhere.pt"], "nor a checkpoint file"),
         (["evaluate", "--no-such-flag"], "--no-such-flag"),
         (["scenario", "show", "missing-preset"], "not a preset"),
     ],

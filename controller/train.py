@@ -1,0 +1,216 @@
+"""Training over the vectorised environment: `rescue-ctl train` (SPEC §10–§11).
+
+One iteration runs one episode in each of W worlds (W = `worlds`), so
+`--episodes N` is ceil(N / W) iterations. Off-policy learners (HG-MADDPG,
+MADDPG) store every slot and update `updates_per_step` times per slot once
+the replay is warm; MAPPO collects the I-slot rollout of all worlds and
+updates at its end. Every iteration appends one row of scalars to
+`scalars.csv`; `checkpoint.pt` (everything, for `--resume`) and `policy.pt`
+(networks and metadata only, small) are written at the end and every
+`save_every` iterations.
+"""
+
+from __future__ import annotations
+
+import csv
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from policies import checkpoint
+from sitl.model.scenario import Scenario
+
+from .env import RescueEnv
+from .observation import Decision
+
+ALGOS = ("hg-maddpg", "maddpg", "mappo")
+SCALARS = ("episodes", "charts/episode_reward", "charts/p3_cost", "charts/latency_s",
+           "charts/completion_rate", "losses/critic", "losses/actor", "losses/policy",
+           "losses/value", "losses/entropy", "charts/epsilon", "charts/updates",
+           "charts/updates_per_s", "charts/wall_s")
+
+
+def make_learner(algo: str, scenario: Scenario, seed: int, overrides: dict | None = None):
+    from .observation import action_size, observation_size
+
+    u, k = scenario.uav.count, scenario.k_max
+    overrides = dict(overrides or {})
+    if algo in ("hg-maddpg", "maddpg"):
+        from policies.maddpg import MADDPG, MADDPGConfig
+
+        overrides.setdefault("gamma", scenario.episode.discount)
+        overrides.setdefault("reward_scale", scenario.episode.latency_weight * scenario.tasks.deadline_s)
+        cfg = MADDPGConfig(algo=algo, **overrides)
+        return MADDPG(u, observation_size(k), action_size(k), cfg, seed)
+    if algo == "mappo":
+        from policies.mappo import MAPPO, MAPPOConfig
+
+        overrides.setdefault("gamma", scenario.episode.discount)
+        return MAPPO(u, observation_size(k), k, MAPPOConfig(**overrides), seed)
+    raise ValueError(f"algo {algo!r}")
+
+
+def _episode_offpolicy(learner, env: RescueEnv) -> dict:
+    obs, _ = env.reset()
+    stats = _EpisodeStats(env)
+    losses: dict = {}
+    while True:
+        action = learner.act(obs, explore=True)
+        r = env.step_action(action)
+        learner.store(obs, action, r.reward, r.obs, r.done)
+        stats.add(r)
+        if learner.ready():
+            for _ in range(learner.config.updates_per_step):
+                losses = learner.update()
+        obs = r.obs
+        if r.done:
+            return {**stats.summary(), **losses}
+
+
+def _episode_mappo(learner, env: RescueEnv) -> dict:
+    obs, mask = env.reset()
+    stats = _EpisodeStats(env)
+    keys = ("obs", "mask", "target", "share", "logprob", "value", "reward")
+    rollout: dict[str, list] = {k: [] for k in keys}
+    while True:
+        out = learner.act(obs, mask, deterministic=False)
+        r = env.step(Decision(out["target"], out["share"]))
+        for k, v in (("obs", obs), ("mask", mask), ("reward", r.reward)):
+            rollout[k].append(v)
+        for k in ("target", "share", "logprob", "value"):
+            rollout[k].append(out[k])
+        stats.add(r)
+        obs, mask = r.obs, r.mask
+        if r.done:
+            losses = learner.update({k: np.stack(v) for k, v in rollout.items()})
+            return {**stats.summary(), **losses}
+
+
+class _EpisodeStats:
+    """Per-iteration means over worlds: return, P3 cost per slot, latency, completion."""
+
+    def __init__(self, env: RescueEnv):
+        w = env.num_worlds
+        self.ret, self.cost = np.zeros(w), np.zeros(w)
+        self.lat, self.ok, self.n, self.slots = 0.0, 0, 0, 0
+
+    def add(self, r) -> None:
+        self.ret += r.reward.mean(axis=1)
+        self.cost += r.cost.sum(axis=1)
+        o = r.outcome
+        self.lat += float(np.where(o.success, o.latency, 0.0).sum())
+        self.ok += int(o.success.sum())
+        self.n += o.success.size
+        self.slots += 1
+
+    def summary(self) -> dict:
+        return {"charts/episode_reward": float(self.ret.mean()),
+                "charts/p3_cost": float(self.cost.mean() / self.slots),
+                "charts/latency_s": self.lat / max(self.ok, 1),
+                "charts/completion_rate": self.ok / self.n}
+
+
+def _save(learner, algo, scenario, seed, out: Path, episodes_done, env, metrics) -> None:
+    from .observation import observation_size
+
+    meta = {
+        "algo": algo, "scenario": scenario.name, "scenario_digest": scenario.digest(),
+        "scenario_values": scenario.model_dump(mode="json"),
+        "shape": {"agents": scenario.uav.count, "obs_dim": observation_size(scenario.k_max),
+                  "k_max": scenario.k_max},
+        "seed": seed, "episodes": episodes_done, "code_version": checkpoint.code_version(),
+        "metrics": metrics, "worlds": env.num_worlds,
+    }
+    full = {"learner": learner_state(learner, full=True),
+            "world_rngs": [rng.bit_generator.state for rng in env.world._rngs],
+            "torch_rng": torch.get_rng_state()}
+    checkpoint.save(out / "checkpoint.pt", meta, full)
+    checkpoint.save(out / "policy.pt", meta, {"learner": learner_state(learner, full=False)})
+
+
+def train(
+    algo: str, scenario: Scenario, episodes: int, seed: int, out: Path, resume: bool = False,
+    worlds: int = 16, save_every: int = 50, overrides: dict | None = None,
+    progress: Callable[[int, dict], None] | None = None,
+) -> dict:
+    """Train and write out/; returns the last iteration's scalars."""
+    if algo not in ALGOS:
+        raise ValueError(f"algo {algo!r}")
+    torch.manual_seed(seed)
+    worlds = max(1, min(worlds, episodes))
+    env = RescueEnv(scenario, worlds, seed)
+    learner = make_learner(algo, scenario, seed, overrides)
+    episodes_done, start = 0, time.perf_counter()
+    out.mkdir(parents=True, exist_ok=True)
+    csv_path = out / "scalars.csv"
+    if resume:
+        meta, state = checkpoint.load(out / "checkpoint.pt")
+        from .observation import observation_size
+
+        checkpoint.check_shape(meta, out / "checkpoint.pt", scenario.uav.count,
+                               observation_size(scenario.k_max), scenario.k_max)
+        if meta.get("algo") != algo:
+            raise checkpoint.CheckpointError(
+                f"checkpoint '{out / 'checkpoint.pt'}': trained with {meta.get('algo')}, not {algo}")
+        if meta.get("worlds") != worlds:
+            raise checkpoint.CheckpointError(
+                f"checkpoint '{out / 'checkpoint.pt'}': trained with {meta.get('worlds')} worlds, not {worlds}")
+        load_learner_state(learner, state["learner"])
+        for rng, st in zip(env.world._rngs, state["world_rngs"]):
+            rng.bit_generator.state = st
+        torch.set_rng_state(state["torch_rng"])
+        episodes_done = int(meta["episodes"])
+    else:
+        with csv_path.open("w", newline="") as f:
+            csv.writer(f).writerow(SCALARS)
+
+    run_episode = _episode_mappo if algo == "mappo" else _episode_offpolicy
+    row: dict = {}
+    iteration = 0
+    while episodes_done < episodes:
+        t0, u0 = time.perf_counter(), _updates(learner)
+        row = run_episode(learner, env)
+        episodes_done += worlds
+        iteration += 1
+        dt = time.perf_counter() - t0
+        row.update({"episodes": episodes_done, "charts/updates": _updates(learner),
+                    "charts/updates_per_s": (_updates(learner) - u0) / dt,
+                    "charts/wall_s": time.perf_counter() - start})
+        if algo != "mappo":
+            row["charts/epsilon"] = learner.epsilon
+        with csv_path.open("a", newline="") as f:
+            csv.writer(f).writerow([_fmt(row.get(k)) for k in SCALARS])
+        if progress is not None:
+            progress(worlds, row)
+        if iteration % save_every == 0:
+            _save(learner, algo, scenario, seed, out, episodes_done, env, row)
+    _save(learner, algo, scenario, seed, out, episodes_done, env, row)
+    return row
+
+
+def learner_state(learner, full: bool) -> dict:
+    """What a checkpoint keeps of a learner; `full` adds optimisers, replay and RNG state."""
+    if hasattr(learner, "state_dict_full"):
+        return learner.state_dict_full(with_replay=full)
+    return learner.state_dict()
+
+
+def load_learner_state(learner, state: dict) -> None:
+    if hasattr(learner, "load_state_dict_full"):
+        learner.load_state_dict_full(state)
+    else:
+        learner.load_state_dict(state)
+
+
+def _updates(learner) -> int:
+    return int(getattr(learner, "updates", 0))
+
+
+def _fmt(value) -> str:
+    if value is None:
+        return ""
+    return f"{value:.6g}" if isinstance(value, float) else str(value)
+

@@ -1,0 +1,69 @@
+"""Checkpoint files: a learner's state plus metadata (algorithm, scenario digest, seed, code version, metrics).
+
+Written atomically (a temporary file, then rename) and read with
+`torch.load(weights_only=True)`, so a checkpoint is data, never code. Anything
+unreadable or of the wrong shape raises `CheckpointError` (the CLI exits 2).
+"""
+
+from __future__ import annotations
+
+import os
+import subprocess
+from importlib import metadata
+from pathlib import Path
+
+import torch
+
+FORMAT = "rescue-ctl/checkpoint/1"
+
+
+class CheckpointError(ValueError):
+    """A checkpoint that cannot be used: corrupt, foreign, or for another scenario shape."""
+
+
+def code_version() -> str:
+    """The package version, plus the git commit when run from a checkout."""
+    try:
+        version = metadata.version("rescue-ctl")
+    except metadata.PackageNotFoundError:
+        version = "unknown"
+    try:
+        here = Path(__file__).resolve().parent
+        commit = subprocess.run(["git", "-C", str(here), "rev-parse", "--short", "HEAD"],
+                                capture_output=True, text=True, timeout=5).stdout.strip()
+    except (OSError, subprocess.SubprocessError):
+        commit = ""
+    return f"{version}+{commit}" if commit else version
+
+
+def save(path: str | Path, meta: dict, state: dict) -> None:
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.name + ".tmp")
+    torch.save({"format": FORMAT, "meta": meta, "state": state}, tmp)
+    os.replace(tmp, path)
+
+
+def load(path: str | Path) -> tuple[dict, dict]:
+    """(meta, state) of a checkpoint file."""
+    path = Path(path)
+    if not path.is_file():
+        raise CheckpointError(f"checkpoint '{path}': no such file")
+    try:
+        blob = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as exc:  # torch raises many kinds for a damaged file
+        raise CheckpointError(f"checkpoint '{path}': unreadable ({type(exc).__name__})") from None
+    if not isinstance(blob, dict) or blob.get("format") != FORMAT:
+        raise CheckpointError(f"checkpoint '{path}': not a rescue-ctl checkpoint")
+    return blob["meta"], blob["state"]
+
+
+def check_shape(meta: dict, path: str | Path, agents: int, obs_dim: int, k_max: int) -> None:
+    """The checkpoint's networks must fit the scenario's U, observation and action sizes."""
+    shape = meta.get("shape", {})
+    want = {"agents": agents, "obs_dim": obs_dim, "k_max": k_max}
+    for key, value in want.items():
+        if shape.get(key) != value:
+            raise CheckpointError(
+                f"checkpoint '{path}': trained for {key} = {shape.get(key)} "
+                f"(scenario '{meta.get('scenario')}'), this scenario has {value}")

@@ -1,0 +1,95 @@
+"""The conditional DDPM actor of SPEC §10 (paper S34–S37; Ho et al. 2020).
+
+One `Diffusion` module owns the noise schedule as buffers and the ε-network
+ε_θ(x_t, g = o_u, t) for every agent at once (stacked per-agent weights). The
+sampler is plain and differentiable, so the actor can be trained by
+backpropagating the critic through all T denoising steps; clipping to [−1, 1]
+happens out of place at the end.
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import nn
+
+from .nets import AgentMLP, timestep_embedding
+
+TIME_DIM = 16
+
+
+def vp_beta_schedule(steps: int, b_min: float = 0.1, b_max: float = 10.0) -> torch.Tensor:
+    """Variance-preserving schedule for few steps (Song et al. 2021; as in Diffusion-QL).
+
+    β_t = 1 − exp(−b_min/T − (b_max − b_min)(2t − 1)/(2T²)), t = 1…T.
+    """
+    t = torch.arange(1, steps + 1, dtype=torch.float64)
+    alpha = torch.exp(-b_min / steps - 0.5 * (b_max - b_min) * (2 * t - 1) / steps**2)
+    return (1 - alpha).float()
+
+
+def linear_beta_schedule(steps: int, b_start: float = 1e-4, b_end: float = 2e-2) -> torch.Tensor:
+    return torch.linspace(b_start, b_end, steps)
+
+
+class Diffusion(nn.Module):
+    """x₀ ∈ [−1, 1]^act_dim sampled from p_θ(x₀ | o) for A agents in one call.
+
+    Shapes: observations (A, B, obs_dim), actions (A, B, act_dim).
+    """
+
+    def __init__(self, agents: int, obs_dim: int, act_dim: int, steps: int = 5,
+                 hidden: int = 256, schedule: str = "vp"):
+        super().__init__()
+        self.agents, self.obs_dim, self.act_dim, self.steps = agents, obs_dim, act_dim, steps
+        betas = vp_beta_schedule(steps) if schedule == "vp" else linear_beta_schedule(steps)
+        alphas = 1.0 - betas
+        alphas_cumprod = torch.cumprod(alphas, dim=0)
+        self.register_buffer("betas", betas)
+        self.register_buffer("alphas", alphas)
+        self.register_buffer("alphas_cumprod", alphas_cumprod)
+        self.register_buffer("sqrt_alphas_cumprod", alphas_cumprod.sqrt())
+        self.register_buffer("sqrt_one_minus_alphas_cumprod", (1.0 - alphas_cumprod).sqrt())
+        self.eps_net = AgentMLP(agents, act_dim + obs_dim + TIME_DIM, act_dim, hidden)
+
+    def epsilon(self, x_t: torch.Tensor, obs: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
+        """ε_θ(x_t, o, t); t (B,) integer steps in 0…T−1 (step index t ↔ paper's t + 1)."""
+        emb = timestep_embedding(t, TIME_DIM).expand(self.agents, -1, -1)
+        return self.eps_net(torch.cat([x_t, obs, emb], dim=-1))
+
+    def q_sample(self, x0: torch.Tensor, t: torch.Tensor, noise: torch.Tensor) -> torch.Tensor:
+        """Forward noising: x_t = √ᾱ_t x₀ + √(1 − ᾱ_t) ε."""
+        return (self.sqrt_alphas_cumprod[t][None, :, None] * x0
+                + self.sqrt_one_minus_alphas_cumprod[t][None, :, None] * noise)
+
+    def p_sample(self, x_t, obs, t: int, noise: torch.Tensor | None) -> torch.Tensor:
+        """One reverse step: x_{t−1} = (x_t − β_t/√(1−ᾱ_t) ε_θ)/√α_t + √β_t z (z = 0 at the last)."""
+        steps = torch.full((x_t.shape[1],), t, dtype=torch.long, device=x_t.device)
+        eps = self.epsilon(x_t, obs, steps)
+        mean = (x_t - self.betas[t] / self.sqrt_one_minus_alphas_cumprod[t] * eps) / self.alphas[t].sqrt()
+        if t == 0 or noise is None:
+            return mean
+        return mean + self.betas[t].sqrt() * noise
+
+    def sample(self, obs: torch.Tensor, generator: torch.Generator | None = None) -> torch.Tensor:
+        """x_T ~ N(0, I), T reverse steps, then clip to [−1, 1] (out of place). Differentiable."""
+        shape = (self.agents, obs.shape[1], self.act_dim)
+        x = torch.randn(shape, generator=generator, device=obs.device)
+        for t in reversed(range(self.steps)):
+            z = torch.randn(shape, generator=generator, device=obs.device) if t > 0 else None
+            x = self.p_sample(x, obs, t, z)
+        return torch.clamp(x, -1.0, 1.0)
+
+    def loss(self, x0: torch.Tensor, obs: torch.Tensor, weight: torch.Tensor | None = None,
+             generator: torch.Generator | None = None) -> torch.Tensor:
+        """S37 denoising loss ‖ε − ε_θ(√ᾱ_t x₀ + √(1−ᾱ_t) ε, o, t)‖², t uniform per sample."""
+        b = x0.shape[1]
+        t = torch.randint(0, self.steps, (b,), generator=generator, device=x0.device)
+        noise = torch.randn(x0.shape, generator=generator, device=x0.device)
+        err = (self.epsilon(self.q_sample(x0, t, noise), obs, t) - noise).pow(2).mean(dim=-1)
+        if weight is not None:
+            err = err * weight
+        return err.mean()
+
+    def extra_repr(self) -> str:
+        return f"agents={self.agents}, steps={self.steps}, obs={self.obs_dim}, act={self.act_dim}"
+

@@ -1,0 +1,217 @@
+"""HG-MADDPG (diffusion actor, SPEC §10) and MADDPG (MLP actor with tanh, SPEC §11).
+
+Both share per-agent centralised critics Q_u(O, A), target networks with soft
+updates, prioritised replay by |TD error| with importance weights, ε-greedy
+exploration and gradient clipping. All U agents' actors and critics run in
+one batched call (stacked per-agent weights, `policies.nets`). Arrays cross
+this module's boundary as numpy (W, U, …); inside, tensors are (U, B, …).
+"""
+
+from __future__ import annotations
+
+import copy
+from dataclasses import asdict, dataclass
+
+import numpy as np
+import torch
+from torch import nn
+
+from .diffusion import Diffusion
+from .nets import AgentMLP, soft_update
+from .replay import PrioritizedReplay
+
+
+@dataclass
+class MADDPGConfig:
+    algo: str = "hg-maddpg"
+    """'hg-maddpg' (diffusion actor) or 'maddpg' (MLP actor, tanh output)."""
+    lr_actor: float = 1e-4
+    """Actor learning rate (paper §VI-A: 10⁻⁴)."""
+    lr_critic: float = 1e-4
+    """Critic learning rate."""
+    batch: int = 512
+    """Mini-batch size (SPEC §10 default; the paper's sweep finds 300 best)."""
+    gamma: float = 0.9
+    """Discount γ_m (SPEC §9)."""
+    tau: float = 0.01
+    """Soft target update rate."""
+    hidden: int = 256
+    """Hidden units of the one hidden layer of actors and critics (SPEC §10)."""
+    diffusion_steps: int = 5
+    """T of the DDPM actor (SPEC §10 default 5)."""
+    bc_weight: float = 0.0
+    """Weight of the S37 denoising loss on high-value replay actions (those with a positive
+    one-step advantage over the actor's action); hg-maddpg only; 0 turns it off."""
+    eps_start: float = 0.9
+    """ε₀ of ε-greedy exploration (paper)."""
+    eps_decay: float = 1e-4
+    """Multiplicative decay of ε per stored world-slot transition (paper's rate)."""
+    eps_min: float = 0.05
+    """Floor of ε (ours)."""
+    buffer: int = 100_000
+    """Replay capacity in joint transitions."""
+    per_alpha: float = 0.6
+    """Priority exponent α."""
+    per_beta: float = 0.4
+    """Initial importance-weight exponent β, annealed to 1 over `per_beta_steps` updates."""
+    per_beta_steps: int = 20_000
+    """Updates over which β reaches 1."""
+    grad_clip: float = 1.0
+    """Max gradient norm of actors and critics."""
+    updates_per_step: int = 4
+    """Gradient updates per environment step (one slot in all worlds)."""
+    warmup: int = 32
+    """Joint transitions stored before the first update (batches draw with replacement)."""
+    reward_scale: float = 150.0
+    """Rewards are divided by this for learning (default V·τ of the default scenario)."""
+    reward_clip: float = 10.0
+    """Scaled rewards are clipped below at −reward_clip (a task that misses its deadline
+    by hours would otherwise dominate the critic); evaluation uses the true S22 cost."""
+
+
+class MADDPG(nn.Module):
+    """U actors and U centralised critics, updated together."""
+
+    def __init__(self, agents: int, obs_dim: int, act_dim: int, config: MADDPGConfig, seed: int = 0):
+        super().__init__()
+        if config.algo not in ("hg-maddpg", "maddpg"):
+            raise ValueError(f"algo {config.algo!r}: expected 'hg-maddpg' or 'maddpg'")
+        torch.manual_seed(seed)
+        self.agents, self.obs_dim, self.act_dim, self.config = agents, obs_dim, act_dim, config
+        self.algo = config.algo
+        if config.algo == "hg-maddpg":
+            self.actor = Diffusion(agents, obs_dim, act_dim, config.diffusion_steps, config.hidden)
+        else:
+            self.actor = AgentMLP(agents, obs_dim, act_dim, config.hidden)
+        joint = agents * (obs_dim + act_dim)
+        self.critic = AgentMLP(agents, joint, 1, config.hidden)
+        self.actor_target = copy.deepcopy(self.actor).requires_grad_(False)
+        self.critic_target = copy.deepcopy(self.critic).requires_grad_(False)
+        self.actor_opt = torch.optim.Adam(self.actor.parameters(), lr=config.lr_actor)
+        self.critic_opt = torch.optim.Adam(self.critic.parameters(), lr=config.lr_critic)
+        self.replay = PrioritizedReplay(
+            config.buffer,
+            {"obs": (agents, obs_dim), "act": (agents, act_dim), "rew": (agents,),
+             "next_obs": (agents, obs_dim), "done": ()},
+            alpha=config.per_alpha, seed=seed,
+        )
+        self.gen = torch.Generator().manual_seed(seed)
+        self.rng = np.random.default_rng(seed)
+        self.transitions = 0
+        self.updates = 0
+
+    # -- acting ---------------------------------------------------------------------
+    def policy(self, actor: nn.Module, obs: torch.Tensor) -> torch.Tensor:
+        """x₀ (U, B, act) from observations (U, B, obs): the DDPM chain or tanh(MLP)."""
+        if isinstance(actor, Diffusion):
+            return actor.sample(obs, self.gen)
+        return torch.tanh(actor(obs))
+
+    @property
+    def epsilon(self) -> float:
+        c = self.config
+        return max(c.eps_min, c.eps_start * (1.0 - c.eps_decay) ** self.transitions)
+
+    @torch.no_grad()
+    def act(self, obs: np.ndarray, explore: bool) -> np.ndarray:
+        """Actions x₀ (W, U, act) for observations (W, U, obs); ε-greedy when exploring."""
+        o = torch.from_numpy(np.ascontiguousarray(obs.transpose(1, 0, 2), dtype=np.float32))
+        x = self.policy(self.actor, o).numpy().transpose(1, 0, 2)
+        if explore:
+            random = self.rng.random(x.shape[:2]) < self.epsilon
+            x = np.where(random[..., None], self.rng.uniform(-1, 1, x.shape), x)
+        return x.astype(np.float32)
+
+    def store(self, obs, act, rew, next_obs, done: bool) -> None:
+        """Add one slot of all worlds: obs (W, U, N), act (W, U, A), rew (W, U)."""
+        c = self.config
+        r = np.maximum(rew / c.reward_scale, -c.reward_clip)
+        w = obs.shape[0]
+        self.replay.add(obs=obs, act=act, rew=r, next_obs=next_obs,
+                        done=np.full(w, float(done), dtype=np.float32))
+        self.transitions += w
+
+    # -- learning -------------------------------------------------------------------
+    def _joint(self, obs: torch.Tensor, act: torch.Tensor) -> torch.Tensor:
+        """Critic input (U, B, U·(N + A)) from (B, U, N) observations and (…, B, U, A) actions."""
+        b = obs.shape[0]
+        flat_obs = obs.reshape(b, -1).expand(self.agents, b, -1)
+        flat_act = act.reshape(act.shape[:-2] + (-1,))
+        if flat_act.dim() == 2:
+            flat_act = flat_act.expand(self.agents, b, -1)
+        return torch.cat([flat_obs, flat_act], dim=-1)
+
+    def update(self) -> dict[str, float]:
+        """One critic and one actor step on a prioritised batch (S38–S39)."""
+        c = self.config
+        beta = min(1.0, c.per_beta + (1.0 - c.per_beta) * self.updates / c.per_beta_steps)
+        idx, batch, weight = self.replay.sample(c.batch, beta)
+        t = {k: torch.from_numpy(v) for k, v in batch.items()}
+        w = torch.from_numpy(weight)
+        obs, act, next_obs = t["obs"], t["act"], t["next_obs"]  # (B, U, …)
+
+        with torch.no_grad():
+            next_act = self.policy(self.actor_target, next_obs.transpose(0, 1))  # (U, B, A)
+            q_next = self.critic_target(self._joint(next_obs, next_act.transpose(0, 1)))[..., 0]
+            y = t["rew"].T + c.gamma * (1.0 - t["done"])[None] * q_next  # (U, B)
+        q = self.critic(self._joint(obs, act))[..., 0]
+        td = q - y
+        critic_loss = (w[None] * td.pow(2)).mean(dim=1).sum()
+        self.critic_opt.zero_grad()
+        critic_loss.backward()
+        nn.utils.clip_grad_norm_(self.critic.parameters(), c.grad_clip)
+        self.critic_opt.step()
+        self.replay.update(idx, td.detach().abs().mean(dim=0).numpy())
+
+        # Agent u's critic sees its own action from the actor, the others' from replay.
+        own = self.policy(self.actor, obs.transpose(0, 1))  # (U, B, A)
+        eye = torch.eye(self.agents)[:, None, :, None]  # (U, 1, U, 1)
+        joint_act = act[None] * (1 - eye) + own[:, :, None, :] * eye  # (U, B, U, A)
+        q_own = self.critic(self._joint(obs, joint_act))[..., 0]  # (U, B)
+        actor_loss = -q_own.mean(dim=1).sum()
+        bc = torch.zeros(())
+        if c.bc_weight > 0 and isinstance(self.actor, Diffusion):
+            # S37 on high-value replay actions: those whose TD target beats the
+            # critic's value of the actor's own action (a positive advantage).
+            better = (y > q_own.detach()).float()
+            bc = self.actor.loss(act.transpose(0, 1), obs.transpose(0, 1), weight=better,
+                                 generator=self.gen)
+        self.actor_opt.zero_grad()
+        (actor_loss + c.bc_weight * bc).backward()
+        nn.utils.clip_grad_norm_(self.actor.parameters(), c.grad_clip)
+        self.actor_opt.step()
+
+        soft_update(self.critic_target, self.critic, c.tau)
+        soft_update(self.actor_target, self.actor, c.tau)
+        self.updates += 1
+        return {"losses/critic": critic_loss.item(), "losses/actor": actor_loss.item(),
+                "losses/denoise": bc.item(), "charts/q_mean": q.detach().mean().item(),
+                "charts/epsilon": self.epsilon}
+
+    def ready(self) -> bool:
+        return len(self.replay) >= self.config.warmup
+
+    # -- checkpoints ------------------------------------------------------------------
+    def state_dict_full(self, with_replay: bool) -> dict:
+        out = {
+            "config": asdict(self.config),
+            "shape": {"agents": self.agents, "obs_dim": self.obs_dim, "act_dim": self.act_dim},
+            "nets": self.state_dict(),
+            "counters": {"transitions": self.transitions, "updates": self.updates},
+        }
+        if with_replay:
+            out["optim"] = {"actor": self.actor_opt.state_dict(), "critic": self.critic_opt.state_dict()}
+            out["replay"] = self.replay.state_dict()
+            out["rng"] = {"numpy": self.rng.bit_generator.state, "torch": self.gen.get_state()}
+        return out
+
+    def load_state_dict_full(self, state: dict) -> None:
+        self.load_state_dict(state["nets"])
+        self.transitions = int(state["counters"]["transitions"])
+        self.updates = int(state["counters"]["updates"])
+        if "optim" in state:
+            self.actor_opt.load_state_dict(state["optim"]["actor"])
+            self.critic_opt.load_state_dict(state["optim"]["critic"])
+            self.replay.load_state_dict(state["replay"])
+            self.rng.bit_generator.state = state["rng"]["numpy"]
+            self.gen.set_state(state["rng"]["torch"])

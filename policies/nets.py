@@ -1,0 +1,64 @@
+"""Per-agent networks evaluated for all agents in one batched call.
+
+Every layer holds stacked parameters (A, in, out) for A agents, so a forward
+pass over all agents is one `torch.baddbmm` per layer, never a Python loop
+over agents. Inputs and outputs carry the agent axis first: (A, B, features).
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+from torch import nn
+
+
+class AgentLinear(nn.Module):
+    """A linear layer per agent: x (A, B, in) → (A, B, out)."""
+
+    def __init__(self, agents: int, fan_in: int, fan_out: int, gain: float | None = None):
+        super().__init__()
+        self.weight = nn.Parameter(torch.empty(agents, fan_in, fan_out))
+        self.bias = nn.Parameter(torch.zeros(agents, 1, fan_out))
+        for a in range(agents):
+            if gain is None:  # PyTorch's nn.Linear default
+                nn.init.kaiming_uniform_(self.weight.data[a].T, a=math.sqrt(5))
+                bound = 1.0 / math.sqrt(fan_in)
+                nn.init.uniform_(self.bias.data[a], -bound, bound)
+            else:  # orthogonal initialisation (MAPPO)
+                nn.init.orthogonal_(self.weight.data[a].T, gain=gain)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return torch.baddbmm(self.bias, x, self.weight)
+
+
+class AgentMLP(nn.Module):
+    """input → hidden (× layers) → output per agent, ReLU between (SPEC §10: one 256-unit layer)."""
+
+    def __init__(self, agents: int, fan_in: int, fan_out: int, hidden: int = 256, layers: int = 1,
+                 orthogonal: bool = False, out_gain: float = 0.01):
+        super().__init__()
+        gain = math.sqrt(2) if orthogonal else None
+        sizes = [fan_in] + [hidden] * layers
+        self.hidden = nn.ModuleList(AgentLinear(agents, a, b, gain) for a, b in zip(sizes, sizes[1:]))
+        self.out = AgentLinear(agents, sizes[-1], fan_out, out_gain if orthogonal else None)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        for layer in self.hidden:
+            x = torch.relu(layer(x))
+        return self.out(x)
+
+
+def timestep_embedding(t: torch.Tensor, dim: int) -> torch.Tensor:
+    """Sinusoidal embedding of integer diffusion steps t (B,) → (B, dim)."""
+    half = dim // 2
+    freq = torch.exp(-math.log(10_000.0) * torch.arange(half, dtype=torch.float32) / half)
+    angle = t.float()[:, None] * freq[None]
+    return torch.cat([angle.sin(), angle.cos()], dim=-1)
+
+
+def soft_update(target: nn.Module, source: nn.Module, tau: float) -> None:
+    """θ' ← τ θ + (1 − τ) θ'."""
+    with torch.no_grad():
+        for t, s in zip(target.parameters(), source.parameters()):
+            t.lerp_(s, tau)

@@ -1,0 +1,204 @@
+"""The learning stack: batched per-agent nets, the DDPM actor, prioritised replay,
+MADDPG/HG-MADDPG updates, checkpoints, and `rescue-ctl train` end to end."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from controller.learned import load_policy
+from controller.train import train
+from policies import checkpoint
+from policies.diffusion import Diffusion, vp_beta_schedule
+from policies.maddpg import MADDPG, MADDPGConfig
+from policies.nets import AgentLinear, AgentMLP
+from policies.replay import PrioritizedReplay
+from sitl.model.scenario import load
+
+
+def cli(*args: str) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "controller.cli", *args],
+                          capture_output=True, text=True, timeout=600)
+
+
+# -- networks ---------------------------------------------------------------------
+
+
+def test_agent_linear_is_one_linear_map_per_agent():
+    layer = AgentLinear(3, 4, 2)
+    x = torch.randn(3, 5, 4)
+    y = layer(x)
+    for a in range(3):
+        expected = x[a] @ layer.weight[a] + layer.bias[a]
+        torch.testing.assert_close(y[a], expected)
+
+
+def test_agent_mlp_agents_do_not_share_parameters():
+    mlp = AgentMLP(2, 3, 1, hidden=8)
+    x = torch.randn(2, 4, 3)
+    mlp(x)[0].sum().backward()
+    assert mlp.out.weight.grad[0].abs().sum() > 0
+    assert mlp.out.weight.grad[1].abs().sum() == 0
+
+
+# -- diffusion actor (SPEC §10) ---------------------------------------------------
+
+
+def test_schedule_is_held_as_buffers():
+    d = Diffusion(2, 4, 3, steps=5)
+    state = d.state_dict()
+    for name in ("betas", "alphas", "alphas_cumprod", "sqrt_alphas_cumprod"):
+        assert name in state
+    torch.testing.assert_close(d.alphas_cumprod, torch.cumprod(1 - d.betas, 0))
+    # VP schedule, T = 5: β_1 = 1 − exp(−0.1/5 − 0.5·9.9·1/25) = 1 − e^−0.218 = 0.19586
+    assert float(vp_beta_schedule(5)[0]) == pytest.approx(0.195858, rel=1e-4)
+
+
+def test_q_sample_matches_the_forward_process():
+    d = Diffusion(1, 2, 1, steps=5)
+    x0, noise = torch.full((1, 1, 1), 0.5), torch.full((1, 1, 1), 2.0)
+    t = torch.tensor([0])
+    ab = float(d.alphas_cumprod[0])  # ᾱ_1 = 1 − β_1 = 0.804142
+    expected = ab**0.5 * 0.5 + (1 - ab) ** 0.5 * 2.0  # 0.44838 + 0.88509 = 1.33347
+    assert float(d.q_sample(x0, t, noise)) == pytest.approx(expected, rel=1e-5)
+    assert expected == pytest.approx(1.33347, rel=1e-4)
+
+
+def test_sampler_is_clipped_and_differentiable():
+    d = Diffusion(3, 6, 4, steps=5)
+    obs = torch.randn(3, 16, 6)
+    x = d.sample(obs, torch.Generator().manual_seed(0))
+    assert x.shape == (3, 16, 4)
+    assert x.abs().max() <= 1.0
+    x.sum().backward()  # gradients reach the ε-network through all T steps
+    assert d.eps_net.hidden[0].weight.grad.abs().sum() > 0
+
+
+def test_denoising_loss_learns_a_fixed_action():
+    torch.manual_seed(0)
+    d = Diffusion(1, 2, 2, steps=5, hidden=64)
+    opt = torch.optim.Adam(d.parameters(), lr=3e-3)
+    obs = torch.zeros(1, 256, 2)
+    x0 = torch.tensor([0.6, -0.4]).expand(1, 256, 2)
+    gen = torch.Generator().manual_seed(1)
+    first = d.loss(x0, obs, generator=gen).item()
+    for _ in range(300):
+        opt.zero_grad()
+        d.loss(x0, obs, generator=gen).backward()
+        opt.step()
+    with torch.no_grad():
+        sample = d.sample(obs, torch.Generator().manual_seed(2)).mean(dim=1)[0]
+    assert d.loss(x0, obs, generator=gen).item() < first / 3
+    torch.testing.assert_close(sample, torch.tensor([0.6, -0.4]), atol=0.1, rtol=0)
+
+
+# -- replay ------------------------------------------------------------------------
+
+
+def test_prioritised_replay_samples_by_priority():
+    r = PrioritizedReplay(100, {"x": (1,)}, alpha=1.0, eps=0.0, seed=0)
+    r.add(x=np.arange(4, dtype=np.float32)[:, None])
+    r.update(np.arange(4), np.array([1.0, 1.0, 1.0, 7.0]))  # P = 0.1, 0.1, 0.1, 0.7
+    idx, batch, weight = r.sample(20_000, beta=1.0)
+    share = np.bincount(idx, minlength=4) / idx.size
+    np.testing.assert_allclose(share, [0.1, 0.1, 0.1, 0.7], atol=0.02)
+    # w = (N·P)^−β / max: (0.4)^−1 = 2.5 for the rare ones, (2.8)^−1 = 0.357 → 1 and 0.143
+    assert weight.max() == pytest.approx(1.0)
+    assert weight[idx == 3][0] == pytest.approx(0.4 / 2.8, rel=1e-5)
+    assert (batch["x"][:, 0] == idx).all()
+
+
+# -- MADDPG / HG-MADDPG ------------------------------------------------------------
+
+
+@pytest.mark.parametrize("algo", ["hg-maddpg", "maddpg"])
+def test_maddpg_update_runs_and_fits_the_critic(algo):
+    cfg = MADDPGConfig(algo=algo, batch=64, hidden=32, warmup=8, lr_critic=1e-3)
+    m = MADDPG(2, 5, 3, cfg, seed=0)
+    rng = np.random.default_rng(0)
+    for _ in range(8):
+        obs = rng.random((16, 2, 5), dtype=np.float32)
+        m.store(obs, m.act(obs, explore=True), np.full((16, 2), -150.0), obs, True)
+    assert m.ready()
+    losses = [m.update()["losses/critic"] for _ in range(150)]
+    # Terminal transitions with scaled reward −1: Q → −1, the loss falls.
+    assert losses[-1] < losses[0] / 5
+    assert np.isfinite(losses).all()
+
+
+def test_actions_are_in_range_and_exploration_decays():
+    m = MADDPG(3, 4, 6, MADDPGConfig(eps_decay=0.01), seed=1)
+    obs = np.zeros((10, 3, 4), dtype=np.float32)
+    a = m.act(obs, explore=True)
+    assert a.shape == (10, 3, 6) and np.abs(a).max() <= 1.0
+    before = m.epsilon
+    m.store(obs, a, np.zeros((10, 3)), obs, False)
+    assert m.epsilon < before
+
+
+# -- checkpoints and training ---------------------------------------------------------
+
+
+def test_train_writes_a_loadable_checkpoint_and_resumes_exactly(tmp_path: Path):
+    scn = load("tiny")
+    straight = tmp_path / "straight"
+    train("hg-maddpg", scn, episodes=16, seed=3, out=straight, worlds=4)
+    split = tmp_path / "split"
+    train("hg-maddpg", scn, episodes=8, seed=3, out=split, worlds=4)
+    train("hg-maddpg", scn, episodes=16, seed=3, out=split, worlds=4, resume=True)
+    a = (straight / "scalars.csv").read_text().splitlines()
+    b = (split / "scalars.csv").read_text().splitlines()
+    strip = lambda rows: [",".join(r.split(",")[:-2]) for r in rows]  # drop timings  # noqa: E731
+    assert strip(a) == strip(b)
+    meta, _ = checkpoint.load(split / "policy.pt")
+    assert meta["algo"] == "hg-maddpg" and meta["episodes"] == 16
+    assert meta["scenario_digest"] == scn.digest() and meta["seed"] == 3
+    assert meta["code_version"]
+    policy = load_policy(str(split / "policy.pt"), scn)
+    assert policy.algo == "hg-maddpg"
+
+
+def test_bad_checkpoints_are_clear_errors(tmp_path: Path):
+    bad = tmp_path / "bad.pt"
+    bad.write_bytes(b"\x80\x04 not a checkpoint")
+    with pytest.raises(checkpoint.CheckpointError, match="unreadable"):
+        checkpoint.load(bad)
+    out = tmp_path / "run"
+    train("maddpg", load("tiny"), episodes=4, seed=0, out=out, worlds=4)
+    with pytest.raises(checkpoint.CheckpointError, match="agents = 2"):
+        load_policy(str(out / "policy.pt"), load("default"))
+    truncated = tmp_path / "truncated.pt"
+    truncated.write_bytes((out / "policy.pt").read_bytes()[:1000])
+    r = cli("evaluate", "--policy", str(truncated), "--scenario", "tiny", "--episodes", "2")
+    assert r.returncode == 2 and "unreadable" in r.stderr and "Traceback" not in r.stderr
+    r = cli("evaluate", "--policy", str(out / "policy.pt"), "--scenario", "default")
+    assert r.returncode == 2 and "trained for agents = 2" in r.stderr
+
+
+@pytest.mark.parametrize("algo", ["hg-maddpg", "maddpg", "mappo"])
+def test_cli_train_tiny_20_episodes(tmp_path: Path, algo: str):
+    out = tmp_path / algo
+    r = cli("train", "--algo", algo, "--scenario", "tiny", "--episodes", "20", "--worlds", "4",
+            "--out", str(out))
+    assert r.returncode == 0, r.stderr
+    for name in ("policy.pt", "checkpoint.pt", "scalars.csv"):
+        assert (out / name).is_file()
+    rows = (out / "scalars.csv").read_text().splitlines()
+    assert len(rows) == 1 + 5
+    last = dict(zip(rows[0].split(","), rows[-1].split(",")))
+    assert int(last["charts/updates"]) > 0
+    r = cli("evaluate", "--policy", str(out / "policy.pt"), "--scenario", "tiny",
+            "--episodes", "8", "--json")
+    assert r.returncode == 0, r.stderr
+
+
+def test_cli_train_bad_input(tmp_path: Path):
+    r = cli("train", "--algo", "dqn", "--out", str(tmp_path))
+    assert r.returncode == 2 and "--algo 'dqn'" in r.stderr
+    r = cli("train", "--resume", "--out", str(tmp_path / "nothing"))
+    assert r.returncode == 2 and "no checkpoint" in r.stderr
