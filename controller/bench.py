@@ -150,6 +150,58 @@ def area_selection(preset: str, worlds: int, seconds: float) -> dict:
     }
 
 
+def decision_latency(preset: str, seconds: float) -> dict:
+    """One slot's decision for one world (S24, S25, the diffusion actor, S26) against its floor.
+
+    The floor is a bare assignment solve on the same cost matrix plus the T
+    batched ε-network forwards of the DDPM chain, measured in the same run.
+    """
+    import torch
+
+    from .train import make_learner
+
+    scn = load(preset)
+    env = RescueEnv(scn, 1, seed=0)
+    learner = make_learner("hg-maddpg", scn, seed=0)
+    view, queues = env.view, env.queues.q
+    cost = area_costs(view)
+    areas = select_areas(view)
+    obs, _ = build_observation(view, areas, queues)
+    obs_t = torch.from_numpy(obs.transpose(1, 0, 2).copy())
+    actor = learner.actor
+
+    def full() -> int:
+        a = select_areas(view)
+        o, mask = build_observation(view, a, queues)
+        decode_action(learner.act(o, explore=False), mask)
+        return 1
+
+    def floor() -> int:
+        linear_sum_assignment(cost[0])
+        with torch.no_grad():
+            x = torch.randn(actor.agents, 1, actor.act_dim)
+            for t in range(actor.steps):
+                x = actor.epsilon(x, obs_t, t)
+        return 1
+
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)  # tiny matmuls: extra threads only add contention here
+    try:
+        t_full, t_floor = 1.0 / _rate(full, seconds), 1.0 / _rate(floor, seconds)
+    finally:
+        torch.set_num_threads(threads)
+    return {
+        "name": f"decision latency {preset} (U={scn.uav.count}, B={scn.subareas.count}, "
+                f"J={scn.ger.count}, T={actor.steps})",
+        "unit": "ms/slot",
+        "value": t_full * 1e3,
+        "anchor": t_floor * 1e3,
+        "anchor_is": "bare linear_sum_assignment + T batched ε-network forwards",
+        "ratio": t_full / t_floor,
+        "target": "≤ 2×",
+    }
+
+
 def run_all(quick: bool = False, log: Callable[[str], None] = print) -> dict:
     seconds = 0.3 if quick else 3.0
     worlds = 64 if quick else 1024
@@ -160,6 +212,8 @@ def run_all(quick: bool = False, log: Callable[[str], None] = print) -> dict:
     for preset in ("paper-fig9", "large"):
         log(f"bench: area selection {preset} …")
         figures.append(area_selection(preset, worlds, seconds))
+    log("bench: decision latency large …")
+    figures.append(decision_latency("large", seconds))
     return {
         "machine": {"python": platform.python_version(), "processor": platform.machine(),
                     "numpy": np.__version__},

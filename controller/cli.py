@@ -132,7 +132,7 @@ def train(
     batch: int = typer.Option(0, help="Mini-batch size (0: the algorithm's default)."),
     lr: float = typer.Option(0.0, help="Learning rate for actor and critic (0: default)."),
     diffusion_steps: int = typer.Option(0, help="T of the diffusion actor (0: default 5)."),
-    threads: int = typer.Option(2, help="torch CPU threads."),
+    threads: int = typer.Option(1, help="torch CPU threads (1 is fastest on a busy 2-core machine)."),
     bc_weight: float = typer.Option(-1.0, help="hg-maddpg: weight of the S37 denoising loss on "
                                     "high-value replay actions (−1: default)."),
 ) -> None:
@@ -182,6 +182,32 @@ def train(
                  f"last P3 cost {row.get('charts/p3_cost', float('nan')):.4g}, "
                  f"{row.get('charts/wall_s', 0):.0f} s; wrote {out}/policy.pt, checkpoint.pt, scalars.csv")
     print(out_print)
+
+
+# -- experiment -------------------------------------------------------------------
+
+
+@app.command()
+def experiment(
+    fig: str = typer.Argument(..., help="fig5 … fig10, or all."),
+    quick: bool = typer.Option(False, "--quick", help="A small version that finishes in minutes."),
+    seeds: int = typer.Option(0, help="Seeds per point (0: 3, or 2 with --quick)."),
+    out: Path = typer.Option(Path("runs/experiments"), help="Directory for the PNG, CSV and table."),
+) -> None:
+    """Regenerate a figure of the paper (SPEC §12) with our baselines and oracle beside it."""
+    from .experiments import EXPERIMENTS, run_experiment
+
+    figs = EXPERIMENTS if fig == "all" else (fig,)
+    if fig != "all" and fig not in EXPERIMENTS:
+        raise UsageProblem(f"experiment '{fig}': use one of {', '.join(EXPERIMENTS)} or all")
+    if seeds < 0:
+        raise UsageProblem(f"--seeds = {seeds}: must be ≥ 1")
+    n = seeds or (2 if quick else 3)
+    for f in figs:
+        paths = run_experiment(f, out, quick=quick, seeds=n,
+                               log=lambda m: print(m, file=sys.stderr))
+        for p in paths:
+            print(p)
 
 
 # -- bench ----------------------------------------------------------------------

@@ -50,10 +50,19 @@ class Diffusion(nn.Module):
         self.register_buffer("sqrt_alphas_cumprod", alphas_cumprod.sqrt())
         self.register_buffer("sqrt_one_minus_alphas_cumprod", (1.0 - alphas_cumprod).sqrt())
         self.eps_net = AgentMLP(agents, act_dim + obs_dim + TIME_DIM, act_dim, hidden)
+        # The reverse step's coefficients as plain floats: indexing buffers costs more
+        # than the arithmetic at acting batch sizes.
+        self._c_x = (1.0 / alphas.sqrt()).tolist()
+        self._c_eps = (betas / (1.0 - alphas_cumprod).sqrt() / alphas.sqrt()).tolist()
+        self._sigma = betas.sqrt().tolist()
+        self.register_buffer("time_table", timestep_embedding(torch.arange(steps), TIME_DIM),
+                             persistent=False)
 
-    def epsilon(self, x_t: torch.Tensor, obs: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
-        """ε_θ(x_t, o, t); t (B,) integer steps in 0…T−1 (step index t ↔ paper's t + 1)."""
-        emb = timestep_embedding(t, TIME_DIM).expand(self.agents, -1, -1)
+    def epsilon(self, x_t: torch.Tensor, obs: torch.Tensor, t: torch.Tensor | int) -> torch.Tensor:
+        """ε_θ(x_t, o, t); t (B,) integer steps in 0…T−1, or one int for the whole batch
+        (step index t ↔ the paper's t + 1)."""
+        emb = self.time_table[t]
+        emb = emb.expand(self.agents, x_t.shape[1], -1) if emb.dim() == 1 else emb.expand(self.agents, -1, -1)
         return self.eps_net(torch.cat([x_t, obs, emb], dim=-1))
 
     def q_sample(self, x0: torch.Tensor, t: torch.Tensor, noise: torch.Tensor) -> torch.Tensor:
@@ -63,20 +72,19 @@ class Diffusion(nn.Module):
 
     def p_sample(self, x_t, obs, t: int, noise: torch.Tensor | None) -> torch.Tensor:
         """One reverse step: x_{t−1} = (x_t − β_t/√(1−ᾱ_t) ε_θ)/√α_t + √β_t z (z = 0 at the last)."""
-        steps = torch.full((x_t.shape[1],), t, dtype=torch.long, device=x_t.device)
-        eps = self.epsilon(x_t, obs, steps)
-        mean = (x_t - self.betas[t] / self.sqrt_one_minus_alphas_cumprod[t] * eps) / self.alphas[t].sqrt()
+        eps = self.epsilon(x_t, obs, t)
+        mean = self._c_x[t] * x_t - self._c_eps[t] * eps
         if t == 0 or noise is None:
             return mean
-        return mean + self.betas[t].sqrt() * noise
+        return mean + self._sigma[t] * noise
 
     def sample(self, obs: torch.Tensor, generator: torch.Generator | None = None) -> torch.Tensor:
         """x_T ~ N(0, I), T reverse steps, then clip to [−1, 1] (out of place). Differentiable."""
         shape = (self.agents, obs.shape[1], self.act_dim)
-        x = torch.randn(shape, generator=generator, device=obs.device)
+        noise = torch.randn((self.steps,) + shape, generator=generator, device=obs.device)
+        x = noise[0]  # x_T; noise[t] for t ≥ 1 is the z of step t
         for t in reversed(range(self.steps)):
-            z = torch.randn(shape, generator=generator, device=obs.device) if t > 0 else None
-            x = self.p_sample(x, obs, t, z)
+            x = self.p_sample(x, obs, t, noise[t] if t > 0 else None)
         return torch.clamp(x, -1.0, 1.0)
 
     def loss(self, x0: torch.Tensor, obs: torch.Tensor, weight: torch.Tensor | None = None,

@@ -133,3 +133,17 @@ def test_bench_quick_prints_ratios():
     assert any("area selection" in n for n in names)
     for f in figures:
         assert f["ratio"] > 0 and f["value"] > 0 and f["anchor"] > 0
+
+
+def test_experiment_fig10_writes_its_files(tmp_path: Path):
+    result = cli("experiment", "fig10", "--out", str(tmp_path))
+    assert result.returncode == 0, result.stderr
+    for name in ("fig10.png", "fig10.csv", "fig10.md"):
+        assert (tmp_path / name).is_file()
+        assert str(tmp_path / name) in result.stdout
+    assert (tmp_path / "fig10.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_experiment_unknown_figure_is_exit_2():
+    line = _one_line_error(cli("experiment", "fig99"))
+    assert "fig99" in line and "fig5" in line

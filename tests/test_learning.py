@@ -202,3 +202,22 @@ def test_cli_train_bad_input(tmp_path: Path):
     assert r.returncode == 2 and "--algo 'dqn'" in r.stderr
     r = cli("train", "--resume", "--out", str(tmp_path / "nothing"))
     assert r.returncode == 2 and "no checkpoint" in r.stderr
+
+
+@pytest.mark.parametrize("algo", ["hg-maddpg", "maddpg", "mappo"])
+def test_shipped_checkpoints_beat_random(algo: str):
+    """Each shipped checkpoint loads on paper-fig9 and beats `random` on P3 cost."""
+    from controller.evaluate import evaluate
+    from controller.learned import checkpoint_path
+
+    meta, _ = checkpoint.load(checkpoint_path(algo))
+    assert meta["algo"] == algo and meta["scenario"] == "paper-fig9"
+    scn = load("paper-fig9")
+    learned = evaluate(scn, algo, episodes=64, seed=11)["metrics"]["p3_cost"]["mean"]
+    rand = evaluate(scn, "random", episodes=64, seed=11)["metrics"]["p3_cost"]["mean"]
+    assert learned < rand
+
+
+def test_shipped_checkpoint_on_another_shape_is_exit_2():
+    r = cli("evaluate", "--policy", "hg-maddpg", "--scenario", "large", "--episodes", "2")
+    assert r.returncode == 2 and "trained for agents = 3" in r.stderr
