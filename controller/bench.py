@@ -202,6 +202,89 @@ def decision_latency(preset: str, seconds: float) -> dict:
     }
 
 
+def _per_agent_update_loop(learner, seconds: float) -> float:
+    """Updates/s of the same HG-MADDPG update written as a Python loop over agents.
+
+    U single-agent actors and critics (the batched learner's weights, one agent
+    each), the same batch: target actions, critic step, actor step and soft
+    updates agent by agent. The anchor for `training_rate`.
+    """
+    import copy
+
+    import torch
+
+    from policies.diffusion import Diffusion
+    from policies.nets import AgentMLP, soft_update
+
+    c, u = learner.config, learner.agents
+    n, a = learner.obs_dim, learner.act_dim
+    actors = [Diffusion(1, n, a, c.diffusion_steps, c.hidden) for _ in range(u)]
+    critics = [AgentMLP(1, u * (n + a), 1, c.hidden) for _ in range(u)]
+    actors_t, critics_t = copy.deepcopy(actors), copy.deepcopy(critics)
+    opt_a = [torch.optim.Adam(m.parameters(), lr=c.lr_actor) for m in actors]
+    opt_c = [torch.optim.Adam(m.parameters(), lr=c.lr_critic) for m in critics]
+
+    def one() -> int:
+        idx, batch, weight = learner.replay.sample(c.batch, c.per_beta)
+        t = {k: torch.from_numpy(v) for k, v in batch.items()}
+        w = torch.from_numpy(weight)
+        obs, act, nxt = t["obs"], t["act"], t["next_obs"]
+        b = obs.shape[0]
+        with torch.no_grad():
+            nxt_act = torch.stack([actors_t[i].sample(nxt[:, i][None])[0] for i in range(u)], 1)
+        flat = lambda o, x: torch.cat([o.reshape(b, -1), x.reshape(b, -1)], -1)[None]  # noqa: E731
+        for i in range(u):
+            with torch.no_grad():
+                y = t["rew"][:, i] + c.gamma * (1 - t["done"]) * critics_t[i](flat(nxt, nxt_act))[0, :, 0]
+            q = critics[i](flat(obs, act))[0, :, 0]
+            loss = (w * (q - y).pow(2)).mean()
+            opt_c[i].zero_grad()
+            loss.backward()
+            torch.nn.utils.clip_grad_norm_(critics[i].parameters(), c.grad_clip)
+            opt_c[i].step()
+            own = actors[i].sample(obs[:, i][None])[0]
+            joint = torch.cat([act[:, :i], own[:, None], act[:, i + 1:]], 1)
+            actor_loss = -critics[i](flat(obs, joint)).mean()
+            opt_a[i].zero_grad()
+            actor_loss.backward()
+            torch.nn.utils.clip_grad_norm_(actors[i].parameters(), c.grad_clip)
+            opt_a[i].step()
+            soft_update(critics_t[i], critics[i], c.tau)
+            soft_update(actors_t[i], actors[i], c.tau)
+        learner.replay.update(idx, np.zeros(len(idx)))
+        return 1
+
+    return _rate(one, seconds)
+
+
+def training_rate(preset: str, seconds: float) -> dict:
+    """HG-MADDPG updates/s (batched over agents) against the per-agent loop, same batch size.
+
+    Both run with torch's current thread count (the bench leaves it as it finds it).
+    """
+    from .train import make_learner
+
+    scn = load(preset)
+    learner = make_learner("hg-maddpg", scn, seed=0, overrides={"batch": 512, "diffusion_steps": 5})
+    rng = np.random.default_rng(0)
+    u, n, a = learner.agents, learner.obs_dim, learner.act_dim
+    for _ in range(8):  # a replay with 2048 random transitions
+        obs = rng.random((256, u, n), dtype=np.float32)
+        learner.store(obs, rng.uniform(-1, 1, (256, u, a)).astype(np.float32),
+                      -rng.random((256, u)) * 100, obs, False)
+    batched = _rate(lambda: (learner.update(), 1)[1], seconds)
+    loop = _per_agent_update_loop(learner, seconds)
+    return {
+        "name": f"HG-MADDPG training {preset} (U={u}, batch 512, T=5)",
+        "unit": "updates/s",
+        "value": batched,
+        "anchor": loop,
+        "anchor_is": "the same update as a Python loop over agents",
+        "ratio": batched / loop,
+        "target": "≥ 3×",
+    }
+
+
 def run_all(quick: bool = False, log: Callable[[str], None] = print) -> dict:
     seconds = 0.3 if quick else 3.0
     worlds = 64 if quick else 1024
@@ -212,6 +295,8 @@ def run_all(quick: bool = False, log: Callable[[str], None] = print) -> dict:
     for preset in ("paper-fig9", "large"):
         log(f"bench: area selection {preset} …")
         figures.append(area_selection(preset, worlds, seconds))
+    log("bench: HG-MADDPG training rate large …")
+    figures.append(training_rate("large", seconds))
     log("bench: decision latency large …")
     figures.append(decision_latency("large", seconds))
     return {
