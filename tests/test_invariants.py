@@ -10,6 +10,8 @@ from __future__ import annotations
 
 import copy
 
+import pytest
+
 import numpy as np
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
@@ -123,3 +125,47 @@ def test_every_subarea_once_with_the_default_preset():
     for _, _, r in steps:
         np.add.at(visits, (np.arange(16)[:, None], r.outcome.area), 1)
     assert (visits == 1).all()
+
+
+def test_separation_stops_the_later_uav_on_its_own_path():
+    """Two legs ending at the same point: UAV 1 stops D short of UAV 0's end, on its path."""
+    from sitl.model.world import _keep_separation
+
+    # UAV 0: (0,0) → (1000,0); UAV 1: (1000,-1000) → (1000,0), both 1000 m long.
+    path = np.array([[[[0, 0], [0, 0], [0, 0], [1000, 0]]],
+                     [[[1000, -1000], [1000, -1000], [1000, -1000], [1000, 0]]]], float)[None]
+    cum = geometry.path_lengths(path)
+    distance = np.full((1, 2, 1), 1000.0)
+    new, pushed = _keep_separation(path, cum, distance, 100.0, samples=1000)
+    assert new[0, 0, 0] == 1000.0 and not pushed[0, 0, 0]
+    assert pushed[0, 1, 0]
+    # The farthest sample of UAV 1's path at least 100 m from (1000, 0): 900 m along it.
+    assert new[0, 1, 0] == pytest.approx(900.0)
+    end = geometry.point_at(path, cum, new[..., None])[0, :, 0, 0]
+    assert np.linalg.norm(end[1] - end[0]) >= 100.0
+
+
+def test_a_stopped_uav_is_costed_on_its_shorter_leg():
+    """Two legs that run out of reach at the same point (the first northbound from the south
+    edge, the second southbound from the north): with the separation rule the second UAV
+    stops ≥ D short, flies less and is charged less propulsion energy."""
+    from sitl.model.world import ChannelDraws, evaluate_slot
+
+    scn = from_dict({"base": "tiny", "uav": {"start_xy": [[25000.0, 100.0], [25050.0, 36100.0]]},
+                     "obstacles": {"count": 0}}, "test")
+    view = RescueEnv(scn, 1, seed=0).world.view()
+    areas = np.array([[4, 1]])  # centres (25000, 37500) and (25000, 12500): both out of reach
+    target = np.full((1, 2, 1), scn.k_max)  # the airship: legs go to the cell centres
+    share = np.ones((1, 2, 1))
+    draws = ChannelDraws.mean((1, 2, 1), scn)
+    free = evaluate_slot(view, areas, target, share, draws, keep_separation=False)
+    kept = evaluate_slot(view, areas, target, share, draws, keep_separation=True)
+    gap = lambda o: np.linalg.norm(o.end_xy[0, 0, 0] - o.end_xy[0, 1, 0])  # noqa: E731
+    assert gap(free) < scn.uav.min_separation_m  # the situation the rule exists for
+    assert kept.separation_pushed[0, 1, 0] and not kept.separation_pushed[0, 0, 0]
+    assert gap(kept) >= scn.uav.min_separation_m
+    assert kept.distance[0, 1, 0] < free.distance[0, 1, 0]
+    assert kept.e_prop[0, 1, 0] < free.e_prop[0, 1, 0]
+    on_leg = geometry.segment_distance(kept.end_xy[0, 1, 0], np.array([25050.0, 36100.0]),
+                                       np.array([25000.0, 12500.0]))
+    assert on_leg < 1e-6  # stopped on its own leg, not pushed sideways

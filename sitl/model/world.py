@@ -118,8 +118,8 @@ def evaluate_slot(
     UAV (C = 1 when stepping); draws already gathered to (W, U, C).
     airship_users (W, C) overrides n_g, the number of UAVs sharing the airship
     (default: counted from the decisions, over the UAV axis).
-    keep_separation applies the minimum-separation push to the leg ends
-    (only meaningful for C = 1).
+    keep_separation stops UAVs early where leg ends would come within D of
+    each other (only meaningful for C = 1).
     """
     scn = view.scenario
     uav, ger_cfg = scn.uav, scn.ger
@@ -159,11 +159,10 @@ def evaluate_slot(
     cum = geometry.path_lengths(path)
     reach = uav.v_max * scn.episode.slot_s
     distance = np.minimum(cum[..., -1], reach)
-    end = geometry.point_at(path, cum, distance[..., None])[..., 0, :]
     pushed = np.zeros(target.shape, dtype=bool)
     if keep_separation:
-        end, pushed = _keep_separation(end, uav.min_separation_m)
-        end = np.clip(end, 0.0, [scn.zone.width_m, scn.zone.height_m])
+        distance, pushed = _keep_separation(path, cum, distance, uav.min_separation_m)
+    end = geometry.point_at(path, cum, distance[..., None])[..., 0, :]
     path = _cut_path(path, cum, distance, end)
     speed = distance / scn.episode.slot_s  # lowest constant speed reaching the end
 
@@ -264,35 +263,38 @@ def link_gain(view: WorldView, tx: np.ndarray, rx: np.ndarray, draws: ChannelDra
     return channel.channel_gain(p_los, gain_los, gain_nlos)
 
 
-def _keep_separation(end: np.ndarray, min_sep: float) -> tuple[np.ndarray, np.ndarray]:
-    """Push leg ends (W, U, 1, 2) apart to the minimum separation D (§3, all pairs).
+def _keep_separation(path, cum, distance, min_sep: float, samples: int = 64):
+    """Keep leg ends at least D apart (§3, all pairs) by stopping later UAVs earlier.
 
-    Goals lie D/2 inside distinct cells, so only legs that ran out of reach
-    en route can come this close; the later UAV of a pair moves radially.
+    path (W, U, 1, 4, 2), cum (W, U, 1, 4), distance (W, U, 1). UAV u, in order,
+    stops at the farthest point of its own path (sampled every 1/64 of the leg)
+    that is D from the ends already fixed for UAVs 0…u−1, so the leg stays on
+    its planned, solid-free path within the reach, and its energy is costed on
+    the shortened leg. Goals lie D/2 inside distinct cells, so only legs that end
+    en route can meet. Returns the new distances and which UAVs were stopped early;
+    a UAV whose whole leg is within D of another end (an edge case) stays at its start.
     """
-    end = end.copy()
-    pushed = np.zeros(end.shape[:-1], dtype=bool)
-    u_count = end.shape[1]
+    distance = distance.copy()
+    pushed = np.zeros(distance.shape, dtype=bool)
+    w_count, u_count = distance.shape[:2]
     if u_count < 2 or min_sep <= 0:
-        return end, pushed
-    for _ in range(3):
-        gap = end[:, :, None, 0] - end[:, None, :, 0]  # (W, U, U, 2)
-        dist = np.linalg.norm(gap, axis=-1)
-        close = (dist < min_sep) & np.tri(u_count, k=-1, dtype=bool)  # pairs (u > u')
-        if not close.any():
-            break
-        for u in range(1, u_count):
-            rows = close[:, u].any(axis=-1)
-            if not rows.any():
-                continue
-            other = np.argmax(close[:, u], axis=-1)
-            w = np.nonzero(rows)[0]
-            vec = end[w, u, 0] - end[w, other[w], 0]
-            norm = np.linalg.norm(vec, axis=-1, keepdims=True)
-            vec = np.where(norm > 1e-9, vec / np.maximum(norm, 1e-9), np.array([1.0, 0.0]))
-            end[w, u, 0] = end[w, other[w], 0] + vec * min_sep * 1.001
-            pushed[w, u, 0] = True
-    return end, pushed
+        return distance, pushed
+    ends = geometry.point_at(path, cum, distance[..., None])[..., 0, :]  # (W, U, 1, 2)
+    frac = 1.0 - np.arange(samples + 1) / samples  # 1 → 0: farthest first
+    for u in range(1, u_count):
+        gap = np.linalg.norm(ends[:, u:u + 1, 0] - ends[:, :u, 0], axis=-1)  # (W, u)
+        rows = np.nonzero((gap < min_sep).any(axis=-1))[0]
+        if rows.size == 0:
+            continue
+        s = distance[rows, u, 0][:, None] * frac  # (R, K)
+        pts = geometry.point_at(path[rows, u, 0], cum[rows, u, 0], s)  # (R, K, 2)
+        clear = (np.linalg.norm(pts[:, :, None] - ends[rows, None, :u, 0], axis=-1)
+                 >= min_sep).all(axis=-1)  # (R, K)
+        k = np.where(clear.any(axis=-1), np.argmax(clear, axis=-1), samples)
+        distance[rows, u, 0] = s[np.arange(rows.size), k]
+        ends[rows, u, 0] = pts[np.arange(rows.size), k]
+        pushed[rows, u, 0] = True
+    return distance, pushed
 
 
 def _cut_path(path, cum, distance, end):
