@@ -449,6 +449,19 @@ def _errorbars(ax, xs, stats: Sequence[dict], colour, label, offset=0.0, **kw):
     ax.errorbar(x, m, yerr=err, color=colour, label=label, capsize=3, marker="o", markersize=4, **kw)
 
 
+def _methods_vs_setting(ax, points, stats: dict, sweep, ylabel: str, title: str, spread: float):
+    """One panel: every method's mean and interval against the swept setting."""
+    xs = np.arange(len(points))
+    for j, m in enumerate(METHODS):
+        _errorbars(ax, xs, stats[m], COLOURS[m], LABELS[m], offset=(j - len(METHODS) / 2) * spread,
+                   linestyle="-" if m in LEARNED else ":")
+    ax.set_xticks(xs, [sweep.show(v) for v in points])
+    ax.set_xlabel(sweep.label)
+    ax.set_ylabel(ylabel)
+    ax.set_title(title, fontsize=9)
+    ax.grid(alpha=0.3)
+
+
 # -- fig5: convergence -------------------------------------------------------------------
 
 
@@ -658,15 +671,8 @@ def _fig7(ctx: _Context) -> list[Path]:
         top.set_title(f"({panel}) HG-MADDPG queuing energy vs episode, by {sweep.name}", fontsize=9)
         top.legend(fontsize=7)
         top.grid(alpha=0.3)
-        xs = np.arange(len(points))
-        for j, m in enumerate(METHODS):
-            _errorbars(bottom, xs, qrate[m], COLOURS[m], LABELS[m],
-                       offset=(j - len(METHODS) / 2) * 0.04, linestyle="-" if m in LEARNED else ":")
-        bottom.set_xticks(xs, [sweep.show(v) for v in points])
-        bottom.set_xlabel(sweep.label)
-        bottom.set_ylabel("Q/T at the end of an episode (Wh per slot)")
-        bottom.set_title(f"({panel}) final queue rate Q/T after training", fontsize=9)
-        bottom.grid(alpha=0.3)
+        _methods_vs_setting(bottom, points, qrate, sweep, "Q/T at the end of an episode (Wh per slot)",
+                            f"({panel}) final queue rate Q/T after training", spread=0.04)
         tables.append((panel, sweep, table))
     axes[1, 0].legend(fontsize=7, ncol=2)
     out = ctx.out
@@ -833,16 +839,8 @@ def _fig9(ctx: _Context) -> list[Path]:
                                             zip(per[other]["per_seed"], per["hg-maddpg"]["per_seed"])]
             table.append([sweep.show(v)] + [f"{_ci(per[m]['latency'])} ({_ci(per[m]['completion'], 100, 3, (0.0, 1.0))} %)"
                                             for m in METHODS])
-        ax = axes[0, p]
-        xs = np.arange(len(points))
-        for j, m in enumerate(METHODS):
-            _errorbars(ax, xs, stats[m], COLOURS[m], LABELS[m], offset=(j - len(METHODS) / 2) * 0.03,
-                       linestyle="-" if m in LEARNED else ":")
-        ax.set_xticks(xs, [sweep.show(v) for v in points])
-        ax.set_xlabel(sweep.label)
-        ax.set_ylabel("latency of successful tasks (s)")
-        ax.set_title(f"({panel}) latency vs {sweep.label}", fontsize=9)
-        ax.grid(alpha=0.3)
+        _methods_vs_setting(axes[0, p], points, stats, sweep, "latency of successful tasks (s)",
+                            f"({panel}) latency vs {sweep.label}", spread=0.03)
         tables.append((panel, sweep, table))
     axes[0, 0].legend(fontsize=7, ncol=2)
     summary = []
