@@ -148,11 +148,14 @@ def train(
     _positive("--threads", threads)
     overrides: dict = {}
     if batch:
+        if algo == "mappo":
+            raise UsageProblem("--batch applies to hg-maddpg and maddpg (MAPPO uses whole rollouts)")
         overrides["batch"] = _positive("--batch", batch)
     if lr:
         if lr < 0:
             raise UsageProblem(f"--lr = {lr}: must be > 0")
-        overrides.update({"lr_actor": lr, "lr_critic": lr} if algo != "mappo" else {"lr": lr})
+        overrides.update({"lr_actor": lr, "lr_critic": lr} if algo != "mappo"
+                         else {"actor_lr": lr, "critic_lr": lr})
     if diffusion_steps:
         if algo != "hg-maddpg":
             raise UsageProblem("--diffusion-steps applies to hg-maddpg only")

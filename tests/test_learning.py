@@ -202,6 +202,12 @@ def test_cli_train_bad_input(tmp_path: Path):
     assert r.returncode == 2 and "--algo 'dqn'" in r.stderr
     r = cli("train", "--resume", "--out", str(tmp_path / "nothing"))
     assert r.returncode == 2 and "no checkpoint" in r.stderr
+    r = cli("train", "--algo", "mappo", "--batch", "64", "--out", str(tmp_path))
+    assert r.returncode == 2 and "--batch applies" in r.stderr
+    r = cli("train", "--algo", "maddpg", "--diffusion-steps", "3", "--out", str(tmp_path))
+    assert r.returncode == 2 and "hg-maddpg only" in r.stderr
+    r = cli("train", "--lr", "-1", "--out", str(tmp_path))
+    assert r.returncode == 2 and "--lr" in r.stderr
 
 
 @pytest.mark.parametrize("algo", ["hg-maddpg", "maddpg", "mappo"])
