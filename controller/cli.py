@@ -187,6 +187,57 @@ def train(
     print(out_print)
 
 
+# -- sitl -------------------------------------------------------------------------
+
+
+def _host_port(flag: str, value: str) -> tuple[str, int] | None:
+    if value.lower() == "none":
+        return None
+    host, _, port = value.rpartition(":")
+    if not host or not port.isdigit() or not 1 <= int(port) <= 65535:
+        raise UsageProblem(f"{flag} = {value!r}: expected HOST:PORT (e.g. 127.0.0.1:14550) or none")
+    return host, int(port)
+
+
+@app.command("sitl")
+def sitl_command(
+    scenario: str = typer.Option("default", help="Preset name or TOML file."),
+    speedup: float = typer.Option(1.0, help="Simulated seconds per wall-clock second."),
+    base_port: int = typer.Option(14540, help="UAV i sends its API link to 127.0.0.1:(base+i)."),
+    gcs: str = typer.Option("127.0.0.1:14550", help="Ground-station address (HOST:PORT), or none."),
+) -> None:
+    """Run the SITL's UAVs (MAVLink 2 over UDP, PX4 identities) until SIGINT or SIGTERM."""
+    import signal
+
+    from sitl.model.world import uav_start_positions
+    from sitl.vehicle import Fleet
+
+    if not speedup > 0:
+        raise UsageProblem(f"--speedup = {speedup}: must be > 0")
+    scn = scenario_mod.load(scenario)
+    if not 1024 <= base_port <= 65535 - scn.uav.count:
+        raise UsageProblem(f"--base-port = {base_port}: must leave room for {scn.uav.count} ports "
+                           "in 1024…65535")
+    gcs_addr = _host_port("--gcs", gcs)
+    z = scn.zone
+    fleet = Fleet(scn.uav.count, speedup=speedup, base_port=base_port, gcs=gcs_addr,
+                  origin=(z.origin_lat, z.origin_lon, z.origin_alt_m),
+                  homes=[tuple(p) for p in uav_start_positions(scn)])
+
+    def stop(signum, frame):  # SIGTERM ends the run as Ctrl-C does
+        raise KeyboardInterrupt
+
+    signal.signal(signal.SIGTERM, stop)
+    with fleet:
+        print(f"sitl: scenario {scn.name}, {scn.uav.count} UAVs, speed-up {speedup:g}", flush=True)
+        for i, v in enumerate(fleet.vehicles):
+            print(f"  uav{i}: sysid {i + 1} (PX4 quadrotor), API link → udp 127.0.0.1:{base_port + i}"
+                  + (f", GCS → udp {gcs_addr[0]}:{gcs_addr[1]}" if gcs_addr else ""), flush=True)
+        print("  connect MAVSDK with udpin://0.0.0.0:" + str(base_port) + "; Ctrl-C to stop", flush=True)
+        fleet.serve_forever()
+    print("sitl: stopped", flush=True)
+
+
 # -- experiment -------------------------------------------------------------------
 
 

@@ -323,7 +323,7 @@ class World:
             self.cell_gers[b, :n] = np.arange(j, j + n)
             self.ger_cell[j:j + n] = b
             j += n
-        self.start_xy = self._start_positions()
+        self.start_xy = uav_start_positions(scenario)
         self.seed(seed)
 
     # -- seeding and reset ----------------------------------------------------------
@@ -336,14 +336,6 @@ class World:
         ]
         self._draw_layout()
         self.reset()
-
-    def _start_positions(self) -> np.ndarray:
-        scn = self.scenario
-        if scn.uav.start_xy is not None:
-            return np.asarray(scn.uav.start_xy, dtype=float)
-        u = scn.uav.count
-        x = (np.arange(u) + 0.5) / u * scn.zone.width_m
-        return np.stack([x, np.zeros(u)], axis=-1)
 
     def _uniform(self, shapes: dict[str, tuple[int, ...]]) -> dict[str, np.ndarray]:
         """One generator call per world for a set of uniform arrays, each (W, *shape)."""
@@ -494,6 +486,15 @@ class World:
         self.ger_busy = self.ger_busy ^ flip
         busy_level = cfg.busy_level[0] + self._level[:, i] * (cfg.busy_level[1] - cfg.busy_level[0])
         self.ger_level = np.where(self.ger_busy, busy_level, 1.0)
+
+
+def uav_start_positions(scenario: Scenario) -> np.ndarray:
+    """L_u^start (U, 2): the scenario's, or evenly spaced along the south edge (§1)."""
+    if scenario.uav.start_xy is not None:
+        return np.asarray(scenario.uav.start_xy, dtype=float)
+    u = scenario.uav.count
+    x = (np.arange(u) + 0.5) / u * scenario.zone.width_m
+    return np.stack([x, np.zeros(u)], axis=-1)
 
 
 def _span(unit: np.ndarray, bounds: tuple[float, float]) -> np.ndarray:

@@ -1,0 +1,535 @@
+"""The SITL UAV over real UDP, against real clients: MAVSDK 4.x (the ctypes
+package with its bundled libcmavsdk) and a bare pymavlink client.
+
+Every test starts its own in-process `Fleet` on free UDP ports, stops it in
+teardown, and bounds every wait. Speed-up 40: sim time runs 40x wall time while
+the protocol I/O answers in wall time.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import math
+import socket
+import struct
+import time
+
+import pytest
+
+from pymavlink.dialects.v20 import common as mavlink
+
+from sitl.vehicle import (
+    DEFAULT_ORIGIN,
+    MODE_LOITER,
+    PX4_AUTO_MISSION,
+    PX4_MAIN_AUTO,
+    Fleet,
+    px4_custom_mode,
+    px4_decode_custom_mode,
+)
+
+SPEEDUP = 40.0
+LAT0, LON0, H0 = DEFAULT_ORIGIN
+
+
+def _free_port_block(n: int = 1) -> int:
+    """A base port with n consecutive UDP ports free on 0.0.0.0 (as MAVSDK binds)."""
+    for _ in range(200):
+        probe = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        probe.bind(("0.0.0.0", 0))
+        base = probe.getsockname()[1]
+        probe.close()
+        if base + n >= 65535:
+            continue
+        socks = []
+        try:
+            for k in range(n):
+                s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+                socks.append(s)
+                s.bind(("0.0.0.0", base + k))
+            return base
+        except OSError:
+            continue
+        finally:
+            for s in socks:
+                s.close()
+    raise RuntimeError("no free UDP port block")
+
+
+@pytest.fixture
+def make_fleet():
+    fleets = []
+
+    def make(count=1, **kw):
+        base = _free_port_block(count)
+        kw.setdefault("speedup", SPEEDUP)
+        kw.setdefault("gcs", None)
+        f = Fleet(count, base_port=base, **kw)
+        fleets.append(f)
+        f.start()
+        return f, base
+
+    yield make
+    for f in fleets:
+        f.stop()
+
+
+def _dist_m(lat1, lon1, lat2, lon2) -> float:
+    dn = (lat2 - lat1) * 111_320.0
+    de = (lon2 - lon1) * 111_320.0 * math.cos(math.radians(lat1))
+    return math.hypot(dn, de)
+
+
+def _offset(dn: float, de: float) -> tuple[float, float]:
+    lat = LAT0 + dn / 111_320.0
+    lon = LON0 + de / (111_320.0 * math.cos(math.radians(LAT0)))
+    return lat, lon
+
+
+# --------------------------------------------------------------------------- MAVSDK
+async def _until(get, pred, timeout: float, what: str, period: float = 0.05):
+    """Poll the coroutine function `get` until pred(value); return the value."""
+    deadline = time.monotonic() + timeout
+    value = None
+    while True:
+        value = await get()
+        if pred(value):
+            return value
+        if time.monotonic() > deadline:
+            raise AssertionError(f"timed out after {timeout} s waiting for {what}; last value {value!r}")
+        await asyncio.sleep(period)
+
+
+async def _mavsdk_flight(fleet: Fleet, port: int) -> None:
+    from mavsdk.asyncio import Autopilot, ComponentType, Configuration, Mavsdk, Vehicle
+    from mavsdk.asyncio.plugins.action import ActionAsync
+    from mavsdk.asyncio.plugins.mission_raw import MissionItem, MissionRawAsync
+    from mavsdk.asyncio.plugins.telemetry import FlightMode, LandedState, TelemetryAsync
+
+    uav = fleet.vehicles[0]
+    config = Configuration.create_with_component_type(ComponentType.GROUND_STATION)
+    async with Mavsdk(config) as sdk:
+        await sdk.add_any_connection(f"udpin://0.0.0.0:{port}")
+        system = await sdk.first_autopilot(timeout_s=10.0)
+        assert system is not None, "MAVSDK found no autopilot"
+        assert await system.get_system_id() == 1
+        assert await system.autopilot_type() == Autopilot.PX4
+        assert await system.vehicle_type() == Vehicle.MULTICOPTER
+
+        tel, act, mis = TelemetryAsync(system), ActionAsync(system), MissionRawAsync(system)
+
+        # --- telemetry on the ground
+        health = await _until(tel.health, lambda h: h.is_armable and h.is_home_position_ok
+                              and h.is_global_position_ok, 10, "health")
+        assert all(vars(health).values()), vars(health)
+        assert await _until(tel.health_all_ok, bool, 5, "health_all_ok")
+        home = await _until(tel.home, lambda h: h.latitude_deg != 0 and math.isfinite(h.latitude_deg), 10, "home")
+        assert _dist_m(LAT0, LON0, home.latitude_deg, home.longitude_deg) < 1.0
+        assert home.absolute_altitude_m == pytest.approx(H0, abs=0.5)
+        pos = await _until(tel.position, lambda p: p.latitude_deg != 0 and math.isfinite(p.latitude_deg), 5, "position")
+        assert _dist_m(LAT0, LON0, pos.latitude_deg, pos.longitude_deg) < 50.0
+        assert pos.relative_altitude_m == pytest.approx(0.0, abs=0.2)
+        bat = await _until(tel.battery, lambda b: b.remaining_percent > 0, 5, "battery")
+        assert bat.remaining_percent > 90 and 12.0 < bat.voltage_v < 17.5
+        assert await tel.in_air() is False
+        assert await tel.landed_state() == LandedState.ON_GROUND
+        assert await tel.armed() is False
+        assert await _until(tel.flight_mode, lambda m: m == FlightMode.HOLD, 5, "HOLD at boot") == FlightMode.HOLD
+
+        # --- a parameter through MAVSDK (PX4: MIS_TAKEOFF_ALT)
+        await act.set_takeoff_altitude(5.0)
+        assert await act.get_takeoff_altitude() == pytest.approx(5.0)
+        assert uav.param("MIS_TAKEOFF_ALT") == pytest.approx(5.0)
+
+        # --- upload a 4-waypoint mission (relative altitude 15 m, a 40 m square)
+        corners = [(40.0, 0.0), (40.0, 40.0), (0.0, 40.0), (0.0, 0.0)]
+        items = []
+        for i, (dn, de) in enumerate(corners):
+            lat, lon = _offset(dn, de)
+            items.append(MissionItem(
+                seq=i, frame=mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, command=mavlink.MAV_CMD_NAV_WAYPOINT,
+                current=1 if i == 0 else 0, autocontinue=1, param1=0.0, param2=1.0, param3=0.0,
+                param4=float("nan"), x=int(round(lat * 1e7)), y=int(round(lon * 1e7)), z=15.0, mission_type=0,
+            ))
+        await asyncio.wait_for(mis.upload_mission(items), 10)
+        assert len(uav.missions[0]) == 4
+
+        # --- arm, take off
+        await asyncio.wait_for(act.arm(), 5)
+        assert await _until(tel.armed, bool, 5, "armed")
+        await asyncio.wait_for(act.takeoff(), 5)
+        await _until(tel.in_air, bool, 5, "in_air after takeoff")
+        pos = await _until(tel.position, lambda p: p.relative_altitude_m > 4.5, 10, "take-off altitude 5 m")
+        await _until(tel.flight_mode, lambda m: m == FlightMode.HOLD, 5, "HOLD after take-off")
+
+        # --- fly the mission, watching progress
+        seen_modes = set()
+        await asyncio.wait_for(mis.start_mission(), 5)
+
+        async def progress():
+            seen_modes.add(await tel.flight_mode())
+            return await mis.mission_progress()
+
+        p = await _until(progress, lambda p: p.total == 4 and p.current == 4, 20, "mission progress 4/4")
+        assert (p.current, p.total) == (4, 4)
+        assert FlightMode.MISSION in seen_modes, seen_modes
+        assert await asyncio.wait_for(mis.is_mission_finished(), 5) is True
+        # it holds at the last waypoint (telemetry lags the 40x-fast vehicle by a few frames)
+        lat, lon = _offset(*corners[-1])
+        await _until(tel.position, lambda p: _dist_m(lat, lon, p.latitude_deg, p.longitude_deg) < 1.0
+                     and abs(p.relative_altitude_m - 15.0) < 0.5, 5, "holding at the last waypoint")
+
+        # --- download and compare with what was uploaded
+        down = await asyncio.wait_for(mis.download_mission(), 10)
+        assert len(down) == len(items)
+        keys = ("seq", "frame", "command", "autocontinue", "param1", "param2", "param3", "x", "y", "z", "mission_type")
+        for a, b in zip(items, down):
+            for k in keys:
+                assert getattr(a, k) == pytest.approx(getattr(b, k)), (k, vars(a), vars(b))
+            assert math.isnan(b.param4)
+
+        # --- land, see landed, auto-disarm
+        await asyncio.wait_for(act.land(), 5)
+        await _until(tel.in_air, lambda v: v is False, 15, "landed (in_air False)")
+        assert await _until(tel.landed_state, lambda s: s == LandedState.ON_GROUND, 5, "ON_GROUND") \
+            == LandedState.ON_GROUND
+        await _until(tel.armed, lambda v: v is False, 5, "auto-disarm after landing")
+        await _until(tel.position, lambda p: abs(p.relative_altitude_m) < 0.2, 5, "on the ground")
+        assert uav.acks_sent == uav.commands_received
+
+
+def test_mavsdk_discover_telemetry_mission_flight(make_fleet):
+    fleet, port = make_fleet(1)
+    t0 = time.monotonic()
+    asyncio.run(asyncio.wait_for(_mavsdk_flight(fleet, port), 45))
+    assert time.monotonic() - t0 < 45
+
+
+# --------------------------------------------------------------------------- pymavlink client
+class Client:
+    """A bare pymavlink GCS bound on the UAV's API port."""
+
+    def __init__(self, port: int, sysid: int = 255, compid: int = 190):
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.bind(("127.0.0.1", port))
+        self.sock.settimeout(0.05)
+        self.mav = mavlink.MAVLink(None, srcSystem=sysid, srcComponent=compid)
+        self.mav.robust_parsing = True
+        self.peer = None
+
+    def close(self):
+        self.sock.close()
+
+    def send(self, msg):
+        self.sock.sendto(msg.pack(self.mav), self.peer)
+
+    def send_raw(self, data: bytes):
+        self.sock.sendto(data, self.peer)
+
+    def recv(self, types, timeout=2.0, pred=lambda m: True):
+        """Messages of the given types, until pred() holds for one (returned) or timeout (None)."""
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            try:
+                data, addr = self.sock.recvfrom(65535)
+            except socket.timeout:
+                continue
+            for m in self.mav.parse_buffer(data) or []:
+                if m.get_type() == "HEARTBEAT" and self.peer is None:
+                    self.peer = addr
+                if m.get_type() in types and pred(m):
+                    return m
+        return None
+
+    def collect(self, types, duration):
+        out = []
+        deadline = time.monotonic() + duration
+        while time.monotonic() < deadline:
+            try:
+                data, _ = self.sock.recvfrom(65535)
+            except socket.timeout:
+                continue
+            out += [m for m in self.mav.parse_buffer(data) or [] if m.get_type() in types]
+        return out
+
+
+@pytest.fixture
+def client_for(make_fleet):
+    clients = []
+
+    def make(count=1, index=0, **kw):
+        fleet, base = make_fleet(count, **kw)
+        c = Client(base + index)
+        clients.append(c)
+        hb = c.recv({"HEARTBEAT"}, timeout=5)
+        assert hb is not None, "no heartbeat"
+        return fleet, c, hb
+
+    yield make
+    for c in clients:
+        c.close()
+
+
+def test_pymavlink_params_list_and_set(client_for):
+    fleet, c, hb = client_for(1)
+    c.send(c.mav.param_request_list_encode(1, 1))
+    values = {}
+    count = None
+    deadline = time.monotonic() + 5
+    while time.monotonic() < deadline and (count is None or len(values) < count):
+        m = c.recv({"PARAM_VALUE"}, timeout=0.5)
+        if m is not None:
+            count = m.param_count
+            values[m.param_index] = m
+    assert count is not None and sorted(values) == list(range(count))
+    names = {m.param_id: m for m in values.values()}
+    for n in ("MIS_TAKEOFF_ALT", "MPC_XY_CRUISE", "RTL_RETURN_ALT"):
+        assert n in names and names[n].param_type == mavlink.MAV_PARAM_TYPE_REAL32
+    # INT32 params are byte-wise encoded, as PX4 does
+    sysid = names["MAV_SYS_ID"]
+    assert sysid.param_type == mavlink.MAV_PARAM_TYPE_INT32
+    assert struct.unpack("<i", struct.pack("<f", sysid.param_value))[0] == 1
+
+    c.send(c.mav.param_set_encode(1, 1, b"MPC_XY_CRUISE", 8.5, mavlink.MAV_PARAM_TYPE_REAL32))
+    m = c.recv({"PARAM_VALUE"}, timeout=2, pred=lambda m: m.param_id == "MPC_XY_CRUISE")
+    assert m is not None and m.param_value == pytest.approx(8.5)
+    assert fleet.vehicles[0].param("MPC_XY_CRUISE") == pytest.approx(8.5)
+    c.send(c.mav.param_request_read_encode(1, 1, b"MPC_XY_CRUISE", -1))
+    m = c.recv({"PARAM_VALUE"}, timeout=2, pred=lambda m: m.param_id == "MPC_XY_CRUISE")
+    assert m is not None and m.param_value == pytest.approx(8.5)
+    # unknown parameter: ignored, nothing changes
+    c.send(c.mav.param_set_encode(1, 1, b"NO_SUCH_PARAM", 1.0, mavlink.MAV_PARAM_TYPE_REAL32))
+    assert c.recv({"PARAM_VALUE"}, timeout=0.3, pred=lambda m: m.param_id == "NO_SUCH_PARAM") is None
+
+
+def test_pymavlink_heartbeat_commands_and_bad_input(client_for):
+    fleet, c, hb = client_for(2, index=1)
+    uav = fleet.vehicles[1]
+    # identity and PX4 custom_mode
+    assert hb.get_srcSystem() == 2 and hb.get_srcComponent() == 1
+    assert hb.type == mavlink.MAV_TYPE_QUADROTOR and hb.autopilot == mavlink.MAV_AUTOPILOT_PX4
+    assert hb.base_mode & mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+    assert px4_decode_custom_mode(hb.custom_mode) == MODE_LOITER
+    assert px4_custom_mode(PX4_MAIN_AUTO, PX4_AUTO_MISSION) == 0x04040000
+
+    # garbage, truncated frames and frames for other systems never crash it or get answers
+    good = c.mav.command_long_encode(2, 1, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0, 0, 0).pack(c.mav)
+    for junk in (b"", b"\x00" * 7, b"\xfd" * 300, bytes(range(256)), good[:10], good[:-3] + b"\x00\x00\x00"):
+        c.send_raw(junk)
+    c.send(c.mav.command_long_encode(99, 1, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0, 0, 0))
+    c.send(c.mav.command_long_encode(2, 77, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0, 0, 0))
+    assert c.recv({"COMMAND_ACK"}, timeout=0.4) is None
+    assert not uav.armed
+
+    # exactly one COMMAND_ACK, addressed to the sender
+    c.send(c.mav.command_long_encode(2, 1, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0, 0, 0))
+    acks = c.collect({"COMMAND_ACK"}, 0.5)
+    assert len(acks) == 1
+    a = acks[0]
+    assert (a.command, a.result) == (mavlink.MAV_CMD_COMPONENT_ARM_DISARM, mavlink.MAV_RESULT_ACCEPTED)
+    assert (a.target_system, a.target_component) == (255, 190)
+    assert uav.armed
+    hb2 = c.recv({"HEARTBEAT"}, timeout=2, pred=lambda m: m.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
+    assert hb2 is not None
+    # unsupported command
+    c.send(c.mav.command_long_encode(2, 1, mavlink.MAV_CMD_DO_SET_SERVO, 0, 1, 1500, 0, 0, 0, 0, 0))
+    acks = c.collect({"COMMAND_ACK"}, 0.4)
+    assert [(a.command, a.result) for a in acks] == [(mavlink.MAV_CMD_DO_SET_SERVO, mavlink.MAV_RESULT_UNSUPPORTED)]
+    # COMMAND_INT: DO_SET_MODE to mission with no mission is denied; REQUEST_MESSAGE answers
+    c.send(c.mav.command_int_encode(2, 1, 0, mavlink.MAV_CMD_DO_SET_MODE, 0, 0,
+                                    mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, PX4_MAIN_AUTO, PX4_AUTO_MISSION,
+                                    0, 0, 0, 0))
+    a = c.recv({"COMMAND_ACK"}, timeout=1)
+    assert a is not None and a.result == mavlink.MAV_RESULT_DENIED
+    c.send(c.mav.command_long_encode(2, 1, mavlink.MAV_CMD_REQUEST_MESSAGE, 0,
+                                     mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION, 0, 0, 0, 0, 0, 0))
+    av = c.recv({"AUTOPILOT_VERSION"}, timeout=1)
+    assert av is not None
+    need = (mavlink.MAV_PROTOCOL_CAPABILITY_MISSION_INT | mavlink.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
+            | mavlink.MAV_PROTOCOL_CAPABILITY_MAVLINK2 | mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT)
+    assert av.capabilities & need == need
+    # disarm
+    c.send(c.mav.command_long_encode(2, 1, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0, 0, 0, 0, 0, 0, 0, 0))
+    a = c.recv({"COMMAND_ACK"}, timeout=1)
+    assert a is not None and a.result == mavlink.MAV_RESULT_ACCEPTED and not uav.armed
+
+    # PING and TIMESYNC
+    c.send(c.mav.ping_encode(123456, 7, 0, 0))
+    p = c.recv({"PING"}, timeout=1)
+    assert p is not None and (p.time_usec, p.seq, p.target_system, p.target_component) == (123456, 7, 255, 190)
+    c.send(c.mav.timesync_encode(0, 987654321))
+    ts = c.recv({"TIMESYNC"}, timeout=1, pred=lambda m: m.ts1 == 987654321)
+    assert ts is not None and ts.tc1 > 0
+
+    # the other UAV is alive and distinct
+    assert fleet.vehicles[0].sysid == 1 and fleet.vehicles[0].sock is not None
+
+
+def test_pymavlink_mission_upload_with_lost_item_and_clear(client_for):
+    """Upload by hand, dropping one MISSION_REQUEST_INT answer: the vehicle re-requests."""
+    fleet, c, _ = client_for(1)
+    uav = fleet.vehicles[0]
+    n = 3
+
+    def item(seq):
+        lat, lon = _offset(10.0 * seq, 0.0)
+        return c.mav.mission_item_int_encode(1, 1, seq, mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
+                                             mavlink.MAV_CMD_NAV_WAYPOINT, 0, 1, 0, 0, 0, float("nan"),
+                                             int(lat * 1e7), int(lon * 1e7), 10.0, 0)
+
+    c.send(c.mav.mission_count_encode(1, 1, n, 0))
+    req = c.recv({"MISSION_REQUEST_INT"}, timeout=1)
+    assert req is not None and req.seq == 0
+    c.send(item(0))
+    req = c.recv({"MISSION_REQUEST_INT"}, timeout=1)
+    assert req is not None and req.seq == 1
+    # ignore that request: the vehicle asks again for seq 1
+    req = c.recv({"MISSION_REQUEST_INT"}, timeout=2)
+    assert req is not None and req.seq == 1
+    c.send(item(1))
+    assert c.recv({"MISSION_REQUEST_INT"}, timeout=1, pred=lambda m: m.seq == 2) is not None
+    c.send(item(0))  # a stale duplicate: re-request 2
+    assert c.recv({"MISSION_REQUEST_INT"}, timeout=1, pred=lambda m: m.seq == 2) is not None
+    c.send(item(2))
+    ack = c.recv({"MISSION_ACK"}, timeout=1)
+    assert ack is not None and ack.type == mavlink.MAV_MISSION_ACCEPTED
+    assert [it.seq for it in uav.missions[0]] == [0, 1, 2]
+    # the last item again (as if our ACK was lost): ACK again
+    c.send(item(2))
+    ack = c.recv({"MISSION_ACK"}, timeout=1)
+    assert ack is not None and ack.type == mavlink.MAV_MISSION_ACCEPTED
+
+    # download by hand
+    c.send(c.mav.mission_request_list_encode(1, 1, 0))
+    cnt = c.recv({"MISSION_COUNT"}, timeout=1)
+    assert cnt is not None and cnt.count == n
+    c.send(c.mav.mission_request_int_encode(1, 1, 1, 0))
+    it = c.recv({"MISSION_ITEM_INT"}, timeout=1)
+    assert it is not None and it.seq == 1 and it.z == pytest.approx(10.0)
+    c.send(c.mav.mission_request_int_encode(1, 1, 9, 0))
+    ack = c.recv({"MISSION_ACK"}, timeout=1)
+    assert ack is not None and ack.type == mavlink.MAV_MISSION_INVALID_SEQUENCE
+
+    # set current, clear all
+    c.send(c.mav.mission_set_current_encode(1, 1, 2))
+    cur = c.recv({"MISSION_CURRENT"}, timeout=1, pred=lambda m: m.seq == 2)
+    assert cur is not None and cur.total == n
+    c.send(c.mav.mission_clear_all_encode(1, 1, 0))
+    ack = c.recv({"MISSION_ACK"}, timeout=1)
+    assert ack is not None and ack.type == mavlink.MAV_MISSION_ACCEPTED
+    assert uav.missions[0] == []
+
+
+async def _mavsdk_mission_plugin_goto_rtl(fleet: Fleet, port: int) -> None:
+    from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
+    from mavsdk.asyncio.plugins.action import ActionAsync
+    from mavsdk.asyncio.plugins.mission import MissionAsync, MissionItem, MissionPlan
+    from mavsdk.asyncio.plugins.telemetry import FlightMode, TelemetryAsync
+
+    uav = fleet.vehicles[0]
+    nan = float("nan")
+    config = Configuration.create_with_component_type(ComponentType.GROUND_STATION)
+    async with Mavsdk(config) as sdk:
+        await sdk.add_any_connection(f"udpin://0.0.0.0:{port}")
+        system = await sdk.first_autopilot(timeout_s=10.0)
+        assert system is not None
+        tel, act, mis = TelemetryAsync(system), ActionAsync(system), MissionAsync(system)
+        await _until(tel.health_all_ok, bool, 10, "health_all_ok")
+
+        # Mission plugin: 3 waypoints at 10 m; MAVSDK adds DO_CHANGE_SPEED items
+        corners = [(20.0, 0.0), (20.0, 20.0), (0.0, 20.0)]
+        wps = [MissionItem(*_offset(dn, de), 10.0, 5.0, True, nan, nan, MissionItem.CameraAction.NONE, nan, nan,
+                           1.0, nan, nan, MissionItem.VehicleAction.NONE) for dn, de in corners]
+        await asyncio.wait_for(mis.upload_mission(MissionPlan(wps)), 10)
+        assert len(uav.missions[0]) >= 3
+        # arming in a mission starts it from the ground (PX4 climbs to MIS_TAKEOFF_ALT first)
+        await asyncio.wait_for(act.arm(), 5)
+        await asyncio.wait_for(mis.start_mission(), 5)
+        await _until(mis.mission_progress, lambda p: p.total == 3 and p.current == 3, 20, "progress 3/3")
+        assert await mis.is_mission_finished() is True
+        plan = await asyncio.wait_for(mis.download_mission(), 10)
+        assert len(plan.mission_items) == 3
+        for a, b in zip(wps, plan.mission_items):
+            assert (b.latitude_deg, b.longitude_deg) == pytest.approx((a.latitude_deg, a.longitude_deg), abs=1e-7)
+            assert b.relative_altitude_m == pytest.approx(10.0)
+
+        # goto (DO_REPOSITION), then RTL to home and auto-disarm
+        lat, lon = _offset(-15.0, 10.0)
+        await asyncio.wait_for(act.goto_location(lat, lon, H0 + 12.0, 0.0), 5)
+        await _until(tel.position, lambda p: _dist_m(lat, lon, p.latitude_deg, p.longitude_deg) < 1.0
+                     and abs(p.relative_altitude_m - 12.0) < 0.5, 10, "reached the goto target")
+        await act.set_return_to_launch_altitude(20.0)
+        assert uav.param("RTL_RETURN_ALT") == pytest.approx(20.0)
+        await asyncio.wait_for(act.return_to_launch(), 5)
+        await _until(tel.flight_mode, lambda m: m == FlightMode.RETURN_TO_LAUNCH, 5, "RTL mode")
+        await _until(tel.armed, lambda v: v is False, 20, "landed at home and disarmed")
+        p = await _until(tel.position, lambda p: abs(p.relative_altitude_m) < 0.2, 5, "on the ground")
+        assert _dist_m(LAT0, LON0, p.latitude_deg, p.longitude_deg) < 1.0
+        assert await tel.in_air() is False
+
+
+def test_mavsdk_mission_plugin_goto_and_rtl(make_fleet):
+    fleet, port = make_fleet(1)
+    asyncio.run(asyncio.wait_for(_mavsdk_mission_plugin_goto_rtl(fleet, port), 45))
+
+
+def test_rescue_ctl_sitl_subprocess_serves_every_uav_and_stops_on_sigterm():
+    """`rescue-ctl sitl` as a user runs it: every UAV heartbeats to its API port, MAVSDK
+    discovers UAV 0 at its scenario start position, SIGTERM stops it cleanly."""
+    import signal
+    import subprocess
+    import sys
+
+    from pymavlink import mavutil
+
+    from sitl.model.scenario import load
+    from sitl.model.world import uav_start_positions
+    from sitl.vehicle import Geodesy
+
+    scn = load("tiny")
+    base = _free_port_block(scn.uav.count)
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "controller.cli", "sitl", "--scenario", "tiny", "--speedup", "20",
+         "--base-port", str(base), "--gcs", "none"],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        lines = [proc.stdout.readline() for _ in range(2 + scn.uav.count)]
+        assert lines[0].startswith("sitl: scenario tiny, 2 UAVs"), lines
+        assert f"127.0.0.1:{base + 1}" in lines[2]
+        # UAV 1 (sysid 2) on its own port, through a bare pymavlink link.
+        link = mavutil.mavlink_connection(f"udpin:0.0.0.0:{base + 1}", source_system=250)
+        try:
+            hb = link.recv_match(type="HEARTBEAT", blocking=True, timeout=10)
+            assert hb is not None and hb.get_srcSystem() == 2
+            assert hb.autopilot == mavlink.MAV_AUTOPILOT_PX4
+        finally:
+            link.close()
+        # UAV 0 through MAVSDK, at the scenario's start position.
+        from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
+        from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
+
+        async def where():
+            cfg = Configuration.create_with_component_type(ComponentType.GROUND_STATION)
+            async with Mavsdk(cfg) as sdk:
+                await sdk.add_any_connection(f"udpin://0.0.0.0:{base}")
+                system = await sdk.first_autopilot(timeout_s=10.0)
+                assert system is not None
+                tel = TelemetryAsync(system)
+                for _ in range(100):
+                    pos = await tel.position()
+                    if pos is not None and math.isfinite(pos.latitude_deg):
+                        return pos
+                    await asyncio.sleep(0.1)
+                raise AssertionError("no position from MAVSDK")
+
+        pos = asyncio.run(asyncio.wait_for(where(), 30))
+        z = scn.zone
+        lat, lon, _ = Geodesy(z.origin_lat, z.origin_lon, z.origin_alt_m).to_geodetic(
+            *uav_start_positions(scn)[0], 0.0)
+        assert _dist_m(pos.latitude_deg, pos.longitude_deg, lat, lon) < 50.0
+    finally:
+        proc.send_signal(signal.SIGTERM)
+        out, err = proc.communicate(timeout=15)
+    assert proc.returncode == 0, err
+    assert "sitl: stopped" in out
+    assert "Traceback" not in err
