@@ -314,6 +314,10 @@ class Vehicle:
         self.sock: Optional[socket.socket] = None
         self._mav = mavlink.MAVLink(None, srcSystem=sysid, srcComponent=COMP_ID)
         self._parsers: dict[tuple, mavlink.MAVLink] = {}
+        # Link statistics: datagrams received, frames decoded, bytes that did not parse.
+        self.rx_datagrams = 0
+        self.rx_messages = 0
+        self.rx_bad = 0
         self._peers: dict[tuple, float] = {}
         self._events: collections.deque = collections.deque()  # (msg, addr or None) from physics
         self._wall0 = time.monotonic()
@@ -688,6 +692,7 @@ class Vehicle:
                 log.exception("uav%d: I/O step failed", self.sysid)
 
     def _on_datagram(self, data: bytes, addr) -> None:
+        self.rx_datagrams += 1
         parser = self._parsers.get(addr)
         if parser is None:
             if len(self._parsers) >= MAX_PEERS * 2:
@@ -699,11 +704,14 @@ class Vehicle:
             msgs = parser.parse_buffer(data) or []
         except Exception:
             self._parsers.pop(addr, None)  # start clean on the next datagram
+            self.rx_bad += 1
             return
         for msg in msgs:
             try:
                 if msg.get_type() == "BAD_DATA":
+                    self.rx_bad += 1
                     continue
+                self.rx_messages += 1
                 if msg.get_srcSystem() == self.sysid and msg.get_srcComponent() == COMP_ID:
                     continue  # our own frame looped back
                 self._note_peer(addr)

@@ -533,3 +533,71 @@ def test_rescue_ctl_sitl_subprocess_serves_every_uav_and_stops_on_sigterm():
     assert proc.returncode == 0, err
     assert "sitl: stopped" in out
     assert "Traceback" not in err
+
+
+def test_fuzz_100k_mutated_frames_then_mission_upload(client_for):
+    """≥ 100 000 mutated MAVLink frames (bit flips, truncation, bad CRC, wrong target, random
+    bytes, floods of valid commands) never stop the vehicle: it still accepts a mission."""
+    import random
+
+    fleet, c, _ = client_for(1)
+    uav = fleet.vehicles[0]
+    start = uav.rx_datagrams
+    rng = random.Random(1234)
+    valid = [
+        c.mav.command_long_encode(1, 1, mavlink.MAV_CMD_REQUEST_MESSAGE, 0, 148, 0, 0, 0, 0, 0, 0),
+        c.mav.mission_count_encode(1, 1, 3, 0),
+        c.mav.mission_item_int_encode(1, 1, 0, 6, 16, 0, 1, 0, 0, 0, 0, 252736000, 1102900000, 10, 0),
+        c.mav.param_set_encode(1, 1, b"MPC_XY_CRUISE", 7.0, mavlink.MAV_PARAM_TYPE_REAL32),
+        c.mav.set_mode_encode(1, mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, 4 << 16),
+        c.mav.heartbeat_encode(6, 8, 0, 0, 0),
+        c.mav.command_long_encode(7, 1, 400, 0, 1, 0, 0, 0, 0, 0, 0),  # wrong target
+    ]
+    frames = [m.pack(c.mav) for m in valid]
+    sent = lost = 0
+    deadline = time.monotonic() + 60
+    # Until the vehicle has taken in 100 000 of them: bursts of 200, each let through before
+    # the next (a burst the kernel dropped in part is written off after 0.2 s).
+    while uav.rx_datagrams - start < 100_000 and time.monotonic() < deadline:
+        for _ in range(200):
+            f = bytearray(rng.choice(frames))
+            kind = rng.randrange(6)
+            if kind == 0:  # bit flips
+                for _ in range(rng.randint(1, 4)):
+                    i = rng.randrange(len(f))
+                    f[i] ^= 1 << rng.randrange(8)
+            elif kind == 1:  # truncation
+                f = f[: rng.randrange(1, len(f))]
+            elif kind == 2:  # bad CRC
+                f[-1] ^= 0xFF
+            elif kind == 3:  # random bytes behind a MAVLink 2 start marker
+                f = bytearray([0xFD]) + bytearray(rng.randbytes(rng.randint(1, 300)))
+            elif kind == 4:  # several frames glued, one damaged
+                f = f + bytearray(rng.choice(frames))[:-2] + bytearray(rng.choice(frames))
+            # kind 5: a valid frame (a flood of real commands and mission starts)
+            c.send_raw(bytes(f))
+            sent += 1
+        wait = time.monotonic() + 0.2
+        while uav.rx_datagrams - start + lost < sent and time.monotonic() < wait:
+            c.collect(set(), 0.001)
+        lost = sent - (uav.rx_datagrams - start)
+    assert uav.rx_datagrams - start >= 100_000
+    assert uav.rx_bad > 10_000  # the damage was seen as damage
+    time.sleep(0.5)
+    c.collect(set(), 0.5)  # drain what the flood provoked
+    # A clean mission upload afterwards (retrying the count once if a stale transfer is open).
+    c.send(c.mav.mission_clear_all_encode(1, 1, 0))
+    c.recv({"MISSION_ACK"}, timeout=2)
+    n = 2
+    c.send(c.mav.mission_count_encode(1, 1, n, 0))
+    for seq in range(n):
+        req = c.recv({"MISSION_REQUEST_INT"}, timeout=3, pred=lambda m, s=seq: m.seq == s)
+        assert req is not None, f"no request for item {seq} after the fuzz"
+        lat, lon = _offset(20.0 * seq, 0.0)
+        c.send(c.mav.mission_item_int_encode(1, 1, seq, mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
+                                             mavlink.MAV_CMD_NAV_WAYPOINT, 0, 1, 0, 1, 0, float("nan"),
+                                             int(lat * 1e7), int(lon * 1e7), 12.0, 0))
+    ack = c.recv({"MISSION_ACK"}, timeout=3)
+    assert ack is not None and ack.type == mavlink.MAV_MISSION_ACCEPTED
+    assert [it.seq for it in fleet.vehicles[0].missions[0]] == [0, 1]
+    assert c.recv({"HEARTBEAT"}, timeout=3) is not None  # still alive
