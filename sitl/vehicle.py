@@ -40,11 +40,8 @@ failsafes, wind, RC, offboard.
 
 from __future__ import annotations
 
-import collections
 import logging
 import math
-import select
-import socket
 import struct
 import threading
 import time
@@ -53,14 +50,15 @@ from typing import Callable, Optional
 
 import numpy as np
 import pymap3d
-from pymavlink.dialects.v20 import common as mavlink
+from mavlink_bridge.dialect import rescue as mavlink
+
+from .node import COMP_ID, MavNode  # noqa: F401  (COMP_ID re-exported)
 
 log = logging.getLogger(__name__)
 
 DEFAULT_ORIGIN = (25.2736, 110.2900, 150.0)  # lat deg, lon deg, m AMSL (ground level)
 DEFAULT_BASE_PORT = 14540
 DEFAULT_GCS = ("127.0.0.1", 14550)
-COMP_ID = mavlink.MAV_COMP_ID_AUTOPILOT1  # 1
 
 # --------------------------------------------------------------------------- PX4 modes
 PX4_MAIN_MANUAL = 1
@@ -138,8 +136,6 @@ FORCE_MAGIC = 21196  # MAV_CMD_COMPONENT_ARM_DISARM param2: force
 MAX_MISSION_ITEMS = 1000
 UPLOAD_RETRY_S = 0.25  # wall: re-request a missing item after this long
 UPLOAD_MAX_RETRIES = 8
-PEER_TIMEOUT_S = 5.0  # wall: stop streaming to a peer silent this long
-MAX_PEERS = 32
 
 _GLOBAL_FRAMES_AMSL = {mavlink.MAV_FRAME_GLOBAL, mavlink.MAV_FRAME_GLOBAL_INT}
 _GLOBAL_FRAMES_REL = {
@@ -280,12 +276,15 @@ class _Upload:
 
 
 # --------------------------------------------------------------------------- vehicle
-class Vehicle:
+class Vehicle(MavNode):
     """One simulated PX4 quadrotor answering MAVLink 2 over UDP.
 
     `start()` opens the socket and starts the I/O thread; physics is advanced by
     calling `step(dt)` (a `Fleet` does that from its own thread).
     """
+
+    NAME = "uav"
+    DEFAULT_STREAMS = DEFAULT_STREAMS
 
     def __init__(
         self,
@@ -300,27 +299,9 @@ class Vehicle:
         local_port: int = 0,
         params: Optional[dict[str, float]] = None,
     ):
-        if not 1 <= sysid <= 254:
-            raise ValueError(f"sysid must be in 1..254, got {sysid}")
-        self.sysid = sysid
-        self.clock = clock
+        super().__init__(sysid, clock=clock, targets=[api_addr, gcs_addr], bind_host=bind_host,
+                         local_port=local_port)
         self.geo = geodesy
-        self.targets = [a for a in (api_addr, gcs_addr) if a is not None]
-        self._bind = (bind_host, local_port)
-
-        self._lock = threading.RLock()
-        self._stop = threading.Event()
-        self._thread: Optional[threading.Thread] = None
-        self.sock: Optional[socket.socket] = None
-        self._mav = mavlink.MAVLink(None, srcSystem=sysid, srcComponent=COMP_ID)
-        self._parsers: dict[tuple, mavlink.MAVLink] = {}
-        # Link statistics: datagrams received, frames decoded, bytes that did not parse.
-        self.rx_datagrams = 0
-        self.rx_messages = 0
-        self.rx_bad = 0
-        self._peers: dict[tuple, float] = {}
-        self._events: collections.deque = collections.deque()  # (msg, addr or None) from physics
-        self._wall0 = time.monotonic()
 
         # parameters
         self._param_names = list(DEFAULT_PARAMS)
@@ -332,11 +313,6 @@ class Vehicle:
                 self._param_names.append(k)
                 self._param_types[k] = mavlink.MAV_PARAM_TYPE_REAL32
             self._params[k] = v
-
-        # streams: msg id -> [interval_s, next_due]
-        self._streams: dict[int, list] = {}
-        for mid, hz in DEFAULT_STREAMS.items():
-            self._set_stream(mid, 1.0 / hz)
 
         # vehicle state (ENU about the origin; ground is u = 0)
         self.home = np.array([home_enu[0], home_enu[1], 0.0])
@@ -370,34 +346,6 @@ class Vehicle:
         self.commands_received = 0  # for tests / diagnostics
         self.acks_sent = 0
 
-    # ------------------------------------------------------------------ lifecycle
-    def start(self) -> None:
-        if self._thread is not None:
-            return
-        s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        s.bind(self._bind)
-        s.setblocking(False)
-        self.sock = s
-        self._stop.clear()
-        self._thread = threading.Thread(target=self._io_loop, name=f"sitl-uav{self.sysid}-io", daemon=True)
-        self._thread.start()
-
-    def stop(self, timeout: float = 2.0) -> None:
-        self._stop.set()
-        if self._thread is not None:
-            self._thread.join(timeout)
-            self._thread = None
-        if self.sock is not None:
-            try:
-                self.sock.close()
-            except OSError:
-                pass
-            self.sock = None
-
-    @property
-    def local_address(self) -> Optional[tuple]:
-        return self.sock.getsockname() if self.sock is not None else None
-
     # ------------------------------------------------------------------ derived state
     def param(self, name: str) -> float:
         return float(self._params[name])
@@ -409,9 +357,6 @@ class Vehicle:
     def geodetic(self) -> tuple[float, float, float]:
         """(lat, lon, alt AMSL) of the vehicle."""
         return self.geo.to_geodetic(*self.pos)
-
-    def _time_boot_ms(self) -> int:
-        return int(self.clock.time * 1000) & 0xFFFFFFFF
 
     def _cruise(self) -> float:
         v = self._speed_override if self._speed_override else self.param("MPC_XY_CRUISE")
@@ -658,104 +603,10 @@ class Vehicle:
             self.mode = MODE_LOITER  # after an auto-disarm PX4 users see Hold
         self._hold = self.pos.copy()
 
-    def _queue(self, msg, addr=None) -> None:
-        """From any thread: have the I/O thread send msg (to addr, or to all)."""
-        self._events.append((msg, addr))
+    def _tick(self, now: float) -> None:
+        self._upload_timeouts(now)
 
-    # ------------------------------------------------------------------ I/O thread
-    def _io_loop(self) -> None:
-        while not self._stop.is_set():
-            now = time.monotonic()
-            due = min((s[1] for s in self._streams.values() if s[0] > 0), default=now + 0.05)
-            timeout = max(0.0, min(due - now, 0.02))
-            sock = self.sock
-            if sock is None:
-                break
-            try:
-                r, _, _ = select.select([sock], [], [], timeout)
-            except (OSError, ValueError):
-                break
-            if r:
-                for _ in range(512):
-                    try:
-                        data, addr = sock.recvfrom(65535)
-                    except (BlockingIOError, InterruptedError):
-                        break
-                    except OSError:  # e.g. ICMP port unreachable surfaced on Linux
-                        break
-                    self._on_datagram(data, addr)
-            try:
-                self._drain_events()
-                self._send_streams(time.monotonic())
-                self._upload_timeouts(time.monotonic())
-            except Exception:  # never let a bug kill the link
-                log.exception("uav%d: I/O step failed", self.sysid)
-
-    def _on_datagram(self, data: bytes, addr) -> None:
-        self.rx_datagrams += 1
-        parser = self._parsers.get(addr)
-        if parser is None:
-            if len(self._parsers) >= MAX_PEERS * 2:
-                self._parsers.pop(next(iter(self._parsers)))
-            parser = mavlink.MAVLink(None, srcSystem=self.sysid, srcComponent=COMP_ID)
-            parser.robust_parsing = True
-            self._parsers[addr] = parser
-        try:
-            msgs = parser.parse_buffer(data) or []
-        except Exception:
-            self._parsers.pop(addr, None)  # start clean on the next datagram
-            self.rx_bad += 1
-            return
-        for msg in msgs:
-            try:
-                if msg.get_type() == "BAD_DATA":
-                    self.rx_bad += 1
-                    continue
-                self.rx_messages += 1
-                if msg.get_srcSystem() == self.sysid and msg.get_srcComponent() == COMP_ID:
-                    continue  # our own frame looped back
-                self._note_peer(addr)
-                self._handle(msg, addr)
-            except Exception:
-                log.debug("uav%d: dropped %r from %s", self.sysid, msg, addr, exc_info=True)
-
-    def _note_peer(self, addr) -> None:
-        if addr not in self._peers and len(self._peers) >= MAX_PEERS:
-            oldest = min(self._peers, key=self._peers.get)
-            self._peers.pop(oldest)
-        self._peers[addr] = time.monotonic()
-
-    def _destinations(self) -> list:
-        now = time.monotonic()
-        out = list(self.targets)
-        for a, t in list(self._peers.items()):
-            if now - t > PEER_TIMEOUT_S:
-                self._peers.pop(a, None)
-            elif a not in out:
-                out.append(a)
-        return out
-
-    def _send(self, msg, addr=None) -> None:
-        """Pack and send one message to addr, or to every destination."""
-        sock = self.sock
-        if sock is None:
-            return
-        buf = msg.pack(self._mav)
-        for a in [addr] if addr is not None else self._destinations():
-            try:
-                sock.sendto(buf, a)
-            except OSError:
-                pass
-
-    def _drain_events(self) -> None:
-        while self._events:
-            msg, addr = self._events.popleft()
-            self._send(msg, addr)
-
-    def _set_stream(self, msg_id: int, interval_s: float) -> None:
-        self._streams[msg_id] = [interval_s, time.monotonic()]
-
-    def _send_streams(self, now: float) -> None:
+    def _urgent_streams(self, now: float) -> None:
         # state changes go out at once (a 1 Hz heartbeat would miss short modes at high speed-up)
         hb_key = (self.mode, self.armed)
         if hb_key != self._last_hb_key:
@@ -764,28 +615,6 @@ class Vehicle:
         if self.landed_state != self._last_landed:
             self._last_landed = self.landed_state
             self._streams[mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE][1] = now
-        for mid, s in self._streams.items():
-            interval, due = s
-            if interval <= 0 or now < due:
-                continue
-            s[1] = due + interval if now - due < interval else now + interval
-            msg = self._build(mid)
-            if msg is not None:
-                self._send(msg)
-
-    # ------------------------------------------------------------------ message builders
-    def _build(self, mid: int):
-        b = self._builders().get(mid)
-        if b is None:
-            return None
-        with self._lock:
-            return b()
-
-    def _builders(self) -> dict[int, Callable]:
-        b = self.__dict__.get("_builder_table")
-        if b is None:
-            b = self._builder_table = self._make_builders()
-        return b
 
     def _make_builders(self) -> dict[int, Callable]:
         return {
@@ -923,22 +752,6 @@ class Vehicle:
         )
 
     # ------------------------------------------------------------------ input dispatch
-    def _handle(self, msg, addr) -> None:
-        t = msg.get_type()
-        ts = getattr(msg, "target_system", None)
-        tc = getattr(msg, "target_component", None)
-        if t == "PING":
-            if msg.target_system == 0 and msg.target_component == 0:
-                self._send(self._mav.ping_encode(msg.time_usec, msg.seq, msg.get_srcSystem(), msg.get_srcComponent()), addr)
-            return
-        if ts is not None and ts not in (0, self.sysid):
-            return
-        if tc is not None and tc not in (0, COMP_ID):
-            return
-        h = _HANDLERS.get(t)
-        if h is not None:
-            h(self, msg, addr)
-
     def _h_timesync(self, msg, addr) -> None:
         if msg.tc1 == 0:
             self._send(self._mav.timesync_encode(time.monotonic_ns(), msg.ts1), addr)
@@ -1371,6 +1184,7 @@ _HANDLERS: dict[str, Callable] = {
     "MISSION_CLEAR_ALL": Vehicle._h_mission_clear_all,
     "MISSION_SET_CURRENT": Vehicle._h_mission_set_current,
 }
+Vehicle.HANDLERS = _HANDLERS
 
 
 # --------------------------------------------------------------------------- fleet
