@@ -9,6 +9,7 @@ from __future__ import annotations
 import json
 import sys
 from pathlib import Path
+from typing import Optional
 
 import typer
 from rich.console import Console
@@ -199,43 +200,212 @@ def _host_port(flag: str, value: str) -> tuple[str, int] | None:
     return host, int(port)
 
 
+def _failures(specs: list[str], uav_count: int) -> dict[int, int]:
+    """--fail uavN@slotK (N 0-based, as the status table names UAVs) → {N: K}."""
+    import re
+
+    out = {}
+    for spec in specs:
+        m = re.fullmatch(r"uav(\d+)@slot(\d+)", spec.strip())
+        if not m:
+            raise UsageProblem(f"--fail = {spec!r}: expected uavN@slotK, e.g. uav1@slot2")
+        u, k = int(m.group(1)), int(m.group(2))
+        if u >= uav_count:
+            raise UsageProblem(f"--fail = {spec!r}: the scenario has uav0…uav{uav_count - 1}")
+        out[u] = k
+    return out
+
+
 @app.command("sitl")
 def sitl_command(
     scenario: str = typer.Option("default", help="Preset name or TOML file."),
     speedup: float = typer.Option(1.0, help="Simulated seconds per wall-clock second."),
     base_port: int = typer.Option(14540, help="UAV i sends its API link to 127.0.0.1:(base+i)."),
     gcs: str = typer.Option("127.0.0.1:14550", help="Ground-station address (HOST:PORT), or none."),
+    seed: int = typer.Option(0, help="Seed of the world (map, tasks, channel): episode 0 of evaluate --seed."),
+    fail: list[str] = typer.Option([], help="Fault injection: uavN@slotK stops UAV N answering at slot K."),
+    stats: Optional[Path] = typer.Option(None, help="Write per-system link statistics (JSON) here on exit."),
 ) -> None:
-    """Run the SITL's UAVs (MAVLink 2 over UDP, PX4 identities) until SIGINT or SIGTERM."""
+    """Run the SITL (UAVs, GER gateway, airship; MAVLink 2 over UDP, PX4 identities) until SIGINT or SIGTERM."""
     import signal
 
+    from sitl.mission import AIRSHIP_PORT_OFFSET, AIRSHIP_SYSID, GATEWAY_PORT_OFFSET, GATEWAY_SYSID
     from sitl.model.world import uav_start_positions
     from sitl.vehicle import Fleet
 
     if not speedup > 0:
         raise UsageProblem(f"--speedup = {speedup}: must be > 0")
     scn = scenario_mod.load(scenario)
-    if not 1024 <= base_port <= 65535 - scn.uav.count:
-        raise UsageProblem(f"--base-port = {base_port}: must leave room for {scn.uav.count} ports "
-                           "in 1024…65535")
+    if not 1034 <= base_port <= 65535 - scn.uav.count:
+        raise UsageProblem(f"--base-port = {base_port}: must leave room for {scn.uav.count} ports above it "
+                           "and 10 below it, in 1024…65535")
     gcs_addr = _host_port("--gcs", gcs)
+    failures = _failures(fail, scn.uav.count)
     z = scn.zone
     fleet = Fleet(scn.uav.count, speedup=speedup, base_port=base_port, gcs=gcs_addr,
                   origin=(z.origin_lat, z.origin_lon, z.origin_alt_m),
-                  homes=[tuple(p) for p in uav_start_positions(scn)])
+                  homes=[tuple(p) for p in uav_start_positions(scn)], scenario=scn, seed=seed,
+                  failures=failures)
 
     def stop(signum, frame):  # SIGTERM ends the run as Ctrl-C does
         raise KeyboardInterrupt
 
     signal.signal(signal.SIGTERM, stop)
-    with fleet:
-        print(f"sitl: scenario {scn.name}, {scn.uav.count} UAVs, speed-up {speedup:g}", flush=True)
-        for i, v in enumerate(fleet.vehicles):
-            print(f"  uav{i}: sysid {i + 1} (PX4 quadrotor), API link → udp 127.0.0.1:{base_port + i}"
-                  + (f", GCS → udp {gcs_addr[0]}:{gcs_addr[1]}" if gcs_addr else ""), flush=True)
-        print("  connect MAVSDK with udpin://0.0.0.0:" + str(base_port) + "; Ctrl-C to stop", flush=True)
-        fleet.serve_forever()
+    to_gcs = f", GCS → udp {gcs_addr[0]}:{gcs_addr[1]}" if gcs_addr else ""
+    try:
+        with fleet:
+            print(f"sitl: scenario {scn.name}, seed {seed}, {scn.uav.count} UAVs, {scn.ger.count} GERs, "
+                  f"speed-up {speedup:g}", flush=True)
+            for i, v in enumerate(fleet.vehicles):
+                print(f"  uav{i}: sysid {i + 1} (PX4 quadrotor), API link → udp 127.0.0.1:{base_port + i}{to_gcs}",
+                      flush=True)
+            print(f"  airship: sysid {AIRSHIP_SYSID}, → udp 127.0.0.1:{base_port + AIRSHIP_PORT_OFFSET}{to_gcs}",
+                  flush=True)
+            print(f"  ger-gateway: sysid {GATEWAY_SYSID} ({scn.ger.count} GERs), "
+                  f"→ udp 127.0.0.1:{base_port + GATEWAY_PORT_OFFSET}{to_gcs}", flush=True)
+            print("  connect MAVSDK with udpin://0.0.0.0:" + str(base_port) + "; Ctrl-C to stop", flush=True)
+            fleet.serve_forever()
+    finally:
+        if stats is not None:
+            stats.write_text(json.dumps({n.NAME + str(n.sysid): n.link_stats() for n in fleet.nodes}, indent=1))
     print("sitl: stopped", flush=True)
+
+
+# -- run --------------------------------------------------------------------------
+
+
+def _status_table(rows: list[dict]) -> Table:
+    table = Table(title="rescue-ctl run", expand=False)
+    for col in ("uav", "area", "target", "share", "latency", "energy", "queue", "state"):
+        table.add_column(col, justify="left" if col in ("uav", "target", "state") else "right")
+    for r in rows:
+        table.add_row(*(r[c] for c in ("uav", "area", "target", "share", "latency", "energy", "queue", "state")))
+    return table
+
+
+@app.command()
+def run(
+    sitl: bool = typer.Option(False, "--sitl", help="Start the SITL as a child process and fly against it."),
+    connect: Optional[str] = typer.Option(None, help="Controller only: udpin://HOST:PORT where UAV 0's "
+                                          "API link arrives (UAV i at PORT+i, GER gateway PORT−10, airship PORT−9)."),
+    scenario: str = typer.Option("default", help="Preset name or TOML file."),
+    policy: str = typer.Option("hg-maddpg", help="A policy name `evaluate` accepts, or a checkpoint path."),
+    slots: int = typer.Option(0, help="Fly only the first N slots (0: the whole episode)."),
+    speedup: float = typer.Option(1.0, help="SITL simulated seconds per wall second."),
+    record: Optional[Path] = typer.Option(None, help="MCAP file (default logs/run-YYYYmmdd-HHMMSS.mcap)."),
+    gcs: str = typer.Option("127.0.0.1:14550", help="Ground-station address the SITL also streams to, or none."),
+    seed: int = typer.Option(0, help="World seed: the live episode is evaluate's episode 0 of this seed."),
+    base_port: int = typer.Option(14540, help="UAV i's API link port is base+i (PX4 convention)."),
+    fail: list[str] = typer.Option([], help="Fault injection: uavN@slotK stops UAV N answering at slot K."),
+    live: bool = typer.Option(False, "--live", help="Also serve the recording's channels over the Foxglove "
+                              "WebSocket protocol."),
+    live_port: int = typer.Option(8765, help="Port of the --live Foxglove WebSocket server."),
+    json_out: bool = typer.Option(False, "--json", help="Print the summary as JSON."),
+) -> None:
+    """Fly one rescue episode through real MAVLink, record it to MCAP, print a summary."""
+    import time as _time
+
+    from rich.live import Live
+
+    from .live import run_episode
+
+    if sitl == (connect is not None):
+        raise UsageProblem("run: give exactly one of --sitl or --connect udpin://HOST:PORT")
+    if not speedup > 0:
+        raise UsageProblem(f"--speedup = {speedup}: must be > 0")
+    if slots < 0:
+        raise UsageProblem(f"--slots = {slots}: must be ≥ 0")
+    if policy == "oracle":
+        raise UsageProblem("--policy oracle: the oracle reads the world's realised channel, which a live "
+                           "controller cannot see; use it with evaluate")
+    scn = scenario_mod.load(scenario)
+    if connect is not None:
+        host, _, port = connect.removeprefix("udpin://").rpartition(":")
+        if not connect.startswith("udpin://") or not port.isdigit():
+            raise UsageProblem(f"--connect = {connect!r}: expected udpin://HOST:PORT, e.g. udpin://0.0.0.0:14540")
+        base_port = int(port)
+    if not 1034 <= base_port <= 65535 - scn.uav.count:
+        raise UsageProblem(f"--base-port = {base_port}: must leave room for {scn.uav.count} ports above it "
+                           "and 10 below it, in 1024…65535")
+    gcs_addr = _host_port("--gcs", gcs)
+    _failures(fail, scn.uav.count)
+    if fail and not sitl:
+        raise UsageProblem("--fail needs --sitl (faults are injected in the SITL)")
+    make = _policy_factory(policy, scn, seed)
+    make()  # a bad checkpoint fails here, before anything starts
+    if record is None:
+        Path("logs").mkdir(exist_ok=True)
+        record = Path("logs") / _time.strftime("run-%Y%m%d-%H%M%S.mcap")
+    elif record.exists() and record.is_dir():
+        raise UsageProblem(f"--record = {record}: is a directory")
+    record.parent.mkdir(parents=True, exist_ok=True)
+
+    use_live = err.is_terminal and not json_out
+    display = Live(console=err, refresh_per_second=4, transient=False) if use_live else None
+    last = {"t": 0.0}
+
+    def on_status(rows):
+        if display is not None and _time.monotonic() - last["t"] > 0.2:
+            last["t"] = _time.monotonic()
+            display.update(_status_table(rows))
+
+    def log(msg: str) -> None:
+        err.print(f"run: {msg}", markup=False, highlight=False)
+
+    err.print(f"run: scenario {scn.name}, policy {policy}, seed {seed}, speed-up {speedup:g}; "
+              f"recording to {record}" + (f"; Foxglove live view ws://localhost:{live_port}" if live else ""),
+              markup=False, highlight=False)
+    if display is not None:
+        display.start()
+    try:
+        res = run_episode(scn, scenario, make, policy, seed=seed, slots=slots or None, speedup=speedup,
+                          base_port=base_port, gcs=gcs_addr, record=record, failures=fail,
+                          start_sitl=sitl, live_port=live_port if live else None, on_status=on_status, log=log)
+    finally:
+        if display is not None:
+            display.stop()
+    _print_run(res, json_out)
+    if res.interrupted:
+        raise typer.Exit(130)
+    if res.error:
+        err.print(f"rescue-ctl: run failed: {res.error}", markup=False, highlight=False)
+        raise typer.Exit(1)
+
+
+def _policy_factory(policy: str, scn, seed: int):
+    from .baselines import make_policy
+
+    if policy in POLICIES:
+        return lambda: make_policy(policy, seed, 0)
+    if policy not in LEARNED and not checkpoint_path(policy).exists():
+        raise UsageProblem(f"--policy {policy!r}: not a policy name ({', '.join(POLICIES + LEARNED)}) "
+                           "nor a checkpoint file")
+    from .learned import load_policy
+
+    return lambda: load_policy(policy, scn, seed)
+
+
+def _print_run(res, json_out: bool) -> None:
+    s = res.summary
+    if json_out:
+        print(json.dumps({"record": res.record, "error": res.error, "interrupted": res.interrupted,
+                          "summary": s.to_dict() if s else None, "slot_model": res.model,
+                          "sitl_stats": res.sitl_stats}, indent=1))
+        return
+    if s is not None and s.slots:
+        table = Table(title=f"{s.scenario} · {s.policy} · seed {s.seed}")
+        for col in ("slot", "area", "target", "share", "latency s", "slot model s", "energy Wh", "queue Wh"):
+            table.add_column(col, justify="right")
+        for rec, m in zip(s.slots, res.model + [None] * len(s.slots)):
+            fmt = lambda v: "\n".join("—" if x is None else f"{x:.2f}" for x in v)  # noqa: E731
+            table.add_row(str(rec.slot), "\n".join(map(str, rec.areas)),
+                          "\n".join(n if a else "lost" for n, a in zip(rec.target_name, rec.alive)),
+                          "\n".join(f"{x:.3f}" for x in rec.local_share), fmt(rec.latency_s),
+                          fmt(m["latency_s"]) if m else "", fmt(rec.energy_wh), fmt(rec.queue_wh))
+        out.print(table)
+        out.print(f"mean latency {s.mean_latency_s:.3f} s over {len(s.slots)} slots; wall {s.wall_s:.1f} s"
+                  + (f"; lost: {', '.join(s.lost)}" if s.lost else ""), markup=False, highlight=False)
+    print(f"recording: {res.record}")
 
 
 # -- experiment -------------------------------------------------------------------

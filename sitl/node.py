@@ -59,6 +59,7 @@ class MavNode:
         self.tx_frames: collections.Counter = collections.Counter()
         self.silent = False
         """Fault injection: a silent node neither sends nor answers (a lost vehicle)."""
+        self._silence_pending = False
         self._peers: dict[tuple, float] = {}
         self._events: collections.deque = collections.deque()  # (msg, addr or None) from other threads
         self._streams: dict[int, list] = {}  # msg id -> [interval_s, next_due]
@@ -131,10 +132,16 @@ class MavNode:
                         self._on_datagram(data, addr)
             try:
                 self._drain_events()
+                if self._silence_pending:  # what was queued before the fault still went out
+                    self.silent, self._silence_pending = True, False
                 self._send_streams(time.monotonic())
                 self._tick(time.monotonic())
             except Exception:  # never let a bug kill the link
                 log.exception("%s%d: I/O step failed", self.NAME, self.sysid)
+
+    def go_silent(self) -> None:
+        """Stop answering after the frames already queued have been sent (fault injection)."""
+        self._silence_pending = True
 
     def _tick(self, now: float) -> None:
         """Per-iteration work of the I/O thread (timeouts); override."""

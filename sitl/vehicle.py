@@ -202,6 +202,7 @@ DEFAULT_STREAMS: dict[int, float] = {
     mavlink.MAVLINK_MSG_ID_HOME_POSITION: 0.5,
     mavlink.MAVLINK_MSG_ID_MISSION_CURRENT: 1.0,
     mavlink.MAVLINK_MSG_ID_SYSTEM_TIME: 1.0,
+    mavlink.MAVLINK_MSG_ID_RESCUE_UAV_STATE: 2.0,
 }
 
 
@@ -343,6 +344,7 @@ class Vehicle(MavNode):
 
         self._last_hb_key = None
         self._last_landed = None
+        self.mission_world = None  # a sitl.mission.MissionWorld executes offload commands
         self.commands_received = 0  # for tests / diagnostics
         self.acks_sent = 0
 
@@ -388,8 +390,8 @@ class Vehicle(MavNode):
         sp = float(np.hypot(self.vel[0], self.vel[1]))
         if sp > 0.3:
             self.yaw = math.atan2(self.vel[0], self.vel[1])
-        # battery
-        if self.armed:
+        # battery: from the mission world's energies (SPEC §6) when there is one, else a nominal drain
+        if self.armed and self.mission_world is None:
             rate = 1.0 / 1200.0 if self.in_air else 1.0 / 6000.0
             self.battery = max(0.0, self.battery - rate * dt)
 
@@ -639,6 +641,7 @@ class Vehicle(MavNode):
                 int(time.time() * 1e6), self._time_boot_ms()
             ),
             mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION: self._autopilot_version_msg,
+            mavlink.MAVLINK_MSG_ID_RESCUE_UAV_STATE: self._uav_state_msg,
             mavlink.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN: lambda: self._mav.gps_global_origin_encode(
                 int(self.geo.lat0 * 1e7), int(self.geo.lon0 * 1e7), int(self.geo.h0 * 1000), int(time.time() * 1e6)
             ),
@@ -727,8 +730,26 @@ class Vehicle(MavNode):
         cap = self._params.get("BAT1_CAPACITY", 5000.0)
         return self._mav.battery_status_encode(
             0, mavlink.MAV_BATTERY_FUNCTION_ALL, mavlink.MAV_BATTERY_TYPE_LIPO, 2500, volts,
-            int(self._current_a() * 100), int((1.0 - self.battery) * cap), -1, int(round(self.battery * 100)),
+            int(self._current_a() * 100), int((1.0 - self.battery) * cap), self._energy_consumed_hj(),
+            int(round(self.battery * 100)),
         )
+
+    def _energy_consumed_hj(self) -> int:
+        """BATTERY_STATUS.energy_consumed (hJ): the mission energy of SPEC §6, −1 without a mission world."""
+        if self.mission_world is None:
+            return -1
+        return int(round(self.mission_world.energy_used_wh(self.sysid - 1) * 36.0))
+
+    def _uav_state_msg(self):
+        return self.mission_world.uav_state_msg(self) if self.mission_world is not None else None
+
+    def _h_rescue_offload_command(self, msg, addr) -> None:
+        if self.mission_world is None:
+            self._send(self._mav.rescue_offload_result_encode(
+                msg.task_id, msg.slot, mavlink.RESCUE_RESULT_REJECTED, mavlink.RESCUE_TARGET_LOCAL, -1, 0,
+                msg.local_share, *([0.0] * 9)), addr)
+            return
+        self.mission_world.offload(self, msg, addr)
 
     def _home_msg(self):
         lat, lon, h = self.geo.to_geodetic(*self.home)
@@ -1183,6 +1204,7 @@ _HANDLERS: dict[str, Callable] = {
     "MISSION_ACK": Vehicle._h_mission_ack,
     "MISSION_CLEAR_ALL": Vehicle._h_mission_clear_all,
     "MISSION_SET_CURRENT": Vehicle._h_mission_set_current,
+    "RESCUE_OFFLOAD_COMMAND": Vehicle._h_rescue_offload_command,
 }
 Vehicle.HANDLERS = _HANDLERS
 
@@ -1214,12 +1236,25 @@ class Fleet:
         local_base_port: Optional[int] = None,
         physics_dt: float = 0.05,
         params: Optional[dict[str, float]] = None,
+        scenario=None,
+        seed: int = 0,
+        failures: Optional[dict[int, int]] = None,
     ):
         if not 1 <= count <= 254:
             raise ValueError(f"count must be in 1..254, got {count}")
         self.clock = SimClock(speedup)
         self.geodesy = Geodesy(*origin)
         self.physics_dt = float(physics_dt)
+        self.mission = None
+        if scenario is not None:  # the rescue world: GER gateway, airship, offload execution
+            from .mission import MissionWorld
+
+            uav = scenario.uav
+            params = {"MPC_XY_VEL_MAX": max(uav.v_max, 12.0), "MPC_XY_CRUISE": uav.v_max,
+                      "MIS_TAKEOFF_ALT": uav.altitude_m, "MPC_Z_VEL_MAX_UP": 5.0,
+                      "MPC_TKO_SPEED": 5.0, "MPC_LAND_SPEED": 3.0, **(params or {})}
+            self.mission = MissionWorld(scenario, seed, self.geodesy, self.clock, base_port=base_port,
+                                        api_host=api_host, gcs=gcs, bind_host=bind_host, failures=failures)
         self.vehicles = [
             Vehicle(
                 i + 1,
@@ -1234,6 +1269,10 @@ class Fleet:
             )
             for i in range(count)
         ]
+        self.nodes = list(self.vehicles)
+        if self.mission is not None:
+            self.mission.attach(self.vehicles)
+            self.nodes += self.mission.nodes
         self._stop = threading.Event()
         self._thread: Optional[threading.Thread] = None
 
@@ -1249,7 +1288,7 @@ class Fleet:
             return
         started = []
         try:
-            for v in self.vehicles:
+            for v in self.nodes:
                 v.start()
                 started.append(v)
         except Exception:
@@ -1265,7 +1304,7 @@ class Fleet:
         if self._thread is not None:
             self._thread.join(2.0)
             self._thread = None
-        for v in self.vehicles:
+        for v in self.nodes:
             v.stop()
 
     def serve_forever(self) -> None:
@@ -1290,3 +1329,8 @@ class Fleet:
                         v.step(h)
                     except Exception:
                         log.exception("uav%d: physics step failed", v.sysid)
+                if self.mission is not None:
+                    try:
+                        self.mission.step(h)
+                    except Exception:
+                        log.exception("mission world: step failed")

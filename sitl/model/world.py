@@ -472,9 +472,17 @@ class World:
 
     def advance(self, areas: np.ndarray, out: SlotOutcome) -> None:
         """Commit an executed slot (W, U): move the UAVs, drain batteries, mark visits (S27)."""
-        self.uav_xy = out.end_xy.copy()
-        self.energy_used_wh += out.energy_wh
-        np.put_along_axis(self.visited, areas, True, axis=1)
+        self.commit(areas, out.end_xy, out.energy_wh)
+
+    def commit(self, areas: np.ndarray, end_xy: np.ndarray, energy_wh: np.ndarray) -> None:
+        """S27 from given leg ends (W, U, 2) and energies (W, U); area −1 marks a UAV that ran no task."""
+        self.uav_xy = np.array(end_xy, dtype=float)
+        self.energy_used_wh += energy_wh
+        if (areas >= 0).all():
+            np.put_along_axis(self.visited, areas, True, axis=1)
+        else:
+            wi, ui = np.nonzero(areas >= 0)
+            self.visited[wi, areas[wi, ui]] = True
         self._advance_availability()
         self.slot += 1
 

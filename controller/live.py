@@ -1,0 +1,795 @@
+"""The live controller: the decision pipeline of SPEC §7–§9 flown over MAVLink.
+
+One `LiveController` talks to the SITL's systems (or any MAVLink systems that
+speak the `rescue` dialect) through a **recording relay**:
+
+    SITL UAV i ──udp──▶ relay socket 127.0.0.1:(base+i) ──▶ MAVSDK (udpin on a private port)
+                          │   ▲                             (mission upload, arm, take-off, land)
+                          │   └── rescue dialect frames from the controller (pymavlink)
+                          └──▶ every datagram, both ways, to the MCAP recorder
+
+The relay owns the sockets the SITL sends to, so every byte of every link is
+recorded (DESIGN.md, recording contract). Standard services go through MAVSDK
+(Action, MissionRaw); the `rescue` dialect (GER status, offload commands and
+results, energy queues) goes through a pymavlink link on the same socket — the
+choice issue 5 leaves open, documented in docs/mavlink.md.
+
+Each slot the controller builds the same `WorldView` that training uses from
+telemetry (RESCUE_UAV_STATE, RESCUE_GER_STATUS, RESCUE_SUBAREA,
+RESCUE_OBSTACLE), selects areas with the Hungarian step (S24), runs the policy
+(S25–S26), plans each leg with `sitl.model`'s path planner and uploads it as a
+mission, and, when a UAV reaches its leg end, sends its offload command. The
+energies of the offload results update the queues (S20). A UAV silent for
+`LOST_AFTER_S` of wall time is declared lost: the remaining slots are planned
+over the others with the same Hungarian step.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import collections
+import math
+import select
+import socket
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable, Optional
+
+import numpy as np
+
+from mavlink_bridge.dialect import rescue as mavlink
+from sitl.mission import (AIRSHIP_PORT_OFFSET, AIRSHIP_SYSID, GATEWAY_PORT_OFFSET, GATEWAY_SYSID,
+                          digest64)
+from sitl.model import energy
+from sitl.model.scenario import Scenario
+from sitl.model.view import WorldView
+from sitl.model.world import ChannelDraws, evaluate_slot
+
+from . import queues as q
+from .areas import select_areas
+from .baselines import SlotContext
+from .observation import build_observation
+
+CONTROLLER_SYSID = 246  # MAVSDK's ground station is 245
+CONTROLLER_COMPID = mavlink.MAV_COMP_ID_ONBOARD_COMPUTER  # 191
+LOST_AFTER_S = 1.5  # wall: a UAV silent this long is lost (issue 5: noticed within 3 s)
+TARGET_NAMES = {mavlink.RESCUE_TARGET_LOCAL: "local", mavlink.RESCUE_TARGET_GER: "ger",
+                mavlink.RESCUE_TARGET_AIRSHIP: "airship"}
+
+
+class LiveError(RuntimeError):
+    """The live run could not go on (a system never appeared, a slot timed out)."""
+
+
+# --------------------------------------------------------------------------- relay
+@dataclass
+class Link:
+    name: str
+    sock: socket.socket
+    sysid: int
+    peer: Optional[tuple] = None  # the system's address, learned from its first datagram
+    mavsdk: Optional[socket.socket] = None  # our socket facing MAVSDK, for UAV links
+    mavsdk_addr: Optional[tuple] = None
+    mavsdk_port: int = 0
+    last_rx: float = 0.0
+    rx_frames: int = 0
+    tx_frames: int = 0
+    parser: object = None
+    encoder: object = None
+
+
+class Relay:
+    """The controller's side of every link: owns the sockets, records, decodes, forwards."""
+
+    def __init__(self, recorder, on_message: Callable[[Link, object], None]):
+        self.recorder = recorder
+        self.on_message = on_message
+        self.links: dict[str, Link] = {}
+        self._by_sock: dict[socket.socket, tuple[Link, str]] = {}
+        self._stop = threading.Event()
+        self._thread: Optional[threading.Thread] = None
+        self.forward_to_vehicles = True
+        self._send_lock = threading.Lock()
+
+    def add(self, name: str, port: int, sysid: int, *, mavsdk: bool = False, host: str = "127.0.0.1") -> Link:
+        s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        s.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 22)
+        try:
+            s.bind((host, port))
+        except OSError as exc:
+            s.close()
+            raise LiveError(f"cannot listen on udp {host}:{port} for {name} ({exc.strerror}); "
+                            "is another controller or ground station using it?") from None
+        s.setblocking(False)
+        parser = mavlink.MAVLink(None, CONTROLLER_SYSID, CONTROLLER_COMPID)
+        parser.robust_parsing = True
+        link = Link(name, s, sysid, parser=parser,
+                    encoder=mavlink.MAVLink(None, CONTROLLER_SYSID, CONTROLLER_COMPID))
+        self._by_sock[s] = (link, "system")
+        if mavsdk:
+            m = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+            m.bind(("127.0.0.1", 0))
+            m.setblocking(False)
+            link.mavsdk = m
+            self._by_sock[m] = (link, "mavsdk")
+        self.links[name] = link
+        return link
+
+    def start(self) -> None:
+        self._thread = threading.Thread(target=self._loop, name="relay", daemon=True)
+        self._thread.start()
+
+    def stop(self) -> None:
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(2.0)
+        for s in list(self._by_sock):
+            try:
+                s.close()
+            except OSError:
+                pass
+
+    def send(self, link: Link, msg) -> bool:
+        """Send a dialect message to the link's system (recorded as tx)."""
+        if link.peer is None:
+            return False
+        with self._send_lock:
+            data = msg.pack(link.encoder)
+        return self._to_system(link, data)
+
+    def _to_system(self, link: Link, data: bytes) -> bool:
+        try:
+            link.sock.sendto(data, link.peer)
+        except OSError:
+            return False
+        self.recorder.raw(link.name, "tx", data)
+        link.tx_frames += _frame_count(data)
+        return True
+
+    def drain(self, quiet_s: float = 0.3, limit_s: float = 3.0) -> None:
+        """Wait until no datagram arrived for quiet_s (the systems have stopped sending)."""
+        t0 = time.monotonic()
+        while time.monotonic() - t0 < limit_s:
+            last = max((l.last_rx for l in self.links.values()), default=0.0)
+            if time.monotonic() - last > quiet_s:
+                return
+            time.sleep(0.05)
+
+    def _loop(self) -> None:
+        while not self._stop.is_set():
+            socks = list(self._by_sock)
+            try:
+                ready, _, _ = select.select(socks, [], [], 0.05)
+            except (OSError, ValueError):
+                if self._stop.is_set():
+                    return
+                continue
+            for s in ready:
+                link, side = self._by_sock[s]
+                for _ in range(256):
+                    try:
+                        data, addr = s.recvfrom(65535)
+                    except (BlockingIOError, InterruptedError, OSError):
+                        break
+                    if side == "mavsdk":  # MAVSDK → the system
+                        link.mavsdk_addr = addr
+                        if self.forward_to_vehicles and link.peer is not None:
+                            self._to_system(link, data)
+                        continue
+                    link.peer = addr
+                    link.last_rx = time.monotonic()
+                    self.recorder.raw(link.name, "rx", data)
+                    if link.mavsdk is not None and link.mavsdk_port:
+                        try:
+                            link.mavsdk.sendto(data, ("127.0.0.1", link.mavsdk_port))
+                        except OSError:
+                            pass
+                    try:
+                        msgs = link.parser.parse_buffer(data) or []
+                    except Exception:
+                        msgs = []
+                    for m in msgs:
+                        if m.get_type() == "BAD_DATA":
+                            continue
+                        link.rx_frames += 1
+                        self.on_message(link, m)
+
+
+def _frame_count(data: bytes) -> int:
+    p = mavlink.MAVLink(None)
+    p.robust_parsing = True
+    try:
+        return sum(1 for m in (p.parse_buffer(data) or []) if m.get_type() != "BAD_DATA")
+    except Exception:
+        return 0
+
+
+# --------------------------------------------------------------------------- telemetry
+@dataclass
+class UavTelemetry:
+    lat: float = math.nan
+    lon: float = math.nan
+    rel_alt: float = math.nan
+    xy: Optional[tuple] = None
+    state_slot: int = -1
+    battery_wh: float = math.nan
+    tx_power_w: float = math.nan
+    bandwidth_hz: float = math.nan
+    landed_state: int = 0
+    armed: bool = False
+    reached: int = -1
+    track: list = field(default_factory=list)
+
+
+class Telemetry:
+    """What the controller knows, updated by the relay thread from decoded messages."""
+
+    def __init__(self, scenario: Scenario, recorder):
+        self.scenario = scenario
+        self.recorder = recorder
+        self.lock = threading.Lock()
+        u = scenario.uav.count
+        self.uavs = [UavTelemetry() for _ in range(u)]
+        self.gers: dict[int, tuple] = {}
+        self.subareas: dict[int, tuple] = {}
+        self.obstacles: dict[int, tuple] = {}
+        self.slot_status = None
+        self.results: dict[int, object] = {}
+        self.counts = collections.Counter()
+
+    def on_message(self, link: Link, m) -> None:
+        t = m.get_type()
+        self.counts[t] += 1
+        sysid = m.get_srcSystem()
+        with self.lock:
+            if 1 <= sysid <= len(self.uavs) and link.sysid == sysid:
+                self._uav(sysid - 1, t, m)
+            elif sysid == GATEWAY_SYSID:
+                if t == "RESCUE_GER_STATUS":
+                    self.gers[m.ger_id] = (m.slot, m.x, m.y, m.available_hz, m.peak_hz, m.subarea)
+                elif t == "RESCUE_SUBAREA":
+                    self.subareas[m.subarea] = (m.data_bits, m.intensity, m.visited)
+                elif t == "RESCUE_OBSTACLE":
+                    self.obstacles[m.obstacle_id] = (m.x, m.y, m.radius, m.height)
+                elif t == "RESCUE_SLOT_STATUS":
+                    self.slot_status = m
+        if t != "BAD_DATA":
+            self.recorder.json("/mavlink/decoded", {"link": link.name, "direction": "rx", "sysid": sysid,
+                                                    "compid": m.get_srcComponent(), "msg": t,
+                                                    "fields": _fields(m)})
+
+    def _uav(self, u: int, t: str, m) -> None:
+        s = self.uavs[u]
+        if t == "GLOBAL_POSITION_INT":
+            s.lat, s.lon, s.rel_alt = m.lat * 1e-7, m.lon * 1e-7, m.relative_alt * 1e-3
+            self.recorder.location(f"uav{u}", s.lat, s.lon, m.alt * 1e-3)
+        elif t == "RESCUE_UAV_STATE":
+            s.xy, s.state_slot = (m.x, m.y), m.slot
+            s.battery_wh, s.tx_power_w, s.bandwidth_hz = m.battery_wh, m.tx_power_w, m.bandwidth_hz
+            z = s.rel_alt if math.isfinite(s.rel_alt) else 0.0
+            if not s.track or math.dist(s.track[-1][:2], s.xy) > 5.0:
+                s.track.append((m.x, m.y, z))
+            self.recorder.transforms({f"uav{u}": (m.x, m.y, z, 0.0, 0.0, 0.0, 1.0)})
+        elif t == "EXTENDED_SYS_STATE":
+            s.landed_state = m.landed_state
+        elif t == "HEARTBEAT":
+            s.armed = bool(m.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
+        elif t == "MISSION_ITEM_REACHED":
+            s.reached = max(s.reached, m.seq)
+        elif t == "RESCUE_OFFLOAD_RESULT":
+            self.results[m.task_id] = m
+
+
+def _fields(m) -> dict:
+    d = m.to_dict()
+    d.pop("mavpackettype", None)
+    return {k: (v if not isinstance(v, bytes) else v.hex()) if not isinstance(v, float) or math.isfinite(v)
+            else None for k, v in d.items()}
+
+
+# --------------------------------------------------------------------------- the run
+@dataclass
+class SlotRecord:
+    slot: int
+    areas: list
+    target: list
+    target_name: list
+    local_share: list
+    latency_s: list
+    success: list
+    energy_wh: list
+    queue_wh: list
+    alive: list
+
+
+@dataclass
+class LiveSummary:
+    scenario: str
+    policy: str
+    seed: int
+    slots: list[SlotRecord]
+    lost: dict
+    wall_s: float
+    frames: dict
+
+    @property
+    def mean_latency_s(self) -> float:
+        vals = [v for s in self.slots for v, a in zip(s.latency_s, s.alive) if a and v is not None]
+        return float(np.mean(vals)) if vals else math.nan
+
+    def to_dict(self) -> dict:
+        return {"scenario": self.scenario, "policy": self.policy, "seed": self.seed,
+                "slots": [vars(s) for s in self.slots], "lost": self.lost,
+                "mean_latency_s": self.mean_latency_s, "wall_s": self.wall_s, "frames": self.frames}
+
+
+class LiveController:
+    """Flies one episode (or its first `slots` slots) over MAVLink; see the module docstring."""
+
+    def __init__(self, scenario: Scenario, policy, policy_name: str, *, seed: int, base_port: int,
+                 recorder, slots: Optional[int] = None, on_status: Optional[Callable] = None,
+                 log: Callable[[str], None] = print, slot_timeout_s: float = 120.0):
+        from sitl.model.world import World
+
+        self.scn = scenario
+        self.policy = policy
+        self.policy_name = policy_name
+        self.seed = seed
+        self.recorder = recorder
+        self.slots = scenario.episode.slots if slots is None else min(slots, scenario.episode.slots)
+        self.on_status = on_status or (lambda rows: None)
+        self.log = log
+        self.slot_timeout_s = slot_timeout_s
+        from sitl.vehicle import Geodesy
+
+        z = scenario.zone
+        self.geodesy = Geodesy(z.origin_lat, z.origin_lon, z.origin_alt_m)
+        self.tel = Telemetry(scenario, recorder)
+        self.relay = Relay(recorder, self.tel.on_message)
+        u = scenario.uav.count
+        self.uav_links = [self.relay.add(f"uav{i}", base_port + i, i + 1, mavsdk=True) for i in range(u)]
+        self.gateway = self.relay.add("ger-gateway", base_port + GATEWAY_PORT_OFFSET, GATEWAY_SYSID)
+        self.airship = self.relay.add("airship", base_port + AIRSHIP_PORT_OFFSET, AIRSHIP_SYSID)
+        shape = World(scenario, 1, 0)  # the grid and GER-per-cell layout: scenario constants only
+        self.grid, self.cell_gers = shape.grid, shape.cell_gers
+        self.queues = q.EnergyQueues(1, u, scenario.energy_budget_wh)
+        self.alive = np.ones(u, dtype=bool)
+        self.lost: dict[str, dict] = {}
+        self.visited = np.zeros((1, self.grid.count), dtype=bool)
+        self.records: list[SlotRecord] = []
+        self._task_id = 0
+        self.status_rows = [{"uav": f"uav{i}", "area": "", "target": "", "share": "", "latency": "",
+                             "energy": "", "queue": "", "state": "connecting"} for i in range(u)]
+
+    # -- helpers -------------------------------------------------------------------------
+    async def _until(self, pred, timeout: float, what: str, check_lost: bool = True):
+        deadline = time.monotonic() + timeout
+        while True:
+            if check_lost:
+                self._check_lost()
+            v = pred()
+            if v:
+                return v
+            if time.monotonic() > deadline:
+                raise LiveError(f"timed out after {timeout:g} s waiting for {what}")
+            await asyncio.sleep(0.02)
+
+    def _check_lost(self) -> None:
+        now = time.monotonic()
+        for i, link in enumerate(self.uav_links):
+            if self.alive[i] and link.last_rx > 0 and now - link.last_rx > LOST_AFTER_S:
+                self.alive[i] = False
+                silent = now - link.last_rx
+                self.lost[f"uav{i}"] = {"slot": len(self.records), "silent_s": round(silent, 3)}
+                msg = (f"uav{i} lost: silent for {silent:.2f} s wall at slot {len(self.records)}; "
+                       f"re-planning over {int(self.alive.sum())} UAVs")
+                self.recorder.log("warning", msg)
+                self.log(msg)
+                self.status_rows[i]["state"] = "LOST"
+                self.on_status(self.status_rows)
+
+    def _alive_idx(self) -> np.ndarray:
+        return np.nonzero(self.alive)[0]
+
+    def _status(self, i: int, **kw) -> None:
+        self.status_rows[i].update(kw)
+        self.on_status(self.status_rows)
+
+    # -- the world view from telemetry ---------------------------------------------------------
+    def _view_ready(self, slot: int) -> bool:
+        t = self.tel
+        with t.lock:
+            st = t.slot_status
+            if st is None or st.slot != slot or st.state != mavlink.RESCUE_SLOT_WAITING:
+                return False
+            if len(t.gers) < self.scn.ger.count or any(g[0] != slot for g in t.gers.values()):
+                return False
+            if len(t.subareas) < self.grid.count or len(t.obstacles) < self.scn.obstacles.count:
+                return False
+            return all(t.uavs[i].state_slot == slot for i in self._alive_idx())
+
+    def _view(self, slot: int) -> WorldView:
+        t, scn = self.tel, self.scn
+        with t.lock:
+            j, b, z = scn.ger.count, self.grid.count, scn.obstacles.count
+            gers = [t.gers[k] for k in range(j)]
+            subs = [t.subareas[k] for k in range(b)]
+            obst = np.array([t.obstacles[k] for k in range(z)], dtype=float).reshape(z, 4)
+            uavs = t.uavs
+            return WorldView(
+                scenario=scn, grid=self.grid, slot=slot,
+                uav_xy=np.array([[u.xy for u in uavs]], dtype=float),
+                battery_wh=np.array([[u.battery_wh for u in uavs]]),
+                visited=self.visited.copy(),
+                subarea_data_bits=np.array([[s[0] for s in subs]]),
+                subarea_intensity=np.array([[s[1] for s in subs]]),
+                ger_xy=np.array([[(g[1], g[2]) for g in gers]]).reshape(1, j, 2),
+                ger_available_hz=np.array([[g[3] for g in gers]]).reshape(1, j),
+                cell_gers=self.cell_gers,
+                uav_tx_power_w=np.array([[u.tx_power_w for u in uavs]]),
+                uav_bandwidth_hz=np.array([[u.bandwidth_hz for u in uavs]]),
+                obstacle_xy=obst[None, :, :2], obstacle_radius=obst[None, :, 2],
+                obstacle_height=obst[None, :, 3],
+            )
+
+    def _scene(self, view: WorldView) -> None:
+        lo, hi = self.grid.bounds()
+        peak = {j: g[4] for j, g in self.tel.gers.items()}
+        self.recorder.scene(
+            obstacles=[tuple(map(float, (*view.obstacle_xy[0, z], view.obstacle_radius[0, z],
+                                         view.obstacle_height[0, z]))) for z in range(view.obstacle_xy.shape[1])],
+            subareas=[(float(lo[b, 0]), float(lo[b, 1]), float(hi[b, 0]), float(hi[b, 1]))
+                      for b in range(self.grid.count)],
+            gers=[(float(view.ger_xy[0, j, 0]), float(view.ger_xy[0, j, 1]),
+                   float(view.ger_available_hz[0, j] / peak[j]) if peak.get(j) else 0.0)
+                  for j in range(view.ger_xy.shape[1])],
+            trajectories={f"uav{i}": list(u.track) for i, u in enumerate(self.tel.uavs)})
+
+    # -- the episode ----------------------------------------------------------------------
+    async def run(self) -> LiveSummary:
+        from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
+
+        t0 = time.monotonic()
+        _route_mavsdk_logs(self.recorder)
+        self.relay.start()
+        config = Configuration.create_with_component_type(ComponentType.GROUND_STATION)
+        sdk = Mavsdk(config)
+        try:
+            for link in self.uav_links:
+                port = _free_udp_port()
+                link.mavsdk_port = port
+                await sdk.add_any_connection(f"udpin://127.0.0.1:{port}")
+            systems = await self._discover(sdk)
+            await self._check_world()
+            await self._take_off(systems)
+            for slot in range(self.slots):
+                await self._slot(slot, systems)
+            await self._land(systems)
+        finally:
+            self.relay.forward_to_vehicles = False
+            try:
+                sdk.destroy()
+            except Exception:
+                pass
+        frames = {l.name: {"rx": l.rx_frames, "tx": l.tx_frames} for l in self.relay.links.values()}
+        return LiveSummary(self.scn.name, self.policy_name, self.seed, self.records, self.lost,
+                           time.monotonic() - t0, frames)
+
+    async def _discover(self, sdk) -> dict:
+        want = {i + 1 for i in range(self.scn.uav.count)}
+        found: dict[int, object] = {}
+        deadline = time.monotonic() + 30.0
+        while want - set(found):
+            for s in await sdk.get_systems():
+                sid = await s.get_system_id()
+                if sid in want and await s.has_autopilot():
+                    found[sid] = s
+            if time.monotonic() > deadline:
+                raise LiveError(f"MAVSDK found UAVs {sorted(found)} of {sorted(want)} within 30 s")
+            await asyncio.sleep(0.1)
+        self.log(f"connected: {len(found)} UAVs through MAVSDK, GER gateway and airship through the rescue link")
+        self.recorder.log("info", f"connected to {len(found)} UAVs")
+        return {sid - 1: s for sid, s in found.items()}
+
+    async def _check_world(self) -> None:
+        await self._until(lambda: self.tel.slot_status is not None, 20.0, "the GER gateway's slot status",
+                          check_lost=False)
+        st = self.tel.slot_status
+        if st.scenario_digest != digest64(self.scn):
+            raise LiveError("the SITL runs a different scenario than the controller (digest mismatch)")
+        if st.slot != 0:
+            raise LiveError(f"the SITL's episode is at slot {st.slot}, not at its start; restart it")
+
+    async def _take_off(self, systems: dict) -> None:
+        from mavsdk.asyncio.plugins.action import ActionAsync
+
+        alt = self.scn.uav.altitude_m
+        for i, s in systems.items():
+            act = ActionAsync(s)
+            await act.set_takeoff_altitude(alt)
+            await _retry(act.arm, f"arm uav{i}")
+            await _retry(act.takeoff, f"take off uav{i}")
+            self._status(i, state="take-off")
+            self.recorder.log("info", f"uav{i}: armed, taking off to {alt:g} m")
+        tel = self.tel
+        await self._until(lambda: all(tel.uavs[i].rel_alt > alt - 0.5 for i in self._alive_idx()),
+                          self.slot_timeout_s, "take-off")
+
+    async def _slot(self, slot: int, systems: dict) -> None:
+        from mavsdk.asyncio.plugins.mission_raw import MissionRawAsync
+
+        scn = self.scn
+        await self._until(lambda: self._view_ready(slot), self.slot_timeout_s, f"the view of slot {slot}")
+        alive = self._alive_idx()
+        view = self._view(slot)
+        self._scene(view)
+        # S24 over the UAVs still answering; the others keep a placeholder area
+        areas = np.zeros((1, scn.uav.count), dtype=np.int64)
+        areas[:, alive] = select_areas(view.for_uavs(alive))
+        for i in np.nonzero(~self.alive)[0]:
+            areas[0, i] = self.records[-1].areas[i] if self.records else 0
+        obs, mask = build_observation(view, areas, self.queues.q)
+        decision = self.policy(SlotContext(view, areas, obs, mask, self.queues.q.copy()))
+        target, share = decision.target.astype(np.int64), np.clip(decision.local_share, 0.0, 1.0)
+        # the legs, planned by the slot model's own geometry (S1, §3) over the live UAVs
+        sub = view.for_uavs(alive)
+        plan = evaluate_slot(sub, areas[:, alive], target[:, alive, None], share[:, alive, None],
+                             ChannelDraws.mean((1, len(alive), 1), scn), keep_separation=True).squeeze()
+        k_max = self.cell_gers.shape[1]
+        names = ["local" if share[0, i] >= 1.0 else ("airship" if target[0, i] >= k_max else
+                 f"ger{int(self.cell_gers[areas[0, i], target[0, i]])}") for i in range(scn.uav.count)]
+        self.recorder.json("/controller/decisions", {
+            "slot": slot, "area": areas[0].tolist(), "target": target[0].tolist(), "target_name": names,
+            "local_share": share[0].tolist(), "alive": self.alive.tolist()})
+        self.recorder.log("info", f"slot {slot}: areas {areas[0].tolist()}, targets {names}")
+
+        # upload and start each leg
+        tasks = {}
+        for n, i in enumerate(alive):
+            items = self._leg_items(plan.path[0, n], plan.speed[0, n])
+            self.tel.uavs[i].reached = -1
+            mis = MissionRawAsync(systems[i])
+            await _retry(lambda: mis.upload_mission(items), f"upload the leg of uav{i}")
+            await _retry(mis.start_mission, f"start the leg of uav{i}")
+            tasks[i] = len(items) - 1
+            self._status(i, area=str(int(areas[0, i])), target=names[i], share=f"{share[0, i]:.3f}",
+                         state="flying")
+        # at each leg end, the offload command
+        pending = dict(tasks)
+        sent: dict[int, int] = {}
+        deadline = time.monotonic() + self.slot_timeout_s
+        while pending:
+            self._check_lost()
+            for i in list(pending):
+                if not self.alive[i]:
+                    pending.pop(i)
+                elif self.tel.uavs[i].reached >= pending[i]:
+                    pending.pop(i)
+                    sent[i] = self._offload(i, slot, areas[0, i], target[0, i], share[0, i], k_max)
+                    self._status(i, state="offloading")
+            if time.monotonic() > deadline:
+                raise LiveError(f"slot {slot}: legs not finished within {self.slot_timeout_s:g} s")
+            await asyncio.sleep(0.02)
+        # the results
+        await self._until(lambda: all(sent[i] in self.tel.results or not self.alive[i] for i in sent),
+                          self.slot_timeout_s, f"the offload results of slot {slot}")
+        self._finish_slot(slot, areas, target, names, share, sent)
+
+    def _leg_items(self, path: np.ndarray, speed: float) -> list:
+        from mavsdk.asyncio.plugins.mission_raw import MissionItem
+
+        geo = self.geodesy
+        alt = self.scn.uav.altitude_m
+        nan = float("nan")
+        items = [MissionItem(0, mavlink.MAV_FRAME_MISSION, mavlink.MAV_CMD_DO_CHANGE_SPEED, 1, 1,
+                             1.0, float(max(speed, 0.1)), -1.0, 0.0, 0, 0, nan, 0)]
+        pts = [path[0]]
+        for p in path[1:]:
+            if np.hypot(*(p - pts[-1])) > 0.01:
+                pts.append(p)
+        for p in pts[1:] if len(pts) > 1 else pts:
+            lat, lon, _ = geo.to_geodetic(float(p[0]), float(p[1]), 0.0)
+            items.append(MissionItem(len(items), mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
+                                     mavlink.MAV_CMD_NAV_WAYPOINT, 0, 1, 0.0, 1.0, 0.0, nan,
+                                     int(round(lat * 1e7)), int(round(lon * 1e7)), float(alt), 0))
+        return items
+
+    def _offload(self, i: int, slot: int, area: int, target: int, share: float, k_max: int) -> int:
+        self._task_id += 1
+        if share >= 1.0:
+            kind, ger = mavlink.RESCUE_TARGET_LOCAL, -1
+        elif target >= k_max:
+            kind, ger = mavlink.RESCUE_TARGET_AIRSHIP, -1
+        else:
+            kind, ger = mavlink.RESCUE_TARGET_GER, int(self.cell_gers[area, target])
+        link = self.uav_links[i]
+        msg = link.encoder.rescue_offload_command_encode(i + 1, 1, self._task_id, slot, int(area), kind,
+                                                         int(target), ger, float(share))
+        self.relay.send(link, msg)
+        return self._task_id
+
+    def _finish_slot(self, slot, areas, target, names, share, sent) -> None:
+        scn = self.scn
+        u = scn.uav.count
+        latency = [None] * u
+        success = [False] * u
+        energy_wh = np.zeros((1, u))
+        for i, task in sent.items():
+            r = self.tel.results.get(task)
+            if r is None:
+                continue
+            latency[i] = r.latency
+            success[i] = r.result == mavlink.RESCUE_RESULT_OK
+            energy_wh[0, i] = (r.e_tran + r.e_comp + r.e_prop + r.e_dete) / energy.J_PER_WH
+        before = self.queues.q.copy()
+        self.queues.update(energy_wh)
+        self.queues.q[:, ~self.alive] = before[:, ~self.alive]  # a lost UAV's queue stays where it was
+        for i in sent:
+            self.visited[0, areas[0, i]] = True
+        rec = SlotRecord(slot, areas[0].tolist(), target[0].tolist(), names, share[0].tolist(), latency,
+                         success, energy_wh[0].tolist(), self.queues.q[0].tolist(), self.alive.tolist())
+        self.records.append(rec)
+        self.recorder.json("/controller/latency", {"slot": slot, "latency_s": latency, "success": success})
+        self.recorder.json("/controller/queues", {"slot": slot, "queue_wh": rec.queue_wh,
+                                                  "energy_wh": rec.energy_wh})
+        for i in sent:
+            link = self.uav_links[i]
+            self.relay.send(link, link.encoder.rescue_energy_queue_encode(
+                slot, i + 1, float(self.queues.q[0, i]), float(energy_wh[0, i]), float(scn.energy_budget_wh)))
+            lat = "—" if latency[i] is None else f"{latency[i]:.2f} s"
+            self._status(i, latency=lat, energy=f"{energy_wh[0, i]:.2f} Wh",
+                         queue=f"{self.queues.q[0, i]:.2f} Wh", state=f"slot {slot} done")
+        self.recorder.log("info", f"slot {slot} done: latency {latency}")
+
+    async def _land(self, systems: dict) -> None:
+        from mavsdk.asyncio.plugins.action import ActionAsync
+
+        for i in self._alive_idx():
+            await _retry(ActionAsync(systems[i]).land, f"land uav{i}")
+            self._status(i, state="landing")
+        self.recorder.log("info", "landing")
+        tel = self.tel
+        await self._until(lambda: all(tel.uavs[i].landed_state == mavlink.MAV_LANDED_STATE_ON_GROUND
+                                      for i in self._alive_idx()), self.slot_timeout_s, "landing")
+        for i in self._alive_idx():
+            self._status(i, state="landed")
+        self.recorder.log("info", "all UAVs landed")
+
+
+def _route_mavsdk_logs(recorder) -> None:
+    """MAVSDK's own log lines go to the recording's /events (name "mavsdk"), not to the terminal."""
+    from mavsdk.logging import LogLevel, log_subscribe
+
+    levels = {LogLevel.WARN: "warning", LogLevel.ERROR: "error"}
+
+    def handler(level, message, file, line) -> bool:
+        recorder.log(levels.get(level, "info"), message, name="mavsdk")
+        return True
+
+    log_subscribe(handler)
+
+
+async def _retry(call, what: str, tries: int = 3):
+    last = None
+    for _ in range(tries):
+        try:
+            return await asyncio.wait_for(call(), 10.0)
+        except Exception as exc:  # MAVSDK raises its own error types per plugin
+            last = exc
+            await asyncio.sleep(0.2)
+    raise LiveError(f"could not {what}: {last}")
+
+
+def _free_udp_port() -> int:
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    s.bind(("127.0.0.1", 0))
+    port = s.getsockname()[1]
+    s.close()
+    return port
+
+
+# --------------------------------------------------------------------------- the slot model, for comparison
+def slot_model_run(scenario: Scenario, policy, seed: int, slots: int) -> list[dict]:
+    """The same episode in the slot model (`evaluate`'s world 0 of `seed`): per-slot decisions and outcomes."""
+    from .env import RescueEnv
+
+    env = RescueEnv(scenario, 1, seed)
+    out = []
+    for slot in range(slots):
+        areas = env.areas[0].tolist()
+        d = policy(env.context())
+        r = env.step(d)
+        o = r.outcome
+        out.append({"slot": slot, "area": areas, "target": d.target[0].tolist(),
+                    "local_share": np.clip(d.local_share[0], 0, 1).tolist(), "latency_s": o.latency[0].tolist(),
+                    "energy_wh": o.energy_wh[0].tolist(), "queue_wh": r.queue_wh[0].tolist()})
+        if r.done:
+            break
+    return out
+
+
+# --------------------------------------------------------------------------- SITL + controller
+@dataclass
+class RunResult:
+    summary: Optional[LiveSummary]
+    record: str
+    sitl_stats: dict
+    model: list
+    error: Optional[str] = None
+    interrupted: bool = False
+
+
+def run_episode(scenario: Scenario, scenario_arg: str, make_policy: Callable, policy_name: str, *, seed: int,
+                slots: Optional[int], speedup: float, base_port: int, gcs: Optional[tuple], record,
+                failures: list[str], start_sitl: bool = True, live_port: Optional[int] = None,
+                on_status: Optional[Callable] = None, log: Callable[[str], None] = print) -> RunResult:
+    """Start the SITL (a child process) and the controller, fly, record; always close the recording.
+
+    `make_policy()` gives a fresh policy: one for the live run, one for the slot-model comparison.
+    """
+    import json
+    import os
+    import signal
+    import subprocess
+    import sys
+    import tempfile
+
+    from mavlink_bridge.recorder import Recorder
+
+    recorder = Recorder(record, live_port=live_port, metadata={
+        "scenario": scenario.name, "scenario_digest": scenario.digest(), "policy": policy_name,
+        "seed": str(seed), "speedup": f"{speedup:g}"})
+    stats_path = Path(tempfile.mkdtemp(prefix="rescue-sitl-")) / "stats.json"
+    proc = None
+    summary = None
+    error = None
+    interrupted = False
+    controller = None
+    try:
+        controller = LiveController(scenario, make_policy(), policy_name, seed=seed, base_port=base_port,
+                                    recorder=recorder, slots=slots, on_status=on_status, log=log)
+        if start_sitl:
+            cmd = [sys.executable, "-m", "controller.cli", "sitl", "--scenario", scenario_arg, "--seed", str(seed),
+                   "--speedup", f"{speedup:g}", "--base-port", str(base_port),
+                   "--gcs", f"{gcs[0]}:{gcs[1]}" if gcs else "none", "--stats", str(stats_path)]
+            for f in failures:
+                cmd += ["--fail", f]
+            proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                                    env={**os.environ, "PYTHONUNBUFFERED": "1"})
+            recorder.log("info", f"SITL started (pid {proc.pid}): {' '.join(cmd[3:])}")
+        summary = asyncio.run(controller.run())
+    except KeyboardInterrupt:
+        interrupted = True
+        recorder.log("warning", "interrupted by the user")
+    except LiveError as exc:
+        error = str(exc)
+        recorder.log("error", error)
+    finally:
+        if controller is not None:
+            controller.relay.forward_to_vehicles = False
+            time.sleep(0.3)  # frames in flight reach the SITL before it stops counting
+        sitl_err = ""
+        if proc is not None:
+            proc.send_signal(signal.SIGTERM)
+            try:
+                _, sitl_err = proc.communicate(timeout=10)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                _, sitl_err = proc.communicate()
+        if controller is not None:
+            controller.relay.drain()
+            controller.relay.stop()
+            if summary is None:  # failed or interrupted: keep what was flown
+                frames = {l.name: {"rx": l.rx_frames, "tx": l.tx_frames} for l in controller.relay.links.values()}
+                summary = LiveSummary(scenario.name, policy_name, seed, controller.records, controller.lost,
+                                      0.0, frames)
+        if proc is not None and proc.returncode not in (0, -signal.SIGTERM) and error is None and not interrupted:
+            error = f"the SITL exited with code {proc.returncode}: {(sitl_err or '').strip()[-300:]}"
+        if summary is not None:
+            recorder.json("/controller/summary", summary.to_dict())
+        recorder.close()
+    stats = json.loads(stats_path.read_text()) if stats_path.exists() else {}
+    model = slot_model_run(scenario, make_policy(), seed, len(summary.slots)) if summary and summary.slots else []
+    return RunResult(summary, str(record), stats, model, error, interrupted)
