@@ -299,6 +299,12 @@ def run_all(quick: bool = False, log: Callable[[str], None] = print) -> dict:
     figures.append(training_rate("large", seconds))
     log("bench: decision latency large …")
     figures.append(decision_latency("large", seconds))
+    from sitl.bench import frame_rate, real_time_factor
+
+    log("bench: SITL real-time factor large …")
+    figures.append(real_time_factor(max(seconds, 1.0)))
+    log("bench: MAVLink frames per vehicle …")
+    figures.append(frame_rate(seconds))
     return {
         "machine": {"python": platform.python_version(), "processor": platform.machine(),
                     "numpy": np.__version__},

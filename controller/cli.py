@@ -453,7 +453,8 @@ def bench(
     for col in ("figure", "value", "anchor", "ratio", "target"):
         table.add_column(col, justify="left" if col == "figure" else "right")
     for f in figures["figures"]:
-        table.add_row(f["name"], f"{f['value']:.4g} {f['unit']}", f"{f['anchor']:.4g} {f['unit']}",
+        anchor = f"{f['anchor']:.4g} {f['unit']}" + (f" ({f['anchor_note']})" if "anchor_note" in f else "")
+        table.add_row(f["name"], f"{f['value']:.4g} {f['unit']}", anchor,
                       f"{f['ratio']:.2f}×", f.get("target", ""))
         if "strict_anchor" in f:
             table.add_row("  vs stricter anchor (W=1, UAVs vectorised)", "",

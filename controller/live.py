@@ -473,9 +473,8 @@ class LiveController:
                 sdk.destroy()
             except Exception:
                 pass
-        frames = {l.name: {"rx": l.rx_frames, "tx": l.tx_frames} for l in self.relay.links.values()}
         return LiveSummary(self.scn.name, self.policy_name, self.seed, self.records, self.lost,
-                           time.monotonic() - t0, frames)
+                           time.monotonic() - t0, {})
 
     async def _discover(self, sdk) -> dict:
         want = {i + 1 for i in range(self.scn.uav.count)}
@@ -781,10 +780,11 @@ def run_episode(scenario: Scenario, scenario_arg: str, make_policy: Callable, po
         if controller is not None:
             controller.relay.drain()
             controller.relay.stop()
+            frames = {l.name: {"rx": l.rx_frames, "tx": l.tx_frames} for l in controller.relay.links.values()}
             if summary is None:  # failed or interrupted: keep what was flown
-                frames = {l.name: {"rx": l.rx_frames, "tx": l.tx_frames} for l in controller.relay.links.values()}
                 summary = LiveSummary(scenario.name, policy_name, seed, controller.records, controller.lost,
                                       0.0, frames)
+            summary.frames = frames
         if proc is not None and proc.returncode not in (0, -signal.SIGTERM) and error is None and not interrupted:
             error = f"the SITL exited with code {proc.returncode}: {(sitl_err or '').strip()[-300:]}"
         if summary is not None:

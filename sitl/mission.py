@@ -21,6 +21,8 @@ compute shared among its users (S7, S13). Each task is executed with
 * the offloaded bits (1 − ς) D are sent at the rate of S9, evaluated each
   physics step at the UAV's live position with this slot's channel draws
   (S3–S8), so the transmission integrates the rate as the UAV moves (S11);
+  with the geometric LoS model the line of sight comes from `rayTestBatch`
+  ray casts in the pybullet scene (`sitl.scene`), built from the same solids;
 * the serving node then computes (1 − ς) D C at its allocation (S12, S13);
 * the result (RESCUE_OFFLOAD_RESULT) goes out when the task completes, with
   T^tran, T^comp, the latency (S14) and the energy parts: E^tran = P_u T^tran
@@ -232,6 +234,9 @@ class MissionWorld:
         self.gateway = GerGateway(GATEWAY_SYSID, clock=clock, world=self, bind_host=bind_host,
                                   targets=[(api_host, base_port + GATEWAY_PORT_OFFSET), gcs])
         self.nodes = [self.airship, self.gateway]
+        from .scene import BulletScene
+
+        self.scene = BulletScene(self.world)  # pybullet DIRECT: the solids, GERs, airship and UAVs
 
     def attach(self, vehicles: list) -> None:
         """Bind the fleet's UAVs (index u = sysid − 1) to this world."""
@@ -326,6 +331,8 @@ class MissionWorld:
         with self.lock:
             for u, v in enumerate(self.vehicles):
                 self._legs[u].add(v.pos)
+            if self.vehicles:
+                self.scene.set_uav_positions(np.array([v.pos for v in self.vehicles]))
             if not self._running and self.tasks:
                 answering = [u for u, v in enumerate(self.vehicles) if not (v.silent or v._silence_pending)]
                 waited = time.monotonic() - (self._first_command_wall or time.monotonic())
@@ -393,7 +400,10 @@ class MissionWorld:
         idx = np.array([[[t.candidate]]])
         draws = ChannelDraws(*(a[:, t.uav:t.uav + 1] for a in
                                (d.fading_los, d.fading_nlos, d.shadow_los_db, d.shadow_nlos_db))).gather(idx)
-        gain = link_gain(self._view, tx, rx, draws, always_los=np.array([[[t.airship]]]))
+        los = None
+        if scn.channel.los == "geometric":  # ray casts in the pybullet scene (§4 geometric LoS)
+            los = self.scene.line_of_sight(tx.reshape(1, 3), np.broadcast_to(rx, tx.shape).reshape(1, 3))
+        gain = link_gain(self._view, tx, rx, draws, always_los=np.array([[[t.airship]]]), los=los)
         bw = scn.airship.bandwidth_hz / t.n_g if t.airship else float(w.bandwidth[0, t.uav])
         return float(channel.rate(bw, float(w.tx_power[0, t.uav]), gain[0, 0, 0],
                                   channel.dbm_to_w(scn.channel.noise_dbm)))

@@ -1306,6 +1306,8 @@ class Fleet:
             self._thread = None
         for v in self.nodes:
             v.stop()
+        if self.mission is not None:
+            self.mission.scene.close()
 
     def serve_forever(self) -> None:
         try:

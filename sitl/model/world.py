@@ -239,14 +239,18 @@ def evaluate_slot(
 
 
 def link_gain(view: WorldView, tx: np.ndarray, rx: np.ndarray, draws: ChannelDraws,
-              always_los: np.ndarray | bool = False) -> np.ndarray:
+              always_los: np.ndarray | bool = False, los: np.ndarray | None = None) -> np.ndarray:
     """S3–S8: the channel gain l of each tx→rx link (…, 3) under the given draws.
 
     `always_los` marks links that use the LoS parameters only (§4: the U2A link).
+    `los` (bool, the links' shape) replaces the geometric line-of-sight test, e.g. by the
+    SITL's ray casts; it is used only when the scenario's LoS model is geometric.
     """
     ch = view.scenario.channel
     d = np.linalg.norm(rx - tx, axis=-1)
-    if ch.los == "geometric":
+    if ch.los == "geometric" and los is not None:
+        p_los = np.asarray(los, dtype=float).reshape(d.shape)
+    elif ch.los == "geometric":
         w = tx.shape[0]
         flat_tx, flat_rx = tx.reshape(w, -1, 3), rx.reshape(w, -1, 3)
         p_los = geometry.line_of_sight(
