@@ -216,6 +216,16 @@ def _failures(specs: list[str], uav_count: int) -> dict[int, int]:
     return out
 
 
+def _signing(secret: Optional[str]) -> Optional[bytes]:
+    from sitl.node import signing_key
+
+    if secret is None:
+        return None
+    if not secret.strip():
+        raise UsageProblem("--signing-key: empty; give a passphrase or 64 hex digits")
+    return signing_key(secret)
+
+
 @app.command("sitl")
 def sitl_command(
     scenario: str = typer.Option("default", help="Preset name or TOML file."),
@@ -225,6 +235,9 @@ def sitl_command(
     seed: int = typer.Option(0, help="Seed of the world (map, tasks, channel): episode 0 of evaluate --seed."),
     fail: list[str] = typer.Option([], help="Fault injection: uavN@slotK stops UAV N answering at slot K."),
     stats: Optional[Path] = typer.Option(None, help="Write per-system link statistics (JSON) here on exit."),
+    signing_key: Optional[str] = typer.Option(None, help="MAVLink 2 signing: a passphrase (SHA-256, as MAVProxy "
+                                              "and QGC) or 64 hex digits; unsigned commands are refused."),
+    lockstep: bool = typer.Option(False, help="Fixed physics steps (deterministic results for the same commands)."),
 ) -> None:
     """Run the SITL (UAVs, GER gateway, airship; MAVLink 2 over UDP, PX4 identities) until SIGINT or SIGTERM."""
     import signal
@@ -245,7 +258,7 @@ def sitl_command(
     fleet = Fleet(scn.uav.count, speedup=speedup, base_port=base_port, gcs=gcs_addr,
                   origin=(z.origin_lat, z.origin_lon, z.origin_alt_m),
                   homes=[tuple(p) for p in uav_start_positions(scn)], scenario=scn, seed=seed,
-                  failures=failures)
+                  failures=failures, signing_key=_signing(signing_key), lockstep=lockstep)
 
     def stop(signum, frame):  # SIGTERM ends the run as Ctrl-C does
         raise KeyboardInterrupt
@@ -301,6 +314,8 @@ def run(
                               "WebSocket protocol."),
     live_port: int = typer.Option(8765, help="Port of the --live Foxglove WebSocket server."),
     json_out: bool = typer.Option(False, "--json", help="Print the summary as JSON."),
+    signing_key: Optional[str] = typer.Option(None, help="MAVLink 2 signing on the controller↔vehicle links "
+                                              "(passphrase or 64 hex digits); passed to the SITL."),
 ) -> None:
     """Fly one rescue episode through real MAVLink, record it to MCAP, print a summary."""
     import time as _time
@@ -331,13 +346,14 @@ def run(
     _failures(fail, scn.uav.count)
     if fail and not sitl:
         raise UsageProblem("--fail needs --sitl (faults are injected in the SITL)")
+    _signing(signing_key)
     make = _policy_factory(policy, scn, seed)
     make()  # a bad checkpoint fails here, before anything starts
     if record is None:
         Path("logs").mkdir(exist_ok=True)
         record = Path("logs") / _time.strftime("run-%Y%m%d-%H%M%S.mcap")
-    elif record.exists() and record.is_dir():
-        raise UsageProblem(f"--record = {record}: is a directory")
+    elif record.exists():
+        raise UsageProblem(f"--record = {record}: already exists; recordings are never overwritten")
     record.parent.mkdir(parents=True, exist_ok=True)
 
     use_live = err.is_terminal and not json_out
@@ -360,7 +376,8 @@ def run(
     try:
         res = run_episode(scn, scenario, make, policy, seed=seed, slots=slots or None, speedup=speedup,
                           base_port=base_port, gcs=gcs_addr, record=record, failures=fail,
-                          start_sitl=sitl, live_port=live_port if live else None, on_status=on_status, log=log)
+                          start_sitl=sitl, live_port=live_port if live else None, on_status=on_status, log=log,
+                          signing_secret=signing_key)
     finally:
         if display is not None:
             display.stop()
@@ -406,6 +423,55 @@ def _print_run(res, json_out: bool) -> None:
         out.print(f"mean latency {s.mean_latency_s:.3f} s over {len(s.slots)} slots; wall {s.wall_s:.1f} s"
                   + (f"; lost: {', '.join(s.lost)}" if s.lost else ""), markup=False, highlight=False)
     print(f"recording: {res.record}")
+
+
+@app.command()
+def replay(
+    file: Path = typer.Argument(..., help="An MCAP recording of rescue-ctl run."),
+    to: Optional[str] = typer.Option(None, help="Re-send its raw MAVLink to this HOST:PORT (a ground station)."),
+    speed: float = typer.Option(1.0, help="Replay speed for --to (recorded gaps ÷ speed); inf: no waiting."),
+    direction: str = typer.Option("rx", help="Which frames --to re-sends: rx (from the vehicles) or tx."),
+    json_out: bool = typer.Option(False, "--json", help="Print the summary as JSON."),
+) -> None:
+    """Summarise a recording (duration, vehicles, frames per link, decisions, mean latency) or re-send it."""
+    from mavlink_bridge.recorder import RecordingError
+    from mavlink_bridge.replay import resend, summarise
+
+    if not file.is_file():
+        raise UsageProblem(f"replay: {file}: no such file")
+    if not speed > 0:
+        raise UsageProblem(f"--speed = {speed}: must be > 0 (inf for as fast as possible)")
+    if direction not in ("rx", "tx"):
+        raise UsageProblem(f"--direction = {direction!r}: use rx or tx")
+    target = _host_port("--to", to) if to is not None else None
+    try:
+        s = summarise(file)
+    except RecordingError as exc:
+        raise UsageProblem(f"replay: {exc}") from None
+    if json_out:
+        print(json.dumps({k: v for k, v in s.items()}, indent=1))
+    else:
+        meta = s["metadata"].get("rescue-ctl", {})
+        out.print(f"{file}: {s['duration_s']:.1f} s, {s['messages']} messages"
+                  + (f"; scenario {meta.get('scenario')}, policy {meta.get('policy')}, seed {meta.get('seed')}"
+                     if meta else ""), markup=False, highlight=False)
+        out.print(f"vehicles: {', '.join(s['vehicles']) or '—'}; MAVLink systems {s['sysids']}",
+                  markup=False, highlight=False)
+        table = Table(title="frames per link")
+        for col in ("link", "rx (from the system)", "tx (from the controller)"):
+            table.add_column(col, justify="left" if col == "link" else "right")
+        for link, n in sorted(s["frames"].items()):
+            table.add_row(link, str(n.get("rx", 0)), str(n.get("tx", 0)))
+        out.print(table)
+        lat = s["mean_latency_s"]
+        out.print(f"decisions: {s['decisions']} slots; mean latency "
+                  + ("—" if lat is None else f"{lat:.3f} s"), markup=False, highlight=False)
+    if target is not None:
+        n = resend(file, target[0], target[1], speed=speed, direction=direction)
+        err.print(f"replay: sent {n} {direction} frames to {target[0]}:{target[1]}", markup=False, highlight=False)
+    if not s["complete"]:
+        raise UsageProblem(f"replay: {file}: {s['error'] or 'the recording is incomplete'} "
+                           "(summarised up to there)")
 
 
 # -- experiment -------------------------------------------------------------------

@@ -46,6 +46,7 @@ from sitl.model import energy
 from sitl.model.scenario import Scenario
 from sitl.model.view import WorldView
 from sitl.model.world import ChannelDraws, evaluate_slot
+from sitl.node import enable_signing
 
 from . import queues as q
 from .areas import select_areas
@@ -83,8 +84,10 @@ class Link:
 class Relay:
     """The controller's side of every link: owns the sockets, records, decodes, forwards."""
 
-    def __init__(self, recorder, on_message: Callable[[Link, object], None]):
+    def __init__(self, recorder, on_message: Callable[[Link, object], None], signing_key: Optional[bytes] = None):
         self.recorder = recorder
+        self.signing_key = signing_key
+        self._signers: dict[tuple, object] = {}
         self.on_message = on_message
         self.links: dict[str, Link] = {}
         self._by_sock: dict[socket.socket, tuple[Link, str]] = {}
@@ -107,6 +110,8 @@ class Relay:
         parser.robust_parsing = True
         link = Link(name, s, sysid, parser=parser,
                     encoder=mavlink.MAVLink(None, CONTROLLER_SYSID, CONTROLLER_COMPID))
+        if self.signing_key is not None:
+            enable_signing(link.encoder, self.signing_key, sign_outgoing=True)
         self._by_sock[s] = (link, "system")
         if mavsdk:
             m = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
@@ -148,6 +153,26 @@ class Relay:
         link.tx_frames += _frame_count(data)
         return True
 
+    def _signed(self, data: bytes) -> list[bytes]:
+        """MAVSDK's frames as they go out: unchanged, or re-signed frame by frame when signing is on
+        (same source system and component, MAVLink 2 signature with our key)."""
+        if self.signing_key is None:
+            return [data]
+        if not hasattr(self, "_mavsdk_parser"):
+            self._mavsdk_parser = mavlink.MAVLink(None)
+            self._mavsdk_parser.robust_parsing = True
+        out = []
+        for m in self._mavsdk_parser.parse_buffer(data) or []:
+            if m.get_type() == "BAD_DATA":
+                continue
+            key = (m.get_srcSystem(), m.get_srcComponent())
+            signer = self._signers.get(key)
+            if signer is None:
+                signer = self._signers[key] = mavlink.MAVLink(None, *key)
+                enable_signing(signer, self.signing_key, sign_outgoing=True)
+            out.append(m.pack(signer))
+        return out
+
     def drain(self, quiet_s: float = 0.3, limit_s: float = 3.0) -> None:
         """Wait until no datagram arrived for quiet_s (the systems have stopped sending)."""
         t0 = time.monotonic()
@@ -176,7 +201,8 @@ class Relay:
                     if side == "mavsdk":  # MAVSDK → the system
                         link.mavsdk_addr = addr
                         if self.forward_to_vehicles and link.peer is not None:
-                            self._to_system(link, data)
+                            for out in self._signed(data):
+                                self._to_system(link, out)
                         continue
                     link.peer = addr
                     link.last_rx = time.monotonic()
@@ -330,7 +356,8 @@ class LiveController:
 
     def __init__(self, scenario: Scenario, policy, policy_name: str, *, seed: int, base_port: int,
                  recorder, slots: Optional[int] = None, on_status: Optional[Callable] = None,
-                 log: Callable[[str], None] = print, slot_timeout_s: float = 120.0):
+                 log: Callable[[str], None] = print, slot_timeout_s: float = 120.0,
+                 signing_key: Optional[bytes] = None):
         from sitl.model.world import World
 
         self.scn = scenario
@@ -347,7 +374,7 @@ class LiveController:
         z = scenario.zone
         self.geodesy = Geodesy(z.origin_lat, z.origin_lon, z.origin_alt_m)
         self.tel = Telemetry(scenario, recorder)
-        self.relay = Relay(recorder, self.tel.on_message)
+        self.relay = Relay(recorder, self.tel.on_message, signing_key)
         u = scenario.uav.count
         self.uav_links = [self.relay.add(f"uav{i}", base_port + i, i + 1, mavsdk=True) for i in range(u)]
         self.gateway = self.relay.add("ger-gateway", base_port + GATEWAY_PORT_OFFSET, GATEWAY_SYSID)
@@ -723,6 +750,7 @@ class RunResult:
 def run_episode(scenario: Scenario, scenario_arg: str, make_policy: Callable, policy_name: str, *, seed: int,
                 slots: Optional[int], speedup: float, base_port: int, gcs: Optional[tuple], record,
                 failures: list[str], start_sitl: bool = True, live_port: Optional[int] = None,
+                signing_secret: Optional[str] = None,
                 on_status: Optional[Callable] = None, log: Callable[[str], None] = print) -> RunResult:
     """Start the SITL (a child process) and the controller, fly, record; always close the recording.
 
@@ -747,14 +775,20 @@ def run_episode(scenario: Scenario, scenario_arg: str, make_policy: Callable, po
     interrupted = False
     controller = None
     try:
+        from sitl.node import signing_key
+
+        key = signing_key(signing_secret) if signing_secret else None
         controller = LiveController(scenario, make_policy(), policy_name, seed=seed, base_port=base_port,
-                                    recorder=recorder, slots=slots, on_status=on_status, log=log)
+                                    recorder=recorder, slots=slots, on_status=on_status, log=log,
+                                    signing_key=key)
         if start_sitl:
             cmd = [sys.executable, "-m", "controller.cli", "sitl", "--scenario", scenario_arg, "--seed", str(seed),
                    "--speedup", f"{speedup:g}", "--base-port", str(base_port),
                    "--gcs", f"{gcs[0]}:{gcs[1]}" if gcs else "none", "--stats", str(stats_path)]
             for f in failures:
                 cmd += ["--fail", f]
+            if signing_secret:
+                cmd += ["--signing-key", signing_secret]
             proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                                     env={**os.environ, "PYTHONUNBUFFERED": "1"})
             recorder.log("info", f"SITL started (pid {proc.pid}): {' '.join(cmd[3:])}")

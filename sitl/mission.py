@@ -215,7 +215,7 @@ class MissionWorld:
 
     def __init__(self, scenario: Scenario, seed: int, geodesy, clock, *, base_port: int,
                  api_host: str = "127.0.0.1", gcs=None, bind_host: str = "0.0.0.0",
-                 failures: Optional[dict[int, int]] = None):
+                 failures: Optional[dict[int, int]] = None, signing_key: Optional[bytes] = None):
         self.scenario = scenario
         self.seed = seed
         self.geodesy = geodesy
@@ -229,9 +229,9 @@ class MissionWorld:
         self._running = False
         self._legs: list[_Leg] = []
         self.results_sent = 0
-        self.airship = Airship(AIRSHIP_SYSID, clock=clock, world=self, bind_host=bind_host,
+        self.airship = Airship(AIRSHIP_SYSID, clock=clock, world=self, bind_host=bind_host, signing_key=signing_key,
                                targets=[(api_host, base_port + AIRSHIP_PORT_OFFSET), gcs])
-        self.gateway = GerGateway(GATEWAY_SYSID, clock=clock, world=self, bind_host=bind_host,
+        self.gateway = GerGateway(GATEWAY_SYSID, clock=clock, world=self, bind_host=bind_host, signing_key=signing_key,
                                   targets=[(api_host, base_port + GATEWAY_PORT_OFFSET), gcs])
         self.nodes = [self.airship, self.gateway]
         from .scene import BulletScene

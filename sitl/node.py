@@ -28,6 +28,37 @@ PEER_TIMEOUT_S = 5.0  # wall: stop streaming to a peer silent this long
 MAX_PEERS = 32
 
 
+# Messages a signed link still accepts unsigned (read-only requests, liveness), so that a
+# ground station without the key can watch; everything else unsigned is rejected and counted.
+UNSIGNED_READ_ONLY = frozenset({
+    mavlink.MAVLINK_MSG_ID_HEARTBEAT, mavlink.MAVLINK_MSG_ID_PING, mavlink.MAVLINK_MSG_ID_TIMESYNC,
+    mavlink.MAVLINK_MSG_ID_PARAM_REQUEST_LIST, mavlink.MAVLINK_MSG_ID_PARAM_REQUEST_READ,
+    mavlink.MAVLINK_MSG_ID_MISSION_REQUEST_LIST, mavlink.MAVLINK_MSG_ID_MISSION_REQUEST_INT,
+    mavlink.MAVLINK_MSG_ID_MISSION_REQUEST, mavlink.MAVLINK_MSG_ID_MISSION_ACK,
+    mavlink.MAVLINK_MSG_ID_SYSTEM_TIME, mavlink.MAVLINK_MSG_ID_RADIO_STATUS,
+})
+
+
+def signing_key(secret: str) -> bytes:
+    """A MAVLink 2 signing key: 64 hex digits as the raw 32 bytes, else SHA-256 of a passphrase
+    (as MAVProxy's `signing setup` and QGroundControl derive it)."""
+    import hashlib
+
+    s = secret.strip()
+    if len(s) == 64 and all(c in "0123456789abcdefABCDEF" for c in s):
+        return bytes.fromhex(s)
+    return hashlib.sha256(s.encode()).digest()
+
+
+def enable_signing(mav, key: bytes, *, sign_outgoing: bool, allow_unsigned=None) -> None:
+    """Configure a pymavlink MAVLink object for MAVLink 2 signing (timestamps from the wall clock)."""
+    mav.signing.secret_key = key
+    mav.signing.sign_outgoing = sign_outgoing
+    mav.signing.allow_unsigned_callback = allow_unsigned
+    # 10 µs units since 2015-01-01 (MAVLink signing timestamp)
+    mav.signing.timestamp = max(mav.signing.timestamp, int((time.time() - 1420070400) * 1e5))
+
+
 class MavNode:
     """A MAVLink system on one UDP socket. Subclasses set `NAME`, `HANDLERS`,
     `DEFAULT_STREAMS` (msg id → Hz) and `_make_builders()` (msg id → builder)."""
@@ -37,7 +68,7 @@ class MavNode:
     DEFAULT_STREAMS: dict[int, float] = {}
 
     def __init__(self, sysid: int, *, clock, targets: list, bind_host: str = "0.0.0.0",
-                 local_port: int = 0):
+                 local_port: int = 0, signing_key: Optional[bytes] = None):
         if not 1 <= sysid <= 254:
             raise ValueError(f"sysid must be in 1..254, got {sysid}")
         self.sysid = sysid
@@ -49,6 +80,10 @@ class MavNode:
         self._thread: Optional[threading.Thread] = None
         self.sock: Optional[socket.socket] = None
         self._mav = mavlink.MAVLink(None, srcSystem=sysid, srcComponent=COMP_ID)
+        self.signing_key = signing_key
+        if signing_key is not None:  # everything we send is signed; unsigned commands are refused
+            enable_signing(self._mav, signing_key, sign_outgoing=True)
+        self.rx_rejected_unsigned = 0
         self._parsers: dict[tuple, mavlink.MAVLink] = {}
         # Link statistics: datagrams received, frames decoded, bytes that did not parse,
         # and frames per peer address in each direction (for recording checks).
@@ -100,6 +135,7 @@ class MavNode:
 
     def link_stats(self) -> dict:
         return {"rx_datagrams": self.rx_datagrams, "rx_messages": self.rx_messages, "rx_bad": self.rx_bad,
+                "rx_rejected_unsigned": self.rx_rejected_unsigned,
                 "rx_frames": {f"{a[0]}:{a[1]}": n for a, n in self.rx_frames.items()},
                 "tx_frames": {f"{a[0]}:{a[1]}": n for a, n in self.tx_frames.items()}}
 
@@ -154,6 +190,9 @@ class MavNode:
                 self._parsers.pop(next(iter(self._parsers)))
             parser = mavlink.MAVLink(None, srcSystem=self.sysid, srcComponent=COMP_ID)
             parser.robust_parsing = True
+            if self.signing_key is not None:
+                enable_signing(parser, self.signing_key, sign_outgoing=False,
+                               allow_unsigned=lambda _mav, msg_id: msg_id in UNSIGNED_READ_ONLY)
             self._parsers[addr] = parser
         try:
             msgs = parser.parse_buffer(data) or []
@@ -164,7 +203,10 @@ class MavNode:
         for msg in msgs:
             try:
                 if msg.get_type() == "BAD_DATA":
-                    self.rx_bad += 1
+                    if "signature" in getattr(msg, "reason", ""):
+                        self.rx_rejected_unsigned += 1  # unsigned or wrongly signed: refused
+                    else:
+                        self.rx_bad += 1
                     continue
                 self.rx_messages += 1
                 self.rx_frames[addr] += 1

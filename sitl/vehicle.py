@@ -299,9 +299,10 @@ class Vehicle(MavNode):
         bind_host: str = "0.0.0.0",
         local_port: int = 0,
         params: Optional[dict[str, float]] = None,
+        signing_key: Optional[bytes] = None,
     ):
         super().__init__(sysid, clock=clock, targets=[api_addr, gcs_addr], bind_host=bind_host,
-                         local_port=local_port)
+                         local_port=local_port, signing_key=signing_key)
         self.geo = geodesy
 
         # parameters
@@ -1239,12 +1240,15 @@ class Fleet:
         scenario=None,
         seed: int = 0,
         failures: Optional[dict[int, int]] = None,
+        signing_key: Optional[bytes] = None,
+        lockstep: bool = False,
     ):
         if not 1 <= count <= 254:
             raise ValueError(f"count must be in 1..254, got {count}")
         self.clock = SimClock(speedup)
         self.geodesy = Geodesy(*origin)
         self.physics_dt = float(physics_dt)
+        self.lockstep = lockstep
         self.mission = None
         if scenario is not None:  # the rescue world: GER gateway, airship, offload execution
             from .mission import MissionWorld
@@ -1254,7 +1258,8 @@ class Fleet:
                       "MIS_TAKEOFF_ALT": uav.altitude_m, "MPC_Z_VEL_MAX_UP": 5.0,
                       "MPC_TKO_SPEED": 5.0, "MPC_LAND_SPEED": 3.0, **(params or {})}
             self.mission = MissionWorld(scenario, seed, self.geodesy, self.clock, base_port=base_port,
-                                        api_host=api_host, gcs=gcs, bind_host=bind_host, failures=failures)
+                                        api_host=api_host, gcs=gcs, bind_host=bind_host, failures=failures,
+                                        signing_key=signing_key)
         self.vehicles = [
             Vehicle(
                 i + 1,
@@ -1266,6 +1271,7 @@ class Fleet:
                 bind_host=bind_host,
                 local_port=0 if local_base_port is None else local_base_port + i,
                 params=params,
+                signing_key=signing_key,
             )
             for i in range(count)
         ]
@@ -1318,12 +1324,19 @@ class Fleet:
 
     def _physics_loop(self) -> None:
         last = time.monotonic()
+        debt = 0.0  # lockstep: sim time owed, paid in whole physics_dt steps
         while not self._stop.wait(0.005):
             now = time.monotonic()
             sim_dt = min(now - last, 0.25) * self.clock.speedup  # a stalled thread does not jump far
             last = now
-            steps = max(1, math.ceil(sim_dt / self.physics_dt - 1e-9))
-            h = sim_dt / steps
+            if self.lockstep:  # every step exactly physics_dt: results depend on the step count only
+                debt += sim_dt
+                steps = int(debt / self.physics_dt + 1e-9)
+                debt -= steps * self.physics_dt
+                h = self.physics_dt
+            else:
+                steps = max(1, math.ceil(sim_dt / self.physics_dt - 1e-9))
+                h = sim_dt / steps
             for _ in range(steps):
                 self.clock.advance(h)
                 for v in self.vehicles:

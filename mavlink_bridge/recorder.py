@@ -1,0 +1,441 @@
+"""The one writer of a run's recording: raw MAVLink both ways plus Foxglove views, in one MCAP file.
+
+Library: **foxglove-sdk** (``import foxglove``), not ``foxglove-schemas-protobuf`` + the Python
+``mcap`` writer. Both can write chunked, zstd-compressed, indexed MCAP and both can close a chunk
+on demand (``flush()``), but only foxglove-sdk meets every requirement with one object:
+
+- the well-known schemas (``foxglove.LocationFix``, ``foxglove.SceneUpdate``,
+  ``foxglove.FrameTransforms``, ``foxglove.Log``) ship with it and are encoded in Rust;
+- one ``foxglove.Context`` feeds both sinks, the MCAP writer and the Foxglove WebSocket server
+  (``start_server``), so the live view shows exactly the recorded channels from the same
+  ``log`` call; the Python ``mcap`` package has no live server;
+- its writer is thread-safe (a Rust mutex), the Python ``mcap.writer.Writer`` is not;
+- it is faster per message than the Python writer (see ``recorder_bench``).
+
+The Python ``mcap`` reader (with ``mcap-protobuf-support`` for decoding) is what reads the files
+back, in ``replay`` and in the tests, so the files are checked by an independent implementation.
+
+A background thread calls ``MCAPWriter.flush()`` every ``flush_s`` seconds of wall time when
+something was logged since the last flush; that closes the current chunk and writes it out, so a
+process killed with SIGKILL leaves a file that a streaming reader reads up to its last flush
+(the summary and footer are missing, so a seeking reader refuses it).
+
+``/mavlink/raw`` carries ``rescue.MavlinkFrame`` (protobuf, its ``FileDescriptorSet`` built in
+code below): ``bytes data = 1; string link = 2; Direction direction = 3;
+uint64 time_unix_nano = 4;`` with ``enum Direction { DIRECTION_UNSPECIFIED = 0; RX = 1; TX = 2; }``.
+Zero is left unspecified, as protobuf's style guide asks, so a frame that lost its direction is
+never read as received.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import threading
+import time
+from collections.abc import Mapping
+from pathlib import Path
+from types import TracebackType
+from typing import Any
+
+import foxglove
+from foxglove.channels import FrameTransformsChannel, LocationFixChannel, LogChannel, SceneUpdateChannel
+from foxglove.mcap import MCAPCompression, MCAPWriteOptions
+from foxglove.messages import (
+    Color,
+    CubePrimitive,
+    CylinderPrimitive,
+    FrameTransform,
+    FrameTransforms,
+    LinePrimitive,
+    LinePrimitiveLineType,
+    LocationFix,
+    Log,
+    LogLevel,
+    Point3,
+    Pose,
+    Quaternion,
+    SceneEntity,
+    SceneUpdate,
+    Timestamp,
+    Vector3,
+)
+from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
+
+RAW_TOPIC = "/mavlink/raw"
+SCENE_TOPIC = "/scene"
+TF_TOPIC = "/tf"
+EVENTS_TOPIC = "/events"
+MAP_FRAME = "map"
+FLUSH_S = 2.0
+"""Default wall-clock interval between forced chunk flushes."""
+CHUNK_BYTES = 1 << 20
+"""Target uncompressed chunk size; a chunk also closes at every flush."""
+
+MAVLINK_FRAME_SCHEMA = "rescue.MavlinkFrame"
+DIRECTIONS = {"rx": 1, "tx": 2}
+"""`direction` argument → `rescue.MavlinkFrame.Direction` value (0 is DIRECTION_UNSPECIFIED)."""
+LOG_LEVELS = {
+    "debug": LogLevel.Debug,
+    "info": LogLevel.Info,
+    "warning": LogLevel.Warning,
+    "error": LogLevel.Error,
+    "fatal": LogLevel.Fatal,
+}
+
+# Palette for per-vehicle trajectories and map fixes (matplotlib's tab10), in order of first sight.
+_PALETTE = [
+    (0.122, 0.467, 0.706), (1.000, 0.498, 0.055), (0.173, 0.627, 0.173), (0.839, 0.153, 0.157),
+    (0.580, 0.404, 0.741), (0.549, 0.337, 0.294), (0.890, 0.467, 0.761), (0.498, 0.498, 0.498),
+    (0.737, 0.741, 0.133), (0.090, 0.745, 0.812),
+]
+_OBSTACLE_COLOR = Color(r=0.45, g=0.45, b=0.50, a=0.6)
+_SUBAREA_COLOR = Color(r=0.2, g=0.5, b=1.0, a=0.9)
+
+
+class RecordingError(ValueError):
+    """A recording cannot be written or read (bad argument, closed recorder, not an MCAP file)."""
+
+
+def mavlink_frame_descriptor() -> descriptor_pb2.FileDescriptorSet:
+    """The `FileDescriptorSet` of `rescue.MavlinkFrame`, built in code (no protoc, no .proto file)."""
+    fds = descriptor_pb2.FileDescriptorSet()
+    proto = fds.file.add(name="rescue/mavlink_frame.proto", package="rescue", syntax="proto3")
+    msg = proto.message_type.add(name="MavlinkFrame")
+    enum = msg.enum_type.add(name="Direction")
+    for name, number in [("DIRECTION_UNSPECIFIED", 0), ("RX", 1), ("TX", 2)]:
+        enum.value.add(name=name, number=number)
+    field = descriptor_pb2.FieldDescriptorProto
+    for number, (name, kind) in enumerate(
+        [("data", field.TYPE_BYTES), ("link", field.TYPE_STRING),
+         ("direction", field.TYPE_ENUM), ("time_unix_nano", field.TYPE_UINT64)], start=1):
+        f = msg.field.add(name=name, number=number, type=kind, label=field.LABEL_OPTIONAL)
+        if kind == field.TYPE_ENUM:
+            f.type_name = ".rescue.MavlinkFrame.Direction"
+    return fds
+
+
+def _mavlink_frame_class() -> type:
+    pool = descriptor_pool.DescriptorPool()
+    pool.Add(mavlink_frame_descriptor().file[0])
+    return message_factory.GetMessageClass(pool.FindMessageTypeByName(MAVLINK_FRAME_SCHEMA))
+
+
+MavlinkFrame = _mavlink_frame_class()
+"""The generated protobuf class of `rescue.MavlinkFrame`."""
+
+
+def _num_list(kind: str) -> dict:
+    return {"type": "array", "items": {"type": [kind, "null"]}}
+
+
+# JSON schemas of the controller's channels: Foxglove offers their fields in message paths.
+# Other JSON topics are written schemaless. Fields beyond these are allowed.
+JSON_SCHEMAS: dict[str, dict] = {
+    "/controller/decisions": {
+        "title": "rescue.ControllerDecisions", "type": "object",
+        "properties": {"slot": {"type": "integer"}, "area": _num_list("integer"),
+                       "target": _num_list("integer"), "target_name": _num_list("string"),
+                       "local_share": _num_list("number")},
+    },
+    "/controller/queues": {
+        "title": "rescue.ControllerQueues", "type": "object",
+        "properties": {"slot": {"type": "integer"}, "queue_wh": _num_list("number"),
+                       "energy_wh": _num_list("number")},
+    },
+    "/controller/latency": {
+        "title": "rescue.ControllerLatency", "type": "object",
+        "properties": {"slot": {"type": "integer"}, "latency_s": _num_list("number"),
+                       "success": _num_list("boolean")},
+    },
+    "/mavlink/decoded": {
+        "title": "rescue.MavlinkDecoded", "type": "object",
+        "properties": {"link": {"type": "string"}, "direction": {"type": "string"},
+                       "sysid": {"type": "integer"}, "compid": {"type": "integer"},
+                       "msg": {"type": "string"}, "fields": {"type": "object"}},
+    },
+}
+
+
+def _to_builtin(value: Any) -> Any:
+    """`json.dumps` fallback for numpy scalars and arrays (anything with `tolist`/`item`)."""
+    if hasattr(value, "tolist"):
+        return value.tolist()
+    if hasattr(value, "item"):
+        return value.item()
+    raise TypeError(f"{type(value).__name__} is not JSON serialisable")
+
+
+def _finite(value: Any) -> Any:
+    """`value` with NaN and ±inf replaced by None (JSON has no such numbers)."""
+    if isinstance(value, float):
+        return value if math.isfinite(value) else None
+    if isinstance(value, Mapping):
+        return {k: _finite(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_finite(v) for v in value]
+    return value
+
+
+def _encode_json(obj: Mapping) -> bytes:
+    try:
+        return json.dumps(obj, allow_nan=False, default=_to_builtin).encode()
+    except ValueError:  # a NaN or inf somewhere: rare, so only then walk the object
+        plain = json.loads(json.dumps(obj, default=_to_builtin))
+        return json.dumps(_finite(plain), allow_nan=False).encode()
+
+
+def _stamp(t: float | None) -> tuple[int, Timestamp]:
+    """(log time in ns, Foxglove timestamp) for wall time `t` in seconds, now if None."""
+    ns = time.time_ns() if t is None else int(round(t * 1e9))
+    return ns, Timestamp(ns // 1_000_000_000, ns % 1_000_000_000)
+
+
+def _availability_color(fraction: float) -> Color:
+    """Red at 0 available compute, green at 1."""
+    f = min(max(float(fraction), 0.0), 1.0)
+    return Color(r=1.0 - f, g=f, b=0.0, a=1.0)
+
+
+class Recorder:
+    """Writes one MCAP recording (and optionally serves it live); safe to call from several threads.
+
+    ``counts[(link, direction)]`` is the number of raw frames written so far per link and
+    direction. Calls after ``close()`` raise `RecordingError`.
+    """
+
+    def __init__(self, path: Path, *, flush_s: float = FLUSH_S, live_port: int | None = None,
+                 metadata: dict[str, str] | None = None):
+        """Open `path` for writing (it must not exist) and start the flush timer.
+
+        live_port: also serve the channels over the Foxglove WebSocket protocol on
+        127.0.0.1:live_port (0 picks a free port; see `live_port` afterwards).
+        metadata: written as the MCAP metadata record "rescue-ctl".
+        """
+        if not flush_s > 0:
+            raise RecordingError(f"flush_s = {flush_s}: must be > 0")
+        self.path = Path(path)
+        if self.path.exists():
+            raise RecordingError(f"{self.path}: already exists; a recording is never overwritten")
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self.flush_s = float(flush_s)
+        self.counts: dict[tuple[str, str], int] = {}
+        self._lock = threading.Lock()
+        self._closed = False
+        self._logged = 0  # messages logged, to skip flushes with nothing new
+        self._context = foxglove.Context()
+        options = MCAPWriteOptions(compression=MCAPCompression.Zstd, chunk_size=CHUNK_BYTES)
+        self._writer = foxglove.open_mcap(self.path, context=self._context, writer_options=options)
+        if metadata:
+            self._writer.write_metadata("rescue-ctl", {str(k): str(v) for k, v in metadata.items()})
+        self._writer.flush()  # header (and metadata) on disk at once: a file killed early is still MCAP
+        self._server = None
+        self.live_port: int | None = None
+        if live_port is not None:
+            try:
+                self._server = foxglove.start_server(name="rescue-ctl", host="127.0.0.1",
+                                                     port=live_port, context=self._context)
+            except RuntimeError as exc:  # the SDK's error for a port it cannot bind
+                self._writer.close()
+                raise RecordingError(f"live view on port {live_port}: {exc}") from exc
+            self.live_port = self._server.port
+
+        ctx = self._context
+        schema = foxglove.Schema(name=MAVLINK_FRAME_SCHEMA, encoding="protobuf",
+                                 data=mavlink_frame_descriptor().SerializeToString())
+        self._raw = foxglove.Channel(RAW_TOPIC, schema=schema, message_encoding="protobuf", context=ctx)
+        self._scene = SceneUpdateChannel(SCENE_TOPIC, context=ctx)
+        self._tf = FrameTransformsChannel(TF_TOPIC, context=ctx)
+        self._events = LogChannel(EVENTS_TOPIC, context=ctx)
+        self._fixes: dict[str, LocationFixChannel] = {}
+        self._json: dict[str, foxglove.Channel] = {}
+        self._colors: dict[str, Color] = {}
+
+        self._stop = threading.Event()
+        self._flusher = threading.Thread(target=self._flush_loop, name="mcap-flush", daemon=True)
+        self._flusher.start()
+
+    # -- writing -------------------------------------------------------------------------------
+
+    def raw(self, link: str, direction: str, data: bytes, t: float | None = None) -> None:
+        """One raw MAVLink datagram as sent or received on `link`; direction "rx" or "tx"."""
+        code = DIRECTIONS.get(direction)
+        if code is None:
+            raise RecordingError(f"direction = {direction!r}: must be 'rx' or 'tx'")
+        ns = time.time_ns() if t is None else int(round(t * 1e9))
+        msg = MavlinkFrame(data=bytes(data), link=link, direction=code, time_unix_nano=ns)
+        encoded = msg.SerializeToString()
+        key = (link, direction)
+        with self._lock:
+            self._check_open()
+            self._raw.log(encoded, log_time=ns)
+            self.counts[key] = self.counts.get(key, 0) + 1
+            self._logged += 1
+
+    def json(self, topic: str, obj: Mapping, t: float | None = None) -> None:
+        """One JSON object on `topic` (numpy values are converted; NaN and inf become null)."""
+        if not topic.startswith("/"):
+            raise RecordingError(f"topic = {topic!r}: must start with '/'")
+        if not isinstance(obj, Mapping):
+            raise RecordingError(f"{topic}: a JSON message must be an object, not {type(obj).__name__}")
+        ns, _ = _stamp(t)
+        data = _encode_json(obj)
+        with self._lock:
+            self._check_open()
+            channel = self._json.get(topic)
+            if channel is None:
+                channel = foxglove.Channel(topic, schema=JSON_SCHEMAS.get(topic), context=self._context)
+                self._json[topic] = channel
+            channel.log(data, log_time=ns)
+            self._logged += 1
+
+    def location(self, vehicle: str, lat: float, lon: float, alt: float, t: float | None = None) -> None:
+        """A `foxglove.LocationFix` on "/<vehicle>/fix": latitude and longitude in degrees, altitude in m."""
+        ns, stamp = _stamp(t)
+        with self._lock:
+            self._check_open()
+            channel = self._fixes.get(vehicle)
+            if channel is None:
+                channel = LocationFixChannel(f"/{vehicle}/fix", context=self._context)
+                self._fixes[vehicle] = channel
+            fix = LocationFix(timestamp=stamp, frame_id=vehicle, latitude=float(lat),
+                              longitude=float(lon), altitude=float(alt), color=self._color(vehicle))
+            channel.log(fix, log_time=ns)
+            self._logged += 1
+
+    def scene(self, *, obstacles: list[tuple[float, float, float, float]] | None = None,
+              subareas: list[tuple[float, float, float, float]] | None = None,
+              gers: list[tuple[float, float, float]] | None = None,
+              trajectories: dict[str, list[tuple[float, float, float]]] | None = None,
+              t: float | None = None) -> None:
+        """A `foxglove.SceneUpdate` on "/scene" in frame "map" (local ENU metres).
+
+        obstacles: (x, y, radius, height) → cylinders standing on z = 0.
+        subareas: (x0, y0, x1, y1) → outlines at z = 0.
+        gers: (x, y, available_fraction) → cubes, red at 0 available compute, green at 1.
+        trajectories: vehicle → [(x, y, z), …] → one line strip per vehicle.
+        Each group is one entity ("obstacles", "subareas", "gers", "trajectory/<vehicle>"), which
+        replaces the previous one of the same id; a group left None keeps what was sent before.
+        Lines are a few pixels wide at any zoom; cube size scales with the scene (1/250 of its
+        extent, at least 2 m) so GERs stay visible over a 50 km zone.
+        """
+        ns, stamp = _stamp(t)
+        marker = max(_extent(obstacles, subareas, gers) / 250.0, 2.0)
+        entities = []
+
+        def entity(id_: str, **primitives: Any) -> None:
+            entities.append(SceneEntity(timestamp=stamp, frame_id=MAP_FRAME, id=id_, **primitives))
+
+        if obstacles is not None:
+            entity("obstacles", cylinders=[
+                CylinderPrimitive(pose=_pose(x, y, h / 2), size=Vector3(x=2 * r, y=2 * r, z=h),
+                                  bottom_scale=1.0, top_scale=1.0, color=_OBSTACLE_COLOR)
+                for x, y, r, h in obstacles])
+        if subareas is not None:
+            entity("subareas", lines=[
+                LinePrimitive(type=LinePrimitiveLineType.LineLoop, pose=_pose(0, 0, 0), thickness=2.0,
+                              scale_invariant=True, color=_SUBAREA_COLOR,
+                              points=[Point3(x=x0, y=y0), Point3(x=x1, y=y0),
+                                      Point3(x=x1, y=y1), Point3(x=x0, y=y1)])
+                for x0, y0, x1, y1 in subareas])
+        if gers is not None:
+            entity("gers", cubes=[
+                CubePrimitive(pose=_pose(x, y, marker / 2), size=Vector3(x=marker, y=marker, z=marker),
+                              color=_availability_color(f))
+                for x, y, f in gers])
+        with self._lock:
+            self._check_open()
+            for vehicle, points in (trajectories or {}).items():
+                entity(f"trajectory/{vehicle}", lines=[LinePrimitive(
+                    type=LinePrimitiveLineType.LineStrip, pose=_pose(0, 0, 0), thickness=3.0,
+                    scale_invariant=True, color=self._color(vehicle),
+                    points=[Point3(x=float(x), y=float(y), z=float(z)) for x, y, z in points])])
+            self._scene.log(SceneUpdate(entities=entities), log_time=ns)
+            self._logged += 1
+
+    def transforms(self, poses: Mapping[str, tuple[float, ...]], t: float | None = None) -> None:
+        """`foxglove.FrameTransforms` map → <vehicle> on "/tf"; pose (x, y, z, qx, qy, qz, qw) in ENU."""
+        ns, stamp = _stamp(t)
+        msg = FrameTransforms(transforms=[
+            FrameTransform(timestamp=stamp, parent_frame_id=MAP_FRAME, child_frame_id=vehicle,
+                           translation=Vector3(x=x, y=y, z=z), rotation=Quaternion(x=qx, y=qy, z=qz, w=qw))
+            for vehicle, (x, y, z, qx, qy, qz, qw) in poses.items()])
+        with self._lock:
+            self._check_open()
+            self._tf.log(msg, log_time=ns)
+            self._logged += 1
+
+    def log(self, level: str, message: str, name: str = "controller", t: float | None = None) -> None:
+        """A `foxglove.Log` on "/events"; level "debug" | "info" | "warning" | "error" | "fatal"."""
+        fox_level = LOG_LEVELS.get(level)
+        if fox_level is None:
+            raise RecordingError(f"level = {level!r}: must be one of {', '.join(LOG_LEVELS)}")
+        ns, stamp = _stamp(t)
+        with self._lock:
+            self._check_open()
+            self._events.log(Log(timestamp=stamp, level=fox_level, message=message, name=name), log_time=ns)
+            self._logged += 1
+
+    # -- lifetime ------------------------------------------------------------------------------
+
+    def close(self) -> None:
+        """Stop the flush timer and the live server, and finish the file (summary, footer). Idempotent."""
+        with self._lock:
+            if self._closed:
+                return
+            self._closed = True
+        self._stop.set()
+        self._flusher.join()
+        if self._server is not None:
+            self._server.stop()
+        self._writer.close()
+
+    def __enter__(self) -> Recorder:
+        return self
+
+    def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None,
+                 tb: TracebackType | None) -> None:
+        self.close()
+
+    # -- internals -----------------------------------------------------------------------------
+
+    def _flush_loop(self) -> None:
+        flushed = 0
+        while not self._stop.wait(self.flush_s):
+            logged = self._logged
+            if logged != flushed:
+                # The Rust writer locks itself; holding our lock here would stall loggers while
+                # the chunk compresses. close() joins this thread before closing the writer.
+                self._writer.flush()
+                flushed = logged
+
+    def _check_open(self) -> None:
+        if self._closed:
+            raise RecordingError(f"{self.path}: the recorder is closed")
+
+    def _color(self, vehicle: str) -> Color:
+        color = self._colors.get(vehicle)
+        if color is None:
+            r, g, b = _PALETTE[len(self._colors) % len(_PALETTE)]
+            color = self._colors[vehicle] = Color(r=r, g=g, b=b, a=1.0)
+        return color
+
+
+def _pose(x: float, y: float, z: float) -> Pose:
+    return Pose(position=Vector3(x=float(x), y=float(y), z=float(z)),
+                orientation=Quaternion(x=0.0, y=0.0, z=0.0, w=1.0))
+
+
+def _extent(obstacles: list | None, subareas: list | None, gers: list | None) -> float:
+    """The larger side of the bounding box of the scene's static parts, in metres (0 if empty)."""
+    xs: list[float] = []
+    ys: list[float] = []
+    for x0, y0, x1, y1 in subareas or []:
+        xs += [x0, x1]
+        ys += [y0, y1]
+    for x, y, *_ in list(obstacles or []) + list(gers or []):
+        xs.append(x)
+        ys.append(y)
+    if not xs:
+        return 0.0
+    return float(max(max(xs) - min(xs), max(ys) - min(ys)))
