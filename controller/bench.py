@@ -285,6 +285,54 @@ def training_rate(preset: str, seconds: float) -> dict:
     }
 
 
+def recording_overhead(quick: bool) -> dict:
+    """Share of a live run's wall time spent inside the recorder (issue 5: target ≤ 5 %).
+
+    A real `run --sitl` (tiny, greedy, speed-up 100) with a recorder that times every call
+    made to it; the anchor is the same run's wall time.
+    """
+    import socket
+    import tempfile
+    from pathlib import Path
+
+    from mavlink_bridge.recorder import Recorder
+    from sitl.model.scenario import load as load_scenario
+
+    from .baselines import make_policy
+    from .live import run_episode
+
+    class TimedRecorder(Recorder):
+        spent = 0.0
+
+    for name in ("raw", "json", "location", "scene", "transforms", "log"):
+        def timed(self, *a, _f=getattr(Recorder, name), **k):
+            t0 = time.perf_counter()
+            try:
+                return _f(self, *a, **k)
+            finally:
+                TimedRecorder.spent += time.perf_counter() - t0
+        setattr(TimedRecorder, name, timed)
+
+    probe = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    probe.bind(("127.0.0.1", 0))
+    base = max(1034, min(probe.getsockname()[1], 65000))
+    probe.close()
+    scn = load_scenario("tiny")
+    with tempfile.TemporaryDirectory(prefix="rescue-bench-") as tmp:
+        t0, c0 = time.perf_counter(), time.process_time()
+        res = run_episode(scn, "tiny", lambda: make_policy("greedy"), "greedy", seed=0, slots=1 if quick else 2,
+                          speedup=100.0, base_port=base, gcs=None, record=Path(tmp) / "bench.mcap", failures=[],
+                          recorder_class=TimedRecorder, log=lambda m: None)
+        wall, cpu = time.perf_counter() - t0, time.process_time() - c0
+    if res.error:
+        raise RuntimeError(f"bench run failed: {res.error}")
+    share = TimedRecorder.spent / wall
+    return {"name": "recording overhead on a run (tiny, speed-up 100)", "value": 100 * share, "unit": "% of wall",
+            "anchor": 100.0, "ratio": share, "target": "≤ 5 % of wall time",
+            "recorded_frames": sum(v["rx"] + v["tx"] for v in res.summary.frames.values()),
+            "share_of_controller_cpu": TimedRecorder.spent / cpu}
+
+
 def run_all(quick: bool = False, log: Callable[[str], None] = print) -> dict:
     seconds = 0.3 if quick else 3.0
     worlds = 64 if quick else 1024
@@ -305,6 +353,12 @@ def run_all(quick: bool = False, log: Callable[[str], None] = print) -> dict:
     figures.append(real_time_factor(max(seconds, 1.0)))
     log("bench: MAVLink frames per vehicle …")
     figures.append(frame_rate(seconds))
+    from mavlink_bridge.recorder_bench import bench_recorder
+
+    log("bench: MCAP recorder throughput …")
+    figures += bench_recorder(quick)
+    log("bench: recording overhead on a live run …")
+    figures.append(recording_overhead(quick))
     return {
         "machine": {"python": platform.python_version(), "processor": platform.machine(),
                     "numpy": np.__version__},

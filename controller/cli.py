@@ -521,7 +521,7 @@ def bench(
     for f in figures["figures"]:
         anchor = f"{f['anchor']:.4g} {f['unit']}" + (f" ({f['anchor_note']})" if "anchor_note" in f else "")
         table.add_row(f["name"], f"{f['value']:.4g} {f['unit']}", anchor,
-                      f"{f['ratio']:.2f}×", f.get("target", ""))
+                      f"{f['ratio']:.3g}×", f.get("target", ""))
         if "strict_anchor" in f:
             table.add_row("  vs stricter anchor (W=1, UAVs vectorised)", "",
                           f"{f['strict_anchor']:.4g} {f['unit']}", f"{f['strict_ratio']:.2f}×", "")

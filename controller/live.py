@@ -750,7 +750,7 @@ class RunResult:
 def run_episode(scenario: Scenario, scenario_arg: str, make_policy: Callable, policy_name: str, *, seed: int,
                 slots: Optional[int], speedup: float, base_port: int, gcs: Optional[tuple], record,
                 failures: list[str], start_sitl: bool = True, live_port: Optional[int] = None,
-                signing_secret: Optional[str] = None,
+                signing_secret: Optional[str] = None, recorder_class=None,
                 on_status: Optional[Callable] = None, log: Callable[[str], None] = print) -> RunResult:
     """Start the SITL (a child process) and the controller, fly, record; always close the recording.
 
@@ -765,7 +765,7 @@ def run_episode(scenario: Scenario, scenario_arg: str, make_policy: Callable, po
 
     from mavlink_bridge.recorder import Recorder
 
-    recorder = Recorder(record, live_port=live_port, metadata={
+    recorder = (recorder_class or Recorder)(record, live_port=live_port, metadata={
         "scenario": scenario.name, "scenario_digest": scenario.digest(), "policy": policy_name,
         "seed": str(seed), "speedup": f"{speedup:g}"})
     stats_path = Path(tempfile.mkdtemp(prefix="rescue-sitl-")) / "stats.json"
