@@ -131,6 +131,9 @@ def test_bench_quick_prints_ratios():
     names = [f["name"] for f in figures]
     assert any("env throughput paper-fig9" in n for n in names)
     assert any("area selection" in n for n in names)
+    for needle in ("SITL real-time factor", "MAVLink frames handled", "MCAP recorder throughput",
+                   "recording overhead"):
+        assert any(needle in n for n in names), (needle, names)
     for f in figures:
         assert f["ratio"] > 0 and f["value"] > 0 and f["anchor"] > 0
 

@@ -494,7 +494,7 @@ def test_rescue_ctl_sitl_subprocess_serves_every_uav_and_stops_on_sigterm():
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
         lines = [proc.stdout.readline() for _ in range(2 + scn.uav.count)]
-        assert lines[0].startswith("sitl: scenario tiny, 2 UAVs"), lines
+        assert lines[0].startswith("sitl: scenario tiny, seed 0, 2 UAVs, 4 GERs"), lines
         assert f"127.0.0.1:{base + 1}" in lines[2]
         # UAV 1 (sysid 2) on its own port, through a bare pymavlink link.
         link = mavutil.mavlink_connection(f"udpin:0.0.0.0:{base + 1}", source_system=250)

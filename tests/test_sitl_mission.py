@@ -241,8 +241,9 @@ def test_offload_result_equals_the_slot_model_for_the_same_geometry(sitl):
         assert time.monotonic() < deadline
     used = fleet.mission.world.energy_used_wh[0]
     assert (used > 0).all()
-    got = c.pump(3.0, lambda g: any(m.get_type() == "BATTERY_STATUS" and m.energy_consumed > 0 for _, m in g))
-    bat = [m for n, m in got if m.get_type() == "BATTERY_STATUS" and n == "uav0"][-1]
+    is_bat = lambda n, m: n == "uav0" and m.get_type() == "BATTERY_STATUS" and m.energy_consumed > 0  # noqa: E731
+    got = c.pump(5.0, lambda g: any(is_bat(n, m) for n, m in g))
+    bat = [m for n, m in got if is_bat(n, m)][-1]
     assert bat.energy_consumed == round(used[0] * 36.0)  # hJ
 
 
