@@ -778,9 +778,12 @@ def run_episode(scenario: Scenario, scenario_arg: str, make_policy: Callable, po
         from sitl.node import signing_key
 
         key = signing_key(signing_secret) if signing_secret else None
+        # a slot's legs, tasks and results take about slot_s + τ of sim time: allow three times that
+        sim_budget = 3.0 * scenario.episode.slot_s + scenario.tasks.deadline_s
+        timeout = sim_budget / (speedup if start_sitl else 1.0) + 60.0
         controller = LiveController(scenario, make_policy(), policy_name, seed=seed, base_port=base_port,
                                     recorder=recorder, slots=slots, on_status=on_status, log=log,
-                                    signing_key=key)
+                                    signing_key=key, slot_timeout_s=timeout)
         if start_sitl:
             cmd = [sys.executable, "-m", "controller.cli", "sitl", "--scenario", scenario_arg, "--seed", str(seed),
                    "--speedup", f"{speedup:g}", "--base-port", str(base_port),

@@ -30,10 +30,13 @@ kinematics of all its vehicles in one physics thread on a shared `SimClock`
 (sim time = wall time x speedup). The two only share a short lock around the
 vehicle state, so physics never stalls the protocol.
 
-Flight model (this slice): kinematic. Horizontal moves toward the target at the
-cruise speed (MPC_XY_CRUISE, or a DO_CHANGE_SPEED / DO_REPOSITION speed),
-vertical moves at the climb/descent limits, take-off and landing are vertical
-moves; flat ground at the origin altitude. Not modelled: pre-flight auto-disarm
+Flight model: kinematic position tracking. Horizontal moves toward the target
+ramp up at MPC_ACC_HOR (3 m/s²) to the cruise speed (MPC_XY_CRUISE, or a
+DO_CHANGE_SPEED / DO_REPOSITION speed, capped at MPC_XY_VEL_MAX) and brake at
+the same rate to stop on the target; vertical moves at the climb/descent
+limits; take-off and landing are vertical moves; flat ground at the origin
+altitude. The physics step (`Fleet(physics_dt=…)`, 0.05 s of sim time) is the
+control step too. Not modelled: pre-flight auto-disarm
 (COM_DISARM_PRFLT, it would race wall-clock clients at high speed-up),
 failsafes, wind, RC, offboard.
 """
@@ -169,6 +172,7 @@ DEFAULT_PARAMS: dict[str, tuple[float, int]] = {
     "MPC_Z_VEL_MAX_DN": (1.5, mavlink.MAV_PARAM_TYPE_REAL32),
     "MPC_TKO_SPEED": (1.5, mavlink.MAV_PARAM_TYPE_REAL32),
     "MPC_LAND_SPEED": (0.7, mavlink.MAV_PARAM_TYPE_REAL32),
+    "MPC_ACC_HOR": (3.0, mavlink.MAV_PARAM_TYPE_REAL32),
     "RTL_RETURN_ALT": (60.0, mavlink.MAV_PARAM_TYPE_REAL32),
     "NAV_ACC_RAD": (2.0, mavlink.MAV_PARAM_TYPE_REAL32),
     "COM_DISARM_LAND": (2.0, mavlink.MAV_PARAM_TYPE_REAL32),
@@ -320,6 +324,7 @@ class Vehicle(MavNode):
         self.home = np.array([home_enu[0], home_enu[1], 0.0])
         self.pos = self.home.copy()
         self.vel = np.zeros(3)
+        self._v_xy = 0.0  # horizontal speed along the track (acceleration-limited)
         self.yaw = 0.0  # rad, from north, clockwise (NED yaw)
         self.armed = False
         self.mode = MODE_LOITER
@@ -419,16 +424,28 @@ class Vehicle(MavNode):
             self._step_mission(dt, now)
 
     def _move(self, target, dt, v_xy=None, v_up=None, v_dn=None) -> bool:
-        """Move toward target with speed limits; True when there."""
+        """Move toward target with speed and acceleration limits; True when there.
+
+        Horizontally the speed along the track ramps at MPC_ACC_HOR up to the cruise speed and
+        brakes at the same rate so as to stop at the target (v ≤ √(2·a·d)); a new target turns
+        the track at once, keeping the speed. Vertically: rate limits only.
+        """
         v_xy = self._cruise() if v_xy is None else v_xy
         v_up = self.param("MPC_Z_VEL_MAX_UP") if v_up is None else v_up
         v_dn = self.param("MPC_Z_VEL_MAX_DN") if v_dn is None else v_dn
         d = np.asarray(target, float) - self.pos
         dist = float(np.hypot(d[0], d[1]))
         if dist > 1e-9:
-            s = min(dist, v_xy * dt)
+            acc = max(self.param("MPC_ACC_HOR"), 0.1)
+            v = min(self._v_xy + acc * dt, v_xy, math.sqrt(2.0 * acc * dist))
+            s = v * dt
+            if s >= dist or dist < 1e-3:  # reaches it within this step
+                s, v = dist, 0.0
+            self._v_xy = v
             self.pos[0] += d[0] / dist * s
             self.pos[1] += d[1] / dist * s
+        else:
+            self._v_xy = 0.0
         dz = float(d[2])
         self.pos[2] += min(dz, v_up * dt) if dz > 0 else max(dz, -v_dn * dt)
         self.pos[2] = max(self.pos[2], 0.0)
