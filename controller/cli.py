@@ -136,6 +136,10 @@ def train(
     threads: int = typer.Option(1, help="torch CPU threads (1 is fastest on a busy 2-core machine)."),
     bc_weight: float = typer.Option(-1.0, help="hg-maddpg: weight of the S37 denoising loss on "
                                     "high-value replay actions (−1: default)."),
+    demos: Optional[str] = typer.Option(None, help="hg-maddpg/maddpg: a heuristic (e.g. greedy) whose episodes "
+                                        "seed the replay and a behaviour-cloning term (DDPG from demonstrations)."),
+    demo_episodes: int = typer.Option(200, help="Episodes of --demos to record."),
+    demo_weight: float = typer.Option(1.0, help="Weight of the behaviour-cloning term on --demos."),
 ) -> None:
     """Train HG-MADDPG, MADDPG or MAPPO on the vectorised environment, with resumable checkpoints."""
     import torch
@@ -165,6 +169,15 @@ def train(
         if algo != "hg-maddpg":
             raise UsageProblem("--bc-weight applies to hg-maddpg only")
         overrides["bc_weight"] = bc_weight
+    if demos is not None:
+        if algo == "mappo":
+            raise UsageProblem("--demos applies to hg-maddpg and maddpg (off-policy learners)")
+        if demos not in POLICIES or demos == "oracle":
+            raise UsageProblem(f"--demos {demos!r}: use a heuristic ({', '.join(p for p in POLICIES if p != 'oracle')})")
+        _positive("--demo-episodes", demo_episodes)
+        if not demo_weight >= 0:
+            raise UsageProblem(f"--demo-weight = {demo_weight}: must be ≥ 0")
+        overrides["demo_weight"] = demo_weight
     if resume and not (out / "checkpoint.pt").is_file():
         raise UsageProblem(f"--resume: no checkpoint at {out / 'checkpoint.pt'}")
     torch.set_num_threads(threads)
@@ -181,7 +194,7 @@ def train(
             bar.update(task, advance=n, info=info)
 
         row = run(algo, scn, episodes, seed, out, resume=resume, worlds=worlds,
-                  overrides=overrides, progress=progress)
+                  overrides=overrides, progress=progress, demos=demos, demo_episodes=demo_episodes)
     out_print = (f"trained {algo} on {scn.name}: {row.get('episodes')} episodes, "
                  f"last P3 cost {row.get('charts/p3_cost', float('nan')):.4g}, "
                  f"{row.get('charts/wall_s', 0):.0f} s; wrote {out}/policy.pt, checkpoint.pt, scalars.csv")
@@ -238,6 +251,7 @@ def sitl_command(
     signing_key: Optional[str] = typer.Option(None, help="MAVLink 2 signing: a passphrase (SHA-256, as MAVProxy "
                                               "and QGC) or 64 hex digits; unsigned commands are refused."),
     lockstep: bool = typer.Option(False, help="Fixed physics steps (deterministic results for the same commands)."),
+    physics_hz: float = typer.Option(20.0, help="Physics and flight-control rate, steps per simulated second."),
 ) -> None:
     """Run the SITL (UAVs, GER gateway, airship; MAVLink 2 over UDP, PX4 identities) until SIGINT or SIGTERM."""
     import signal
@@ -248,6 +262,8 @@ def sitl_command(
 
     if not speedup > 0:
         raise UsageProblem(f"--speedup = {speedup}: must be > 0")
+    if not 1.0 <= physics_hz <= 1000.0:
+        raise UsageProblem(f"--physics-hz = {physics_hz}: must be in 1…1000")
     scn = scenario_mod.load(scenario)
     if not 1034 <= base_port <= 65535 - scn.uav.count:
         raise UsageProblem(f"--base-port = {base_port}: must leave room for {scn.uav.count} ports above it "
@@ -258,7 +274,8 @@ def sitl_command(
     fleet = Fleet(scn.uav.count, speedup=speedup, base_port=base_port, gcs=gcs_addr,
                   origin=(z.origin_lat, z.origin_lon, z.origin_alt_m),
                   homes=[tuple(p) for p in uav_start_positions(scn)], scenario=scn, seed=seed,
-                  failures=failures, signing_key=_signing(signing_key), lockstep=lockstep)
+                  failures=failures, signing_key=_signing(signing_key), lockstep=lockstep,
+                  physics_dt=1.0 / physics_hz)
 
     def stop(signum, frame):  # SIGTERM ends the run as Ctrl-C does
         raise KeyboardInterrupt

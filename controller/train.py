@@ -135,8 +135,14 @@ def train(
     algo: str, scenario: Scenario, episodes: int, seed: int, out: Path, resume: bool = False,
     worlds: int = 16, save_every: int = 50, overrides: dict | None = None,
     progress: Callable[[int, dict], None] | None = None,
+    demos: str | None = None, demo_episodes: int = 0,
 ) -> dict:
-    """Train and write out/; returns the last iteration's scalars."""
+    """Train and write out/; returns the last iteration's scalars.
+
+    `demos` names a heuristic (e.g. "greedy") whose `demo_episodes` episodes, in worlds of
+    their own (first world 10⁶), seed the replay and the behaviour-cloning set of the
+    off-policy learners before training (DDPG from demonstrations; weight `demo_weight`).
+    """
     if algo not in ALGOS:
         raise ValueError(f"algo {algo!r}")
     torch.manual_seed(seed)
@@ -167,6 +173,10 @@ def train(
         with csv_path.open("w", newline="") as f:
             csv.writer(f).writerow(SCALARS)
 
+    if demos and not resume:
+        if algo == "mappo":
+            raise ValueError("demonstrations apply to the off-policy learners (hg-maddpg, maddpg)")
+        _store_demos(learner, scenario, demos, demo_episodes, worlds, seed)
     run_episode = _episode_mappo if algo == "mappo" else _episode_offpolicy
     row: dict = {}
     iteration = 0
@@ -189,6 +199,27 @@ def train(
             _save(learner, algo, scenario, seed, out, episodes_done, env, row)
     _save(learner, algo, scenario, seed, out, episodes_done, env, row)
     return row
+
+
+def _store_demos(learner, scenario: Scenario, name: str, episodes: int, worlds: int, seed: int) -> None:
+    """Roll out heuristic `name`; its transitions go to the replay and the demonstration set."""
+    from .baselines import make_policy
+    from .observation import encode_decision
+
+    first = 10**6
+    for start in range(0, episodes, worlds):
+        w = min(worlds, episodes - start)
+        env = RescueEnv(scenario, w, seed, first_world=first + start)
+        policy = make_policy(name, seed, first + start)
+        while True:
+            ctx = env.context()
+            d = policy(ctx)
+            act = encode_decision(d, scenario.k_max).astype(np.float32)
+            r = env.step(d)
+            learner.store(ctx.obs, act, r.reward, r.obs, r.done)
+            learner.add_demos(ctx.obs, act)
+            if r.done:
+                break
 
 
 def learner_state(learner, full: bool) -> dict:

@@ -42,6 +42,10 @@ class MADDPGConfig:
     bc_weight: float = 0.0
     """Weight of the S37 denoising loss on high-value replay actions (those with a positive
     one-step advantage over the actor's action); hg-maddpg only; 0 turns it off."""
+    demo_weight: float = 0.0
+    """Weight of a behaviour-cloning loss on demonstration transitions (DDPG from
+    demonstrations): S37's denoising loss for the diffusion actor, squared error for the MLP
+    actor; 0 turns it off (ours, not the paper's; see docs/learning.md)."""
     eps_start: float = 0.9
     """ε₀ of ε-greedy exploration (paper)."""
     eps_decay: float = 1e-4
@@ -99,6 +103,26 @@ class MADDPG(nn.Module):
         self.rng = np.random.default_rng(seed)
         self.transitions = 0
         self.updates = 0
+        self.demos: dict[str, np.ndarray] | None = None  # obs (N, U, obs), act (N, U, act)
+
+    def add_demos(self, obs: np.ndarray, act: np.ndarray) -> None:
+        """Keep demonstration pairs (W, U, …) for the behaviour-cloning term."""
+        o, a = np.asarray(obs, np.float32), np.asarray(act, np.float32)
+        if self.demos is None:
+            self.demos = {"obs": o, "act": a}
+        else:
+            self.demos = {"obs": np.concatenate([self.demos["obs"], o]),
+                          "act": np.concatenate([self.demos["act"], a])}
+
+    def _demo_loss(self) -> torch.Tensor:
+        c = self.config
+        n = len(self.demos["obs"])
+        idx = self.rng.integers(0, n, c.batch)
+        obs = torch.from_numpy(self.demos["obs"][idx].transpose(1, 0, 2).copy())
+        act = torch.from_numpy(self.demos["act"][idx].transpose(1, 0, 2).copy())
+        if isinstance(self.actor, Diffusion):
+            return self.actor.loss(act, obs, generator=self.gen)
+        return (torch.tanh(self.actor(obs)) - act).pow(2).mean()
 
     # -- acting ---------------------------------------------------------------------
     def policy(self, actor: nn.Module, obs: torch.Tensor) -> torch.Tensor:
@@ -176,8 +200,11 @@ class MADDPG(nn.Module):
             better = (y > q_own.detach()).float()
             bc = self.actor.loss(act.transpose(0, 1), obs.transpose(0, 1), weight=better,
                                  generator=self.gen)
+        demo = torch.zeros(())
+        if c.demo_weight > 0 and self.demos is not None:
+            demo = self._demo_loss()
         self.actor_opt.zero_grad()
-        (actor_loss + c.bc_weight * bc).backward()
+        (actor_loss + c.bc_weight * bc + c.demo_weight * demo).backward()
         nn.utils.clip_grad_norm_(self.actor.parameters(), c.grad_clip)
         self.actor_opt.step()
 
@@ -185,7 +212,7 @@ class MADDPG(nn.Module):
         soft_update(self.actor_target, self.actor, c.tau)
         self.updates += 1
         return {"losses/critic": critic_loss.item(), "losses/actor": actor_loss.item(),
-                "losses/denoise": bc.item(), "charts/q_mean": q.detach().mean().item(),
+                "losses/denoise": bc.item(), "losses/demo": demo.item(), "charts/q_mean": q.detach().mean().item(),
                 "charts/epsilon": self.epsilon}
 
     def ready(self) -> bool:
@@ -203,6 +230,8 @@ class MADDPG(nn.Module):
             out["optim"] = {"actor": self.actor_opt.state_dict(), "critic": self.critic_opt.state_dict()}
             out["replay"] = self.replay.state_dict()
             out["rng"] = {"numpy": self.rng.bit_generator.state, "torch": self.gen.get_state()}
+            if self.demos is not None:
+                out["demos"] = self.demos
         return out
 
     def load_state_dict_full(self, state: dict) -> None:
@@ -215,3 +244,4 @@ class MADDPG(nn.Module):
             self.replay.load_state_dict(state["replay"])
             self.rng.bit_generator.state = state["rng"]["numpy"]
             self.gen.set_state(state["rng"]["torch"])
+            self.demos = state.get("demos")

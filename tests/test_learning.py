@@ -163,6 +163,31 @@ def test_train_writes_a_loadable_checkpoint_and_resumes_exactly(tmp_path: Path):
     assert policy.algo == "hg-maddpg"
 
 
+@pytest.mark.parametrize("algo", ["hg-maddpg", "maddpg"])
+def test_demonstrations_seed_replay_and_clone_the_heuristic(tmp_path: Path, algo: str):
+    """--demos greedy: its transitions are in the replay and the demonstration set, encoded so
+    that they decode back to greedy's decisions, and the behaviour-cloning term is trained."""
+    from controller.baselines import make_policy
+    from controller.env import RescueEnv
+    from controller.observation import decode_action
+    from controller.train import _store_demos, make_learner
+
+    scn = load("tiny")
+    learner = make_learner(algo, scn, 0, {"demo_weight": 1.0, "batch": 16})
+    _store_demos(learner, scn, "greedy", episodes=6, worlds=4, seed=0)
+    slots = scn.episode.slots
+    assert len(learner.demos["obs"]) == 6 * slots == len(learner.replay)
+    env = RescueEnv(scn, 4, 0, first_world=10**6)  # the demo worlds: greedy's own decisions come back
+    d = make_policy("greedy")(env.context())
+    back = decode_action(learner.demos["act"][:4], env.context().mask)
+    assert (back.target == d.target).all() and np.allclose(back.local_share, d.local_share)
+    mean_loss = lambda: float(np.mean([learner._demo_loss().item() for _ in range(20)]))  # noqa: E731
+    before = mean_loss()
+    for _ in range(100):
+        out = learner.update()
+    assert out["losses/demo"] > 0 and mean_loss() < before
+
+
 def test_bad_checkpoints_are_clear_errors(tmp_path: Path):
     bad = tmp_path / "bad.pt"
     bad.write_bytes(b"\x80\x04 not a checkpoint")

@@ -271,3 +271,50 @@ def test_existing_recording_is_never_overwritten(tmp_path):
                           capture_output=True, text=True, timeout=60)
     assert proc.returncode == 2 and "already exists" in proc.stderr
     assert rec.read_bytes() == b"precious"
+
+
+def test_replay_summarises_and_resends_the_recording(tiny_run):
+    rec = tiny_run["record"]
+    proc = subprocess.run([sys.executable, "-m", "controller.cli", "replay", str(rec), "--json"],
+                          capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 0, proc.stderr
+    s = json.loads(proc.stdout)
+    assert s["decisions"] == 2 and s["vehicles"] == ["uav0", "uav1"]
+    assert s["frames"] == tiny_run["out"]["summary"]["frames"]
+    # re-sent to a ground station: every received frame, byte for byte
+    gcs = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    gcs.bind(("127.0.0.1", 0))
+    gcs.settimeout(5)
+    proc = subprocess.Popen([sys.executable, "-m", "controller.cli", "replay", str(rec), "--to",
+                             f"127.0.0.1:{gcs.getsockname()[1]}", "--speed", "inf"],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    want = [fr.data for fr in iter_raw(rec, "rx")]
+    got = []
+    try:
+        while len(got) < len(want):
+            got.append(gcs.recv(65535))
+    except socket.timeout:
+        pass
+    proc.wait(30)
+    gcs.close()
+    assert proc.returncode == 0 and got == want
+
+
+def test_run_connect_flies_against_a_sitl_started_by_hand(tmp_path):
+    base = _free_base()
+    sitl = subprocess.Popen([sys.executable, "-m", "controller.cli", "sitl", "--scenario", "tiny", "--speedup", "100",
+                             "--base-port", str(base), "--gcs", "none"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        proc = subprocess.run([sys.executable, "-m", "controller.cli", "run", "--connect", f"udpin://127.0.0.1:{base}",
+                               "--scenario", "tiny", "--policy", "greedy", "--slots", "1",
+                               "--record", str(tmp_path / "c.mcap"), "--json"],
+                              capture_output=True, text=True, timeout=240)
+    finally:
+        sitl.send_signal(signal.SIGTERM)
+        sitl.communicate(timeout=20)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    out = json.loads(proc.stdout)
+    assert [s["slot"] for s in out["summary"]["slots"]] == [0]
+    assert out["summary"]["slots"][0]["areas"] == out["slot_model"][0]["area"]
+    assert sitl.returncode == 0
