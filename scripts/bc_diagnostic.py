@@ -1,27 +1,56 @@
-"""Diagnostic (docs/learning.md): can the S25 observation imitate greedy? Supervised BC of an MLP actor."""
+"""Diagnostic (docs/learning.md): can an actor imitate greedy from the S25 observation?
+
+Supervised behaviour cloning of an MLP actor (256 units, Adam 1e-3, 4000 steps of 512) on 1000
+greedy episodes of paper-fig9 (worlds 10**6…), checked on 200 held-out episodes and evaluated
+on 200 episodes of seed 1000. `--candidate-features` appends each candidate's mean-channel
+remote time and energy and the local time and energy (greedy's own inputs) to the observation.
+
+    .venv/bin/python scripts/bc_diagnostic.py [--candidate-features]
+"""
+import sys
 import time
 
 import numpy as np
 import torch
 torch.set_num_threads(1)
 from sitl.model.scenario import load
+from sitl.model.world import ChannelDraws, evaluate_slot
 from controller.env import RescueEnv
-from controller.baselines import make_policy, SlotContext
-from controller.observation import encode_decision, decode_action
+from controller.baselines import make_policy
+from controller.observation import encode_decision, decode_action, candidate_mask
 from controller.evaluate import run_episodes, interval
 from policies.nets import AgentMLP
-scn = load("paper-fig9"); K = scn.k_max
+scn = load("paper-fig9"); K = scn.k_max; tau = scn.tasks.deadline_s; eb = scn.energy_budget_wh
+def cand_features(ctx):
+    view = ctx.view; w, u = ctx.areas.shape; k = ctx.mask.shape[-1]
+    valid = candidate_mask(ctx.mask); cands = np.where(valid, np.arange(k + 1), k)
+    target = np.concatenate([cands, cands], -1)
+    share = np.concatenate([np.zeros((w, u, k + 1)), np.ones((w, u, k + 1))], -1)
+    out = evaluate_slot(view, ctx.areas, target, share, ChannelDraws.mean(target.shape, scn),
+                        airship_users=np.ones((w, target.shape[-1]), dtype=np.int64))
+    off, on = slice(0, k + 1), slice(k + 1, 2 * (k + 1))
+    t_rem = np.where(valid, out.t_remote[..., off], 10 * tau) / tau
+    e_off = np.where(valid, (out.e_tran + out.e_prop + out.e_dete)[..., off], 0) / 3600 / eb
+    t_loc = out.t_local[..., on][..., :1] / tau
+    e_loc = ((out.e_comp + out.e_prop + out.e_dete)[..., on][..., :1]) / 3600 / eb
+    f = np.concatenate([np.log1p(t_rem), e_off, np.log1p(t_loc), e_loc], -1)
+    return f.astype(np.float32)
+WITH_FEATURES = "--candidate-features" in sys.argv
+
+
+def aug(ctx):
+    return np.concatenate([ctx.obs, cand_features(ctx)], -1) if WITH_FEATURES else ctx.obs
 def collect(n, first):
     O, A, M = [], [], []
     env = RescueEnv(scn, n, 0, first_world=first); pol = make_policy("greedy")
     while True:
         ctx = env.context(); d = pol(ctx)
-        O.append(ctx.obs); A.append(encode_decision(d, K)); M.append(ctx.mask)
+        O.append(aug(ctx)); A.append(encode_decision(d, K)); M.append(ctx.mask)
         r = env.step(d)
         if r.done: break
     return np.concatenate(O).astype(np.float32), np.concatenate(A).astype(np.float32), np.concatenate(M)
 O, A, M = collect(1000, 10**6); Ov, Av, Mv = collect(200, 2*10**6)
-print(O.shape, A.shape, "share dist", np.round(np.percentile((A[..., -1]+1)/2, [10, 50, 90]), 3))
+print(O.shape)
 U, N = O.shape[1], O.shape[2]
 net = AgentMLP(U, N, A.shape[-1], 256); opt = torch.optim.Adam(net.parameters(), lr=1e-3)
 To, Ta = torch.from_numpy(O.transpose(1,0,2).copy()), torch.from_numpy(A.transpose(1,0,2).copy())
@@ -40,8 +69,8 @@ for step in range(4001):
 def pol_factory(first):
     def pol(ctx):
         with torch.no_grad():
-            x = torch.tanh(net(torch.from_numpy(ctx.obs.transpose(1,0,2).copy()))).numpy().transpose(1,0,2)
+            x = torch.tanh(net(torch.from_numpy(aug(ctx).transpose(1,0,2).copy()))).numpy().transpose(1,0,2)
         return decode_action(x, ctx.mask)
     return pol
 ep = run_episodes(scn, pol_factory, 200, 1000)
-print("BC-MLP P3", interval(ep.p3_cost), "lat", interval(ep.latency_s)["mean"], "compl", ep.completion_rate.mean())
+print("BC-MLP" + (" + candidate features" if WITH_FEATURES else ""), "P3", interval(ep.p3_cost), "lat", interval(ep.latency_s)["mean"], "compl", ep.completion_rate.mean())
