@@ -24,33 +24,11 @@ import pytest
 from mcap.reader import make_reader
 
 from mavlink_bridge.dialect import rescue as mavlink
+from ports import free_port_block
 from mavlink_bridge.replay import iter_raw, summarise
 
 REQUIRED_TOPICS = {"/mavlink/raw", "/mavlink/decoded", "/uav0/fix", "/uav1/fix", "/scene", "/tf",
                    "/controller/decisions", "/controller/queues", "/controller/latency", "/events"}
-
-
-def _free_base(below: int = 10, above: int = 4) -> int:
-    for _ in range(200):
-        probe = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        probe.bind(("127.0.0.1", 0))
-        base = probe.getsockname()[1]
-        probe.close()
-        if base - below < 1034 or base + above >= 65535:
-            continue
-        socks = []
-        try:
-            for k in range(-below, above):
-                s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-                socks.append(s)
-                s.bind(("127.0.0.1", base + k))
-            return base
-        except OSError:
-            continue
-        finally:
-            for s in socks:
-                s.close()
-    raise RuntimeError("no free port block")
 
 
 class GroundStation(threading.Thread):
@@ -91,7 +69,7 @@ def _run_cmd(tmp: Path, *extra: str, base: int, gcs: str = "none", record: Path 
 @pytest.fixture(scope="module")
 def tiny_run(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("run")
-    base = _free_base()
+    base = free_port_block(above=4, below=10)
     gcs = GroundStation()
     gcs.start()
     try:
@@ -186,7 +164,7 @@ def test_ground_station_sees_every_vehicle_and_the_current_mission(tiny_run):
 
 
 def test_fault_injection_replans_and_finishes(tmp_path):
-    base = _free_base()
+    base = free_port_block(above=4, below=10)
     proc = subprocess.run(_run_cmd(tmp_path, "--slots", "3", "--speedup", "100", "--fail", "uav1@slot1",
                                    "--json", base=base), capture_output=True, text=True, timeout=240)
     assert proc.returncode == 0, proc.stderr[-3000:]
@@ -206,7 +184,7 @@ def test_fault_injection_replans_and_finishes(tmp_path):
 
 def _start_long_run(tmp_path: Path) -> tuple[subprocess.Popen, Path]:
     record = tmp_path / "long.mcap"
-    proc = subprocess.Popen(_run_cmd(tmp_path, "--speedup", "10", base=_free_base(), record=record),
+    proc = subprocess.Popen(_run_cmd(tmp_path, "--speedup", "10", base=free_port_block(above=4, below=10), record=record),
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
     deadline = time.monotonic() + 60
     while time.monotonic() < deadline:  # until frames are on disk (the recorder flushes every 2 s)
@@ -301,7 +279,7 @@ def test_replay_summarises_and_resends_the_recording(tiny_run):
 
 
 def test_run_connect_flies_against_a_sitl_started_by_hand(tmp_path):
-    base = _free_base()
+    base = free_port_block(above=4, below=10)
     sitl = subprocess.Popen([sys.executable, "-m", "controller.cli", "sitl", "--scenario", "tiny", "--speedup", "100",
                              "--base-port", str(base), "--gcs", "none"],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)

@@ -18,6 +18,7 @@ import pytest
 
 from pymavlink.dialects.v20 import common as mavlink
 
+from ports import free_port_block
 from sitl.vehicle import (
     DEFAULT_ORIGIN,
     MODE_LOITER,
@@ -32,36 +33,12 @@ SPEEDUP = 40.0
 LAT0, LON0, H0 = DEFAULT_ORIGIN
 
 
-def _free_port_block(n: int = 1) -> int:
-    """A base port with n consecutive UDP ports free on 0.0.0.0 (as MAVSDK binds)."""
-    for _ in range(200):
-        probe = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        probe.bind(("0.0.0.0", 0))
-        base = probe.getsockname()[1]
-        probe.close()
-        if base + n >= 65535:
-            continue
-        socks = []
-        try:
-            for k in range(n):
-                s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-                socks.append(s)
-                s.bind(("0.0.0.0", base + k))
-            return base
-        except OSError:
-            continue
-        finally:
-            for s in socks:
-                s.close()
-    raise RuntimeError("no free UDP port block")
-
-
 @pytest.fixture
 def make_fleet():
     fleets = []
 
     def make(count=1, **kw):
-        base = _free_port_block(count)
+        base = free_port_block(count)
         kw.setdefault("speedup", SPEEDUP)
         kw.setdefault("gcs", None)
         f = Fleet(count, base_port=base, **kw)
@@ -487,7 +464,7 @@ def test_rescue_ctl_sitl_subprocess_serves_every_uav_and_stops_on_sigterm():
     from sitl.vehicle import Geodesy
 
     scn = load("tiny")
-    base = _free_port_block(scn.uav.count)
+    base = free_port_block(scn.uav.count)
     proc = subprocess.Popen(
         [sys.executable, "-m", "controller.cli", "sitl", "--scenario", "tiny", "--speedup", "20",
          "--base-port", str(base), "--gcs", "none"],

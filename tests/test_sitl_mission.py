@@ -16,6 +16,7 @@ import numpy as np
 import pytest
 
 from mavlink_bridge.dialect import rescue as mavlink
+from ports import free_port_block
 from sitl.mission import AIRSHIP_SYSID, GATEWAY_SYSID
 from sitl.model import channel, latency
 from sitl.model import scenario as scenario_mod
@@ -24,29 +25,6 @@ from sitl.node import signing_key
 from sitl.vehicle import FORCE_MAGIC, Fleet
 
 SCN = scenario_mod.load("tiny")
-
-
-def _free_base(below: int = 10, above: int = 4) -> int:
-    for _ in range(200):
-        probe = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        probe.bind(("127.0.0.1", 0))
-        base = probe.getsockname()[1]
-        probe.close()
-        if not 1034 <= base - below and base + above < 65535:
-            continue
-        socks = []
-        try:
-            for k in range(-below, above):
-                s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-                socks.append(s)
-                s.bind(("127.0.0.1", base + k))
-            return base
-        except OSError:
-            continue
-        finally:
-            for s in socks:
-                s.close()
-    raise RuntimeError("no free port block")
 
 
 class Client:
@@ -107,7 +85,7 @@ def sitl():
     made = []
 
     def make(**kw):
-        base = _free_base()
+        base = free_port_block(above=4, below=10)
         client = Client(base, kw.pop("client_key", None))
         fleet = Fleet(SCN.uav.count, speedup=kw.pop("speedup", 50.0), base_port=base, gcs=None,
                       homes=[tuple(p) for p in uav_start_positions(SCN)], scenario=SCN, seed=3, **kw)
