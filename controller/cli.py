@@ -230,7 +230,7 @@ def _failures(specs: list[str], uav_count: int) -> dict[int, int]:
 
 
 def _signing(secret: Optional[str]) -> Optional[bytes]:
-    from sitl.node import signing_key
+    from mavlink_bridge.signing import signing_key
 
     if secret is None:
         return None

@@ -20,43 +20,13 @@ import time
 from typing import Callable, Optional
 
 from mavlink_bridge.dialect import rescue as mavlink
+from mavlink_bridge.signing import UNSIGNED_READ_ONLY, enable_signing
 
 log = logging.getLogger(__name__)
 
 COMP_ID = mavlink.MAV_COMP_ID_AUTOPILOT1  # 1
 PEER_TIMEOUT_S = 5.0  # wall: stop streaming to a peer silent this long
 MAX_PEERS = 32
-
-
-# Messages a signed link still accepts unsigned (read-only requests, liveness), so that a
-# ground station without the key can watch; everything else unsigned is rejected and counted.
-UNSIGNED_READ_ONLY = frozenset({
-    mavlink.MAVLINK_MSG_ID_HEARTBEAT, mavlink.MAVLINK_MSG_ID_PING, mavlink.MAVLINK_MSG_ID_TIMESYNC,
-    mavlink.MAVLINK_MSG_ID_PARAM_REQUEST_LIST, mavlink.MAVLINK_MSG_ID_PARAM_REQUEST_READ,
-    mavlink.MAVLINK_MSG_ID_MISSION_REQUEST_LIST, mavlink.MAVLINK_MSG_ID_MISSION_REQUEST_INT,
-    mavlink.MAVLINK_MSG_ID_MISSION_REQUEST, mavlink.MAVLINK_MSG_ID_MISSION_ACK,
-    mavlink.MAVLINK_MSG_ID_SYSTEM_TIME, mavlink.MAVLINK_MSG_ID_RADIO_STATUS,
-})
-
-
-def signing_key(secret: str) -> bytes:
-    """A MAVLink 2 signing key: 64 hex digits as the raw 32 bytes, else SHA-256 of a passphrase
-    (as MAVProxy's `signing setup` and QGroundControl derive it)."""
-    import hashlib
-
-    s = secret.strip()
-    if len(s) == 64 and all(c in "0123456789abcdefABCDEF" for c in s):
-        return bytes.fromhex(s)
-    return hashlib.sha256(s.encode()).digest()
-
-
-def enable_signing(mav, key: bytes, *, sign_outgoing: bool, allow_unsigned=None) -> None:
-    """Configure a pymavlink MAVLink object for MAVLink 2 signing (timestamps from the wall clock)."""
-    mav.signing.secret_key = key
-    mav.signing.sign_outgoing = sign_outgoing
-    mav.signing.allow_unsigned_callback = allow_unsigned
-    # 10 µs units since 2015-01-01 (MAVLink signing timestamp)
-    mav.signing.timestamp = max(mav.signing.timestamp, int((time.time() - 1420070400) * 1e5))
 
 
 class MavNode:

@@ -21,7 +21,7 @@ from sitl.mission import AIRSHIP_SYSID, GATEWAY_SYSID
 from sitl.model import channel, latency
 from sitl.model import scenario as scenario_mod
 from sitl.model.world import World, link_gain, uav_start_positions
-from sitl.node import signing_key
+from mavlink_bridge.signing import signing_key
 from sitl.vehicle import FORCE_MAGIC, Fleet
 
 SCN = scenario_mod.load("tiny")
@@ -43,7 +43,7 @@ class Client:
         self.enc = mavlink.MAVLink(None, src, 190)
         self.history: list = []
         if key is not None:
-            from sitl.node import enable_signing
+            from mavlink_bridge.signing import enable_signing
 
             enable_signing(self.enc, key, sign_outgoing=True)
 
@@ -233,7 +233,7 @@ def test_signing_rejects_unsigned_and_wrongly_signed_commands(sitl):
                                               1, FORCE_MAGIC, 0, 0, 0, 0, 0)
     c.send("uav0", arm(c.enc))  # unsigned
     wrong = mavlink.MAVLink(None, 250, 190)
-    from sitl.node import enable_signing
+    from mavlink_bridge.signing import enable_signing
 
     enable_signing(wrong, signing_key("wrong"), sign_outgoing=True)
     c.links["uav0"][0].sendto(arm(wrong).pack(wrong), c.links["uav0"][2])

@@ -1,0 +1,198 @@
+"""The controller's side of every MAVLink link: a recording UDP relay.
+
+    system (SITL) ──udp──▶ relay socket (the port the system sends to) ──▶ MAVSDK (private port)
+                             │   ▲                                       (standard services)
+                             │   └── dialect frames from the controller (pymavlink)
+                             └──▶ every datagram, both ways, to the recorder
+
+The relay owns the sockets the systems send to, so every byte of every link is recorded
+raw (DESIGN.md, recording contract); it decodes what it receives with the `rescue` dialect
+and hands each message to a callback. With a signing key it signs the controller's frames and
+re-signs MAVSDK's on their way out.
+"""
+
+from __future__ import annotations
+
+import select
+import socket
+import threading
+import time
+from dataclasses import dataclass
+from typing import Callable, Optional
+
+from .dialect import rescue as mavlink
+from .signing import enable_signing
+
+CONTROLLER_SYSID = 246  # MAVSDK's ground station is 245
+CONTROLLER_COMPID = mavlink.MAV_COMP_ID_ONBOARD_COMPUTER  # 191
+
+
+class RelayError(RuntimeError):
+    """A link could not be opened (its port is taken)."""
+
+
+@dataclass
+class Link:
+    name: str
+    sock: socket.socket
+    sysid: int
+    peer: Optional[tuple] = None  # the system's address, learned from its first datagram
+    mavsdk: Optional[socket.socket] = None  # our socket facing MAVSDK, for UAV links
+    mavsdk_addr: Optional[tuple] = None
+    mavsdk_port: int = 0
+    last_rx: float = 0.0
+    rx_frames: int = 0
+    tx_frames: int = 0
+    parser: object = None
+    encoder: object = None
+
+
+class Relay:
+    """The controller's side of every link: owns the sockets, records, decodes, forwards."""
+
+    def __init__(self, recorder, on_message: Callable[[Link, object], None], signing_key: Optional[bytes] = None):
+        self.recorder = recorder
+        self.signing_key = signing_key
+        self._signers: dict[tuple, object] = {}
+        self.on_message = on_message
+        self.links: dict[str, Link] = {}
+        self._by_sock: dict[socket.socket, tuple[Link, str]] = {}
+        self._stop = threading.Event()
+        self._thread: Optional[threading.Thread] = None
+        self.forward_to_vehicles = True
+        self._send_lock = threading.Lock()
+
+    def add(self, name: str, port: int, sysid: int, *, mavsdk: bool = False, host: str = "127.0.0.1") -> Link:
+        s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        s.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 22)
+        try:
+            s.bind((host, port))
+        except OSError as exc:
+            s.close()
+            raise RelayError(f"cannot listen on udp {host}:{port} for {name} ({exc.strerror}); "
+                            "is another controller or ground station using it?") from None
+        s.setblocking(False)
+        parser = mavlink.MAVLink(None, CONTROLLER_SYSID, CONTROLLER_COMPID)
+        parser.robust_parsing = True
+        link = Link(name, s, sysid, parser=parser,
+                    encoder=mavlink.MAVLink(None, CONTROLLER_SYSID, CONTROLLER_COMPID))
+        if self.signing_key is not None:
+            enable_signing(link.encoder, self.signing_key, sign_outgoing=True)
+        self._by_sock[s] = (link, "system")
+        if mavsdk:
+            m = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+            m.bind(("127.0.0.1", 0))
+            m.setblocking(False)
+            link.mavsdk = m
+            self._by_sock[m] = (link, "mavsdk")
+        self.links[name] = link
+        return link
+
+    def start(self) -> None:
+        self._thread = threading.Thread(target=self._loop, name="relay", daemon=True)
+        self._thread.start()
+
+    def stop(self) -> None:
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(2.0)
+        for s in list(self._by_sock):
+            try:
+                s.close()
+            except OSError:
+                pass
+
+    def send(self, link: Link, msg) -> bool:
+        """Send a dialect message to the link's system (recorded as tx)."""
+        if link.peer is None:
+            return False
+        with self._send_lock:
+            data = msg.pack(link.encoder)
+        return self._to_system(link, data)
+
+    def _to_system(self, link: Link, data: bytes) -> bool:
+        try:
+            link.sock.sendto(data, link.peer)
+        except OSError:
+            return False
+        self.recorder.raw(link.name, "tx", data)
+        link.tx_frames += _frame_count(data)
+        return True
+
+    def _signed(self, data: bytes) -> list[bytes]:
+        """MAVSDK's frames as they go out: unchanged, or re-signed frame by frame when signing is on
+        (same source system and component, MAVLink 2 signature with our key)."""
+        if self.signing_key is None:
+            return [data]
+        if not hasattr(self, "_mavsdk_parser"):
+            self._mavsdk_parser = mavlink.MAVLink(None)
+            self._mavsdk_parser.robust_parsing = True
+        out = []
+        for m in self._mavsdk_parser.parse_buffer(data) or []:
+            if m.get_type() == "BAD_DATA":
+                continue
+            key = (m.get_srcSystem(), m.get_srcComponent())
+            signer = self._signers.get(key)
+            if signer is None:
+                signer = self._signers[key] = mavlink.MAVLink(None, *key)
+                enable_signing(signer, self.signing_key, sign_outgoing=True)
+            out.append(m.pack(signer))
+        return out
+
+    def drain(self, quiet_s: float = 0.3, limit_s: float = 3.0) -> None:
+        """Wait until no datagram arrived for quiet_s (the systems have stopped sending)."""
+        t0 = time.monotonic()
+        while time.monotonic() - t0 < limit_s:
+            last = max((l.last_rx for l in self.links.values()), default=0.0)
+            if time.monotonic() - last > quiet_s:
+                return
+            time.sleep(0.05)
+
+    def _loop(self) -> None:
+        while not self._stop.is_set():
+            socks = list(self._by_sock)
+            try:
+                ready, _, _ = select.select(socks, [], [], 0.05)
+            except (OSError, ValueError):
+                if self._stop.is_set():
+                    return
+                continue
+            for s in ready:
+                link, side = self._by_sock[s]
+                for _ in range(256):
+                    try:
+                        data, addr = s.recvfrom(65535)
+                    except (BlockingIOError, InterruptedError, OSError):
+                        break
+                    if side == "mavsdk":  # MAVSDK → the system
+                        link.mavsdk_addr = addr
+                        if self.forward_to_vehicles and link.peer is not None:
+                            for out in self._signed(data):
+                                self._to_system(link, out)
+                        continue
+                    link.peer = addr
+                    link.last_rx = time.monotonic()
+                    self.recorder.raw(link.name, "rx", data)
+                    if link.mavsdk is not None and link.mavsdk_port:
+                        try:
+                            link.mavsdk.sendto(data, ("127.0.0.1", link.mavsdk_port))
+                        except OSError:
+                            pass
+                    try:
+                        msgs = link.parser.parse_buffer(data) or []
+                    except Exception:
+                        msgs = []
+                    for m in msgs:
+                        if m.get_type() == "BAD_DATA":
+                            continue
+                        link.rx_frames += 1
+                        self.on_message(link, m)
+
+
+def _frame_count(data: bytes) -> int:
+    p = mavlink.MAVLink(None)
+    p.robust_parsing = True
+    try:
+        return sum(1 for m in (p.parse_buffer(data) or []) if m.get_type() != "BAD_DATA")
+    except Exception:
+        return 0
