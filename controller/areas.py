@@ -18,7 +18,7 @@ def _minmax(term: np.ndarray, candidates: np.ndarray) -> np.ndarray:
     term and candidates broadcast to (W, U, B); a term may keep size-1 axes
     (a per-subarea or a per-UAV term), which keeps the work small.
     """
-    axes = (1, 2)
+    axes = (-2, -1)
     low = np.where(candidates, term, np.inf).min(axis=axes, keepdims=True)
     top = np.where(candidates, term, -np.inf).max(axis=axes, keepdims=True)
     span = top - low
@@ -40,12 +40,13 @@ def area_costs(view: WorldView) -> np.ndarray:
     dx = view.uav_xy[:, :, None, 0] - centres[:, 0]
     dy = view.uav_xy[:, :, None, 1] - centres[:, 1]
     rows = np.ones((1, u, 1), dtype=bool)
+    # The three per-subarea terms (D_b, C_b, −f_b) normalised in one stacked call.
+    per_subarea = np.stack([view.subarea_data_bits, view.subarea_intensity,
+                            -view.subarea_mean_compute()])[:, :, None, :]  # (3, W, 1, B)
     cost = (
         _minmax(np.sqrt(dx * dx + dy * dy), columns)
-        + _minmax(view.subarea_data_bits[:, None, :], columns)
-        + _minmax(view.subarea_intensity[:, None, :], columns)
+        + _minmax(per_subarea, columns[None]).sum(axis=0)
         + _minmax(-view.battery_wh[:, :, None], rows)
-        + _minmax(-view.subarea_mean_compute()[:, None, :], columns)
     )
     # Visited columns lie outside the normalisation span while enough unvisited
     # remain, so their normalised terms are unbounded: clip them to the span.

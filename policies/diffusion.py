@@ -82,10 +82,23 @@ class Diffusion(nn.Module):
         """x_T ~ N(0, I), T reverse steps, then clip to [−1, 1] (out of place). Differentiable."""
         shape = (self.agents, obs.shape[1], self.act_dim)
         noise = torch.randn((self.steps,) + shape, generator=generator, device=obs.device)
+        if not torch.is_grad_enabled():  # acting: the same chain with fewer, in-place ops
+            return self._sample_no_grad(obs, noise)
         x = noise[0]  # x_T; noise[t] for t ≥ 1 is the z of step t
         for t in reversed(range(self.steps)):
             x = self.p_sample(x, obs, t, noise[t] if t > 0 else None)
         return torch.clamp(x, -1.0, 1.0)
+
+    def _sample_no_grad(self, obs: torch.Tensor, noise: torch.Tensor) -> torch.Tensor:
+        """`sample` without autograd: x_{t−1} = c_x x_t − c_ε ε_θ + σ_t z in two in-place ops per step
+        (the same arithmetic as `p_sample`, to float rounding)."""
+        x = noise[0].clone()
+        for t in reversed(range(self.steps)):
+            eps = self.epsilon(x, obs, t)
+            x.mul_(self._c_x[t]).sub_(eps, alpha=self._c_eps[t])
+            if t > 0:
+                x.add_(noise[t], alpha=self._sigma[t])
+        return x.clamp_(-1.0, 1.0)
 
     def loss(self, x0: torch.Tensor, obs: torch.Tensor, weight: torch.Tensor | None = None,
              generator: torch.Generator | None = None) -> torch.Tensor:

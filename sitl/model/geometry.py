@@ -32,14 +32,24 @@ class Grid:
         return np.array([self.width / self.cols, self.height / self.rows])
 
     def bounds(self) -> tuple[np.ndarray, np.ndarray]:
-        """Lower and upper corners, each (B, 2)."""
-        b = np.arange(self.count)
-        lo = np.stack([b % self.cols, b // self.cols], axis=-1) * self.cell_size
-        return lo, lo + self.cell_size
+        """Lower and upper corners, each (B, 2); computed once, read-only."""
+        return self._layout()[:2]
 
     def centres(self) -> np.ndarray:
-        lo, hi = self.bounds()
-        return (lo + hi) / 2
+        """Cell centres (B, 2); computed once, read-only."""
+        return self._layout()[2]
+
+    def _layout(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        cached = self.__dict__.get("_layout_cache")
+        if cached is None:  # the decision pipeline asks for these every slot
+            b = np.arange(self.count)
+            lo = np.stack([b % self.cols, b // self.cols], axis=-1) * self.cell_size
+            hi = lo + self.cell_size
+            cached = (lo, hi, (lo + hi) / 2)
+            for a in cached:
+                a.flags.writeable = False
+            object.__setattr__(self, "_layout_cache", cached)  # frozen dataclass: a private cache
+        return cached
 
     def cell_of(self, xy: np.ndarray) -> np.ndarray:
         """Cell index of each point (…, 2) → (…,)."""
