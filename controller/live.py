@@ -182,7 +182,7 @@ class LiveController:
                  recorder, slots: Optional[int] = None, on_status: Optional[Callable] = None,
                  log: Callable[[str], None] = print, slot_timeout_s: float = 120.0,
                  signing_key: Optional[bytes] = None):
-        from sitl.model.world import World
+        from sitl.model.world import cell_layout
 
         self.scn = scenario
         self.policy = policy
@@ -203,8 +203,7 @@ class LiveController:
         self.uav_links = [self.relay.add(f"uav{i}", base_port + i, i + 1, mavsdk=True) for i in range(u)]
         self.gateway = self.relay.add("ger-gateway", base_port + GATEWAY_PORT_OFFSET, GATEWAY_SYSID)
         self.airship = self.relay.add("airship", base_port + AIRSHIP_PORT_OFFSET, AIRSHIP_SYSID)
-        shape = World(scenario, 1, 0)  # the grid and GER-per-cell layout: scenario constants only
-        self.grid, self.cell_gers = shape.grid, shape.cell_gers
+        self.grid, self.cell_gers, _ = cell_layout(scenario)  # scenario constants, no world drawn
         self.queues = q.EnergyQueues(1, u, scenario.energy_budget_wh)
         self.alive = np.ones(u, dtype=bool)
         self.lost: dict[str, dict] = {}

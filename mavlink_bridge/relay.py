@@ -54,6 +54,8 @@ class Relay:
         self.recorder = recorder
         self.signing_key = signing_key
         self._signers: dict[tuple, object] = {}
+        self._mavsdk_parser = mavlink.MAVLink(None)  # re-signing reads MAVSDK's frames
+        self._mavsdk_parser.robust_parsing = True
         self.on_message = on_message
         self.links: dict[str, Link] = {}
         self._by_sock: dict[socket.socket, tuple[Link, str]] = {}
@@ -124,9 +126,6 @@ class Relay:
         (same source system and component, MAVLink 2 signature with our key)."""
         if self.signing_key is None:
             return [data]
-        if not hasattr(self, "_mavsdk_parser"):
-            self._mavsdk_parser = mavlink.MAVLink(None)
-            self._mavsdk_parser.robust_parsing = True
         out = []
         for m in self._mavsdk_parser.parse_buffer(data) or []:
             if m.get_type() == "BAD_DATA":

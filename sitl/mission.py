@@ -331,8 +331,6 @@ class MissionWorld:
         with self.lock:
             for u, v in enumerate(self.vehicles):
                 self._legs[u].add(v.pos)
-            if self.vehicles:
-                self.scene.set_uav_positions(np.array([v.pos for v in self.vehicles]))
             if not self._running and self.tasks:
                 answering = [u for u, v in enumerate(self.vehicles) if not (v.silent or v._silence_pending)]
                 waited = time.monotonic() - (self._first_command_wall or time.monotonic())
@@ -461,6 +459,8 @@ class MissionWorld:
             energy_wh[0, u] = t.energy_j / energy.J_PER_WH
         end_xy = np.array([[v.pos[0], v.pos[1]] for v in self.vehicles])[None]
         self.world.commit(areas, end_xy, energy_wh)
+        # the scene's UAV bodies follow slot by slot (they never block a ray: only solids do)
+        self.scene.set_uav_positions(np.array([v.pos for v in self.vehicles]))
         for u, v in enumerate(self.vehicles):
             v.battery = self.battery_fraction(u)
             self._legs[u] = _Leg()

@@ -316,17 +316,8 @@ class World:
         self.scenario = scenario
         self.num_worlds = num_worlds
         self.first_world = first_world
-        cols, rows = scenario.grid
-        self.grid = geometry.Grid(scenario.zone.width_m, scenario.zone.height_m, cols, rows)
-        counts = scenario.gers_per_subarea
+        self.grid, self.cell_gers, self.ger_cell = cell_layout(scenario)
         self.k_max = scenario.k_max
-        self.cell_gers = np.full((self.grid.count, self.k_max), -1, dtype=np.int64)
-        self.ger_cell = np.empty(scenario.ger.count, dtype=np.int64)
-        j = 0
-        for b, n in enumerate(counts):
-            self.cell_gers[b, :n] = np.arange(j, j + n)
-            self.ger_cell[j:j + n] = b
-            j += n
         self.start_xy = uav_start_positions(scenario)
         self.seed(seed)
 
@@ -498,6 +489,21 @@ class World:
         self.ger_busy = self.ger_busy ^ flip
         busy_level = cfg.busy_level[0] + self._level[:, i] * (cfg.busy_level[1] - cfg.busy_level[0])
         self.ger_level = np.where(self.ger_busy, busy_level, 1.0)
+
+
+def cell_layout(scenario: Scenario) -> tuple[geometry.Grid, np.ndarray, np.ndarray]:
+    """The scenario's grid, the GER index of each subarea's k-th GER slot (B, K_max; −1 padded)
+    and the subarea of each GER (J,): GERs are numbered cell by cell (§1, stratified)."""
+    cols, rows = scenario.grid
+    grid = geometry.Grid(scenario.zone.width_m, scenario.zone.height_m, cols, rows)
+    cell_gers = np.full((grid.count, scenario.k_max), -1, dtype=np.int64)
+    ger_cell = np.empty(scenario.ger.count, dtype=np.int64)
+    j = 0
+    for b, n in enumerate(scenario.gers_per_subarea):
+        cell_gers[b, :n] = np.arange(j, j + n)
+        ger_cell[j:j + n] = b
+        j += n
+    return grid, cell_gers, ger_cell
 
 
 def uav_start_positions(scenario: Scenario) -> np.ndarray:
