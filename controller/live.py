@@ -48,6 +48,8 @@ from .baselines import SlotContext
 from .observation import build_observation
 
 LOST_AFTER_S = 1.5  # wall: a UAV silent this long is lost (issue 5: noticed within 3 s)
+RESEND_S = 1.0  # wall: an offload command without a result is sent again after this long
+MIN_WAIT_S = 10.0  # wall: no wait gives up sooner, however fast the SITL runs
 TARGET_NAMES = {mavlink.RESCUE_TARGET_LOCAL: "local", mavlink.RESCUE_TARGET_GER: "ger",
                 mavlink.RESCUE_TARGET_AIRSHIP: "airship"}
 
@@ -70,6 +72,7 @@ class UavTelemetry:
     landed_state: int = 0
     armed: bool = False
     reached: int = -1
+    mission_complete: bool = False
     track: list = field(default_factory=list)
 
 
@@ -87,6 +90,7 @@ class Telemetry:
         self.obstacles: dict[int, tuple] = {}
         self.slot_status = None
         self.results: dict[int, object] = {}
+        self.sim_ms = 0  # the latest simulated time (time_boot_ms) any system reported
         self.counts = collections.Counter()
 
     def on_message(self, link: Link, m) -> None:
@@ -94,6 +98,8 @@ class Telemetry:
         self.counts[t] += 1
         sysid = m.get_srcSystem()
         with self.lock:
+            if t in ("GLOBAL_POSITION_INT", "RESCUE_SLOT_STATUS"):
+                self.sim_ms = max(self.sim_ms, m.time_boot_ms)
             if 1 <= sysid <= len(self.uavs) and link.sysid == sysid:
                 self._uav(sysid - 1, t, m)
             elif sysid == GATEWAY_SYSID:
@@ -128,8 +134,11 @@ class Telemetry:
             s.armed = bool(m.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
         elif t == "MISSION_ITEM_REACHED":
             s.reached = max(s.reached, m.seq)
+        elif t == "MISSION_CURRENT":  # streamed: a lost MISSION_ITEM_REACHED still ends the leg
+            if m.mission_state == mavlink.MISSION_STATE_COMPLETE:
+                s.mission_complete = True
         elif t == "RESCUE_OFFLOAD_RESULT":
-            self.results[m.task_id] = m
+            self.results.setdefault(m.task_id, m)  # the first answer counts; repeats are copies
 
 
 def _fields(m) -> dict:
@@ -180,8 +189,7 @@ class LiveController:
 
     def __init__(self, scenario: Scenario, policy, policy_name: str, *, seed: int, base_port: int,
                  recorder, slots: Optional[int] = None, on_status: Optional[Callable] = None,
-                 log: Callable[[str], None] = print, slot_timeout_s: float = 120.0,
-                 signing_key: Optional[bytes] = None):
+                 log: Callable[[str], None] = print, signing_key: Optional[bytes] = None):
         from sitl.model.world import cell_layout
 
         self.scn = scenario
@@ -192,7 +200,8 @@ class LiveController:
         self.slots = scenario.episode.slots if slots is None else min(slots, scenario.episode.slots)
         self.on_status = on_status or (lambda rows: None)
         self.log = log
-        self.slot_timeout_s = slot_timeout_s
+        # a slot's legs, tasks and results take about slot_s + τ of simulated time: each wait allows 3 slots + τ
+        self.sim_budget_s = 3.0 * scenario.episode.slot_s + scenario.tasks.deadline_s
         from sitl.vehicle import Geodesy
 
         z = scenario.zone
@@ -214,16 +223,31 @@ class LiveController:
                              "energy": "", "queue": "", "state": "connecting"} for i in range(u)]
 
     # -- helpers -------------------------------------------------------------------------
-    async def _until(self, pred, timeout: float, what: str, check_lost: bool = True):
-        deadline = time.monotonic() + timeout
+    def _deadline(self, sim_s: float):
+        """A wait's end, on the SITL's own clock (its time_boot_ms), so that it holds at any speed-up.
+
+        It passes once `sim_s` simulated seconds and MIN_WAIT_S wall seconds have gone by, or after
+        `sim_s` + 60 wall seconds whatever the SITL reports (a frozen or silent simulator).
+        """
+        wall0, sim0 = time.monotonic(), self.tel.sim_ms
+
+        def expired() -> bool:
+            wall = time.monotonic() - wall0
+            sim = (self.tel.sim_ms - sim0) / 1000.0
+            return (sim > sim_s and wall > MIN_WAIT_S) or wall > sim_s + 60.0
+        return expired
+
+    async def _until(self, pred, what: str, sim_s: Optional[float] = None, check_lost: bool = True):
+        sim_s = self.sim_budget_s if sim_s is None else sim_s
+        expired = self._deadline(sim_s)
         while True:
             if check_lost:
                 self._check_lost()
             v = pred()
             if v:
                 return v
-            if time.monotonic() > deadline:
-                raise LiveError(f"timed out after {timeout:g} s waiting for {what}")
+            if expired():
+                raise LiveError(f"timed out after {sim_s:g} s of simulated time waiting for {what}")
             await asyncio.sleep(0.02)
 
     def _check_lost(self) -> None:
@@ -343,7 +367,7 @@ class LiveController:
         return {sid - 1: s for sid, s in found.items()}
 
     async def _check_world(self) -> None:
-        await self._until(lambda: self.tel.slot_status is not None, 20.0, "the GER gateway's slot status",
+        await self._until(lambda: self.tel.slot_status is not None, "the GER gateway's slot status", 20.0,
                           check_lost=False)
         st = self.tel.slot_status
         if st.scenario_digest != digest64(self.scn):
@@ -357,20 +381,20 @@ class LiveController:
         alt = self.scn.uav.altitude_m
         for i, s in systems.items():
             act = ActionAsync(s)
-            await act.set_takeoff_altitude(alt)
+            await _retry(lambda: act.set_takeoff_altitude(alt), f"set the take-off altitude of uav{i}")
             await _retry(act.arm, f"arm uav{i}")
             await _retry(act.takeoff, f"take off uav{i}")
             self._status(i, state="take-off")
             self.recorder.log("info", f"uav{i}: armed, taking off to {alt:g} m")
+        self.log(f"armed and taking off to {alt:g} m: {', '.join(f'uav{i}' for i in systems)}")
         tel = self.tel
-        await self._until(lambda: all(tel.uavs[i].rel_alt > alt - 0.5 for i in self._alive_idx()),
-                          self.slot_timeout_s, "take-off")
+        await self._until(lambda: all(tel.uavs[i].rel_alt > alt - 0.5 for i in self._alive_idx()), "take-off")
 
     async def _slot(self, slot: int, systems: dict) -> None:
         from mavsdk.asyncio.plugins.mission_raw import MissionRawAsync
 
         scn = self.scn
-        await self._until(lambda: self._view_ready(slot), self.slot_timeout_s, f"the view of slot {slot}")
+        await self._until(lambda: self._view_ready(slot), f"the view of slot {slot}")
         alive = self._alive_idx()
         view = self._view(slot)
         self._scene(view)
@@ -395,36 +419,49 @@ class LiveController:
         self.recorder.log("info", f"slot {slot}: areas {areas[0].tolist()}, targets {names}")
 
         # upload and start each leg
-        tasks = {}
+        legs = {}
         for n, i in enumerate(alive):
             items = self._leg_items(plan.path[0, n], plan.speed[0, n])
             self.tel.uavs[i].reached = -1
             mis = MissionRawAsync(systems[i])
             await _retry(lambda: mis.upload_mission(items), f"upload the leg of uav{i}")
             await _retry(mis.start_mission, f"start the leg of uav{i}")
-            tasks[i] = len(items) - 1
+            # frames are relayed in order: every MISSION_CURRENT seen from here on is about this leg
+            self.tel.uavs[i].mission_complete = False
+            legs[i] = len(items) - 1
             self._status(i, area=str(int(areas[0, i])), target=names[i], share=f"{share[0, i]:.3f}",
                          state="flying")
-        # at each leg end, the offload command
-        pending = dict(tasks)
+        self.log(f"slot {slot}: legs started, areas {areas[0].tolist()}, targets {names}")
+        # at each leg end, the offload command; repeated every RESEND_S until its result is in (the SITL
+        # answers a repeat with the same result, so a lost frame either way costs one resend)
         sent: dict[int, int] = {}
-        deadline = time.monotonic() + self.slot_timeout_s
-        while pending:
+        commands: dict[int, list] = {}
+        expired = self._deadline(self.sim_budget_s)
+        while legs or not self._results_in(sent):
             self._check_lost()
-            for i in list(pending):
+            now = time.monotonic()
+            for i in list(legs):
+                u = self.tel.uavs[i]
                 if not self.alive[i]:
-                    pending.pop(i)
-                elif self.tel.uavs[i].reached >= pending[i]:
-                    pending.pop(i)
-                    sent[i] = self._offload(i, slot, areas[0, i], target[0, i], share[0, i], k_max)
+                    legs.pop(i)
+                elif u.reached >= legs[i] or u.mission_complete:
+                    legs.pop(i)
+                    sent[i], msg = self._offload(i, slot, areas[0, i], target[0, i], share[0, i], k_max)
+                    commands[i] = [msg, now]
                     self._status(i, state="offloading")
-            if time.monotonic() > deadline:
-                raise LiveError(f"slot {slot}: legs not finished within {self.slot_timeout_s:g} s")
+            for i, cmd in commands.items():
+                if self.alive[i] and sent[i] not in self.tel.results and now - cmd[1] > RESEND_S:
+                    self.relay.send(self.uav_links[i], cmd[0])
+                    cmd[1] = now
+            if expired():
+                waiting = sorted(legs) or [i for i in sent if sent[i] not in self.tel.results]
+                raise LiveError(f"slot {slot}: timed out after {self.sim_budget_s:g} s of simulated time "
+                                f"waiting for the {'legs' if legs else 'offload results'} of uav{waiting}")
             await asyncio.sleep(0.02)
-        # the results
-        await self._until(lambda: all(sent[i] in self.tel.results or not self.alive[i] for i in sent),
-                          self.slot_timeout_s, f"the offload results of slot {slot}")
         self._finish_slot(slot, areas, target, names, share, sent)
+
+    def _results_in(self, sent: dict) -> bool:
+        return all(task in self.tel.results or not self.alive[i] for i, task in sent.items())
 
     def _leg_items(self, path: np.ndarray, speed: float) -> list:
         from mavsdk.asyncio.plugins.mission_raw import MissionItem
@@ -445,7 +482,7 @@ class LiveController:
                                      int(round(lat * 1e7)), int(round(lon * 1e7)), float(alt), 0))
         return items
 
-    def _offload(self, i: int, slot: int, area: int, target: int, share: float, k_max: int) -> int:
+    def _offload(self, i: int, slot: int, area: int, target: int, share: float, k_max: int) -> tuple:
         self._task_id += 1
         if share >= 1.0:
             kind, ger = mavlink.RESCUE_TARGET_LOCAL, -1
@@ -457,7 +494,7 @@ class LiveController:
         msg = link.encoder.rescue_offload_command_encode(i + 1, 1, self._task_id, slot, int(area), kind,
                                                          int(target), ger, float(share))
         self.relay.send(link, msg)
-        return self._task_id
+        return self._task_id, msg
 
     def _finish_slot(self, slot, areas, target, names, share, sent) -> None:
         scn = self.scn
@@ -499,9 +536,10 @@ class LiveController:
             await _retry(ActionAsync(systems[i]).land, f"land uav{i}")
             self._status(i, state="landing")
         self.recorder.log("info", "landing")
+        self.log("landing")
         tel = self.tel
         await self._until(lambda: all(tel.uavs[i].landed_state == mavlink.MAV_LANDED_STATE_ON_GROUND
-                                      for i in self._alive_idx()), self.slot_timeout_s, "landing")
+                                      for i in self._alive_idx()), "landing")
         for i in self._alive_idx():
             self._status(i, state="landed")
         self.recorder.log("info", "all UAVs landed")
@@ -601,12 +639,9 @@ def run_episode(scenario: Scenario, scenario_arg: str, make_policy: Callable, po
         from mavlink_bridge.signing import signing_key
 
         key = signing_key(signing_secret) if signing_secret else None
-        # a slot's legs, tasks and results take about slot_s + τ of sim time: allow three times that
-        sim_budget = 3.0 * scenario.episode.slot_s + scenario.tasks.deadline_s
-        timeout = sim_budget / (speedup if start_sitl else 1.0) + 60.0
         controller = LiveController(scenario, make_policy(), policy_name, seed=seed, base_port=base_port,
                                     recorder=recorder, slots=slots, on_status=on_status, log=log,
-                                    signing_key=key, slot_timeout_s=timeout)
+                                    signing_key=key)
         if start_sitl:
             cmd = [sys.executable, "-m", "controller.cli", "sitl", "--scenario", scenario_arg, "--seed", str(seed),
                    "--speedup", f"{speedup:g}", "--base-port", str(base_port),

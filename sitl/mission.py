@@ -229,6 +229,7 @@ class MissionWorld:
         self._running = False
         self._legs: list[_Leg] = []
         self.results_sent = 0
+        self._last_result: dict[int, tuple] = {}  # uav index -> (task_id, its result frame)
         self.airship = Airship(AIRSHIP_SYSID, clock=clock, world=self, bind_host=bind_host, signing_key=signing_key,
                                targets=[(api_host, base_port + AIRSHIP_PORT_OFFSET), gcs])
         self.gateway = GerGateway(GATEWAY_SYSID, clock=clock, world=self, bind_host=bind_host, signing_key=signing_key,
@@ -310,6 +311,13 @@ class MissionWorld:
         w = self.world
         k_max = w.k_max
         with self.lock:
+            # a repeated command (the controller re-sends until it has a result): one task, one result
+            last = self._last_result.get(u)
+            if last is not None and last[0] == msg.task_id:
+                vehicle._send(last[1], addr)
+                return
+            if u in self.tasks and self.tasks[u].task_id == msg.task_id:
+                return
             ok = (not w.done and msg.slot == w.slot and not self._running and u not in self.tasks
                   and 0 <= msg.subarea < w.grid.count and 0 <= msg.candidate <= k_max
                   and np.isfinite(msg.local_share) and 0.0 <= msg.local_share <= 1.0)
@@ -447,6 +455,7 @@ class MissionWorld:
             t.ger if served == GER else -1, int(t.fallback and offloads), t.share, rate,
             t.t_local, t.t_tran, t.t_comp, t.latency, e_tran, e_comp, t.e_prop, t.e_dete)
         v._queue(msg, t.reply_to)
+        self._last_result[t.uav] = (t.task_id, msg)
         self.results_sent += 1
 
     def _commit_slot(self) -> None:

@@ -283,6 +283,7 @@ def test_run_connect_flies_against_a_sitl_started_by_hand(tmp_path):
     sitl = subprocess.Popen([sys.executable, "-m", "controller.cli", "sitl", "--scenario", "tiny", "--speedup", "100",
                              "--base-port", str(base), "--gcs", "none"],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    # the controller's own waits run on the SITL's clock (100x here), so it fails well inside this timeout
     try:
         proc = subprocess.run([sys.executable, "-m", "controller.cli", "run", "--connect", f"udpin://127.0.0.1:{base}",
                                "--scenario", "tiny", "--policy", "greedy", "--slots", "1",
@@ -290,8 +291,8 @@ def test_run_connect_flies_against_a_sitl_started_by_hand(tmp_path):
                               capture_output=True, text=True, timeout=240)
     finally:
         sitl.send_signal(signal.SIGTERM)
-        sitl.communicate(timeout=20)
-    assert proc.returncode == 0, proc.stderr[-3000:]
+        _, sitl_err = sitl.communicate(timeout=20)
+    assert proc.returncode == 0, proc.stderr[-3000:] + "\n--- SITL ---\n" + sitl_err[-2000:]
     out = json.loads(proc.stdout)
     assert [s["slot"] for s in out["summary"]["slots"]] == [0]
     assert out["summary"]["slots"][0]["areas"] == out["slot_model"][0]["area"]

@@ -219,6 +219,11 @@ def test_offload_result_equals_the_slot_model_for_the_same_geometry(sitl):
         assert time.monotonic() < deadline
     used = fleet.mission.world.energy_used_wh[0]
     assert (used > 0).all()
+    # a repeated command (the controller re-sends when a result is lost) gets the same result, no new task
+    _offload(c, 0, 11, area=2, share=0.25)
+    again = _results(c, 1)
+    assert again[11].result == res[11].result and again[11].latency == res[11].latency
+    assert fleet.mission.world.slot == 1 and not fleet.mission.tasks
     is_bat = lambda n, m: n == "uav0" and m.get_type() == "BATTERY_STATUS" and m.energy_consumed > 0  # noqa: E731
     got = c.pump(5.0, lambda g: any(is_bat(n, m) for n, m in g))
     bat = [m for n, m in got if is_bat(n, m)][-1]
