@@ -64,6 +64,7 @@ class UavTelemetry:
     lat: float = math.nan
     lon: float = math.nan
     rel_alt: float = math.nan
+    amsl: float = math.nan
     xy: Optional[tuple] = None
     state_slot: int = -1
     battery_wh: float = math.nan
@@ -119,7 +120,7 @@ class Telemetry:
     def _uav(self, u: int, t: str, m) -> None:
         s = self.uavs[u]
         if t == "GLOBAL_POSITION_INT":
-            s.lat, s.lon, s.rel_alt = m.lat * 1e-7, m.lon * 1e-7, m.relative_alt * 1e-3
+            s.lat, s.lon, s.rel_alt, s.amsl = m.lat * 1e-7, m.lon * 1e-7, m.relative_alt * 1e-3, m.alt * 1e-3
             self.recorder.location(f"uav{u}", s.lat, s.lon, m.alt * 1e-3)
         elif t == "RESCUE_UAV_STATE":
             s.xy, s.state_slot = (m.x, m.y), m.slot
@@ -388,7 +389,22 @@ class LiveController:
             self.recorder.log("info", f"uav{i}: armed, taking off to {alt:g} m")
         self.log(f"armed and taking off to {alt:g} m: {', '.join(f'uav{i}' for i in systems)}")
         tel = self.tel
-        await self._until(lambda: all(tel.uavs[i].rel_alt > alt - 0.5 for i in self._alive_idx()), "take-off")
+        await self._until(lambda: all(tel.uavs[i].landed_state == mavlink.MAV_LANDED_STATE_IN_AIR
+                                      for i in self._alive_idx()), "take-off")
+        # MAVSDK sets MIS_TAKEOFF_ALT only once it has identified the autopilot as PX4; before that it keeps
+        # the altitude to itself and may send it in NAV_TAKEOFF's param7, which PX4 reads as AMSL (seen in CI:
+        # a UAV held at 0.5 m). A UAV holding below H is sent on up with a reposition (DO_REPOSITION).
+        for i in self._alive_idx():
+            u = tel.uavs[i]
+            if u.rel_alt < alt - 0.5:
+                msg = f"uav{i} holds at {u.rel_alt:.1f} m after take-off: climbing to {alt:g} m"
+                self.recorder.log("warning", msg)
+                self.log(msg)
+                home_amsl = u.amsl - u.rel_alt
+                await _retry(lambda: ActionAsync(systems[i]).goto_location(u.lat, u.lon, home_amsl + alt, math.nan),
+                             f"climb uav{i} to {alt:g} m")
+        await self._until(lambda: all(tel.uavs[i].rel_alt > alt - 0.5 for i in self._alive_idx()),
+                          f"the climb to {alt:g} m")
 
     async def _slot(self, slot: int, systems: dict) -> None:
         from mavsdk.asyncio.plugins.mission_raw import MissionRawAsync

@@ -283,6 +283,7 @@ def test_run_connect_flies_against_a_sitl_started_by_hand(tmp_path):
     sitl = subprocess.Popen([sys.executable, "-m", "controller.cli", "sitl", "--scenario", "tiny", "--speedup", "100",
                              "--base-port", str(base), "--gcs", "none"],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    _set_param_before_the_controller(base, b"MIS_TAKEOFF_ALT", 10.0)  # uav0 takes off to 10 m, not H
     # the controller's own waits run on the SITL's clock (100x here), so it fails well inside this timeout
     try:
         proc = subprocess.run([sys.executable, "-m", "controller.cli", "run", "--connect", f"udpin://127.0.0.1:{base}",
@@ -294,6 +295,27 @@ def test_run_connect_flies_against_a_sitl_started_by_hand(tmp_path):
         _, sitl_err = sitl.communicate(timeout=20)
     assert proc.returncode == 0, proc.stderr[-3000:] + "\n--- SITL ---\n" + sitl_err[-2000:]
     out = json.loads(proc.stdout)
+    assert "uav0 holds at 10.0 m after take-off: climbing to 50 m" in proc.stderr  # and it flew the leg at H
     assert [s["slot"] for s in out["summary"]["slots"]] == [0]
     assert out["summary"]["slots"][0]["areas"] == out["slot_model"][0]["area"]
     assert sitl.returncode == 0
+
+
+def _set_param_before_the_controller(base: int, name: bytes, value: float) -> None:
+    """Set a parameter of uav0 over pymavlink on the API port, then free the port for the controller."""
+    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    sock.bind(("127.0.0.1", base))
+    sock.settimeout(20)
+    mav = mavlink.MAVLink(None, srcSystem=250, srcComponent=190)
+    _, addr = sock.recvfrom(65535)  # any frame of uav0 tells where it listens
+    deadline, sent = time.monotonic() + 20, 0.0
+    while True:
+        if time.monotonic() - sent > 0.5:
+            sock.sendto(mav.param_set_encode(1, 1, name, value, mavlink.MAV_PARAM_TYPE_REAL32).pack(mav), addr)
+            sent = time.monotonic()
+        data, _ = sock.recvfrom(65535)
+        msgs = mav.parse_buffer(data) or []
+        if any(m.get_type() == "PARAM_VALUE" and m.param_id == name.decode() and m.param_value == value for m in msgs):
+            break
+        assert time.monotonic() < deadline
+    sock.close()
