@@ -23,15 +23,29 @@ from .env import RescueEnv
 from .observation import build_observation, decode_action
 
 
-def _rate(work: Callable[[], int], seconds: float) -> float:
+def _rate(work: Callable[[], int], seconds: float, warm_up: bool = True) -> float:
     """Units of work per second, repeating `work` (which returns its units) for ≥ seconds."""
-    work()  # warm-up
+    if warm_up:
+        work()
     done, start = 0, time.perf_counter()
     while True:
         done += work()
         elapsed = time.perf_counter() - start
         if elapsed >= seconds:
             return done / elapsed
+
+
+def _paired_rates(works: list[Callable[[], int]], seconds: float, blocks: int = 8) -> list[float]:
+    """The rates of `works` measured side by side: `blocks` rounds, each running every work for
+    seconds / blocks in turn; each work's best block counts. On a shared, noisy machine a
+    neighbour's burst then slows one block of each work, not the whole of one of them."""
+    for work in works:
+        work()  # warm-up
+    best = [0.0] * len(works)
+    for _ in range(blocks):
+        for i, work in enumerate(works):
+            best[i] = max(best[i], _rate(work, seconds / blocks, warm_up=False))
+    return best
 
 
 def _episode_runner(env: RescueEnv, rng: np.random.Generator) -> Callable[[], int]:
@@ -104,9 +118,9 @@ def env_throughput(preset: str, worlds: int, seconds: float) -> dict:
     """
     scn = load(preset)
     rng = np.random.default_rng(0)
-    batched = _rate(_episode_runner(RescueEnv(scn, worlds, seed=0), rng), seconds)
-    anchor = _rate(_uav_loop_runner(RescueEnv(scn, 1, seed=0), rng), seconds)
-    strict = _rate(_episode_runner(RescueEnv(scn, 1, seed=0), rng), seconds)
+    batched, anchor, strict = _paired_rates([_episode_runner(RescueEnv(scn, worlds, seed=0), rng),
+                                             _uav_loop_runner(RescueEnv(scn, 1, seed=0), rng),
+                                             _episode_runner(RescueEnv(scn, 1, seed=0), rng)], seconds)
     return {
         "name": f"env throughput {preset} W={worlds}",
         "unit": "agent-slots/s",
@@ -137,8 +151,7 @@ def area_selection(preset: str, worlds: int, seconds: float) -> dict:
             linear_sum_assignment(cost[w])
         return worlds
 
-    t_full = 1.0 / _rate(full, seconds)
-    t_bare = 1.0 / _rate(bare, seconds)
+    t_full, t_bare = (1.0 / r for r in _paired_rates([full, bare], seconds))
     return {
         "name": f"area selection {preset} W={worlds}",
         "unit": "µs/world",
@@ -187,7 +200,7 @@ def decision_latency(preset: str, seconds: float) -> dict:
     threads = torch.get_num_threads()
     torch.set_num_threads(1)  # tiny matmuls: extra threads only add contention here
     try:
-        t_full, t_floor = 1.0 / _rate(full, seconds), 1.0 / _rate(floor, seconds)
+        t_full, t_floor = (1.0 / r for r in _paired_rates([full, floor], seconds))
     finally:
         torch.set_num_threads(threads)
     return {
@@ -202,8 +215,8 @@ def decision_latency(preset: str, seconds: float) -> dict:
     }
 
 
-def _per_agent_update_loop(learner, seconds: float) -> float:
-    """Updates/s of the same HG-MADDPG update written as a Python loop over agents.
+def _per_agent_update_loop(learner) -> Callable[[], int]:
+    """The same HG-MADDPG update written as a Python loop over agents (one update per call).
 
     U single-agent actors and critics (the batched learner's weights, one agent
     each), the same batch: target actions, critic step, actor step and soft
@@ -254,7 +267,7 @@ def _per_agent_update_loop(learner, seconds: float) -> float:
         learner.replay.update(idx, np.zeros(len(idx)))
         return 1
 
-    return _rate(one, seconds)
+    return one
 
 
 def training_rate(preset: str, seconds: float) -> dict:
@@ -272,8 +285,8 @@ def training_rate(preset: str, seconds: float) -> dict:
         obs = rng.random((256, u, n), dtype=np.float32)
         learner.store(obs, rng.uniform(-1, 1, (256, u, a)).astype(np.float32),
                       -rng.random((256, u)) * 100, obs, False)
-    batched = _rate(lambda: (learner.update(), 1)[1], seconds)
-    loop = _per_agent_update_loop(learner, seconds)
+    batched, loop = _paired_rates([lambda: (learner.update(), 1)[1], _per_agent_update_loop(learner)], seconds,
+                                  blocks=4)
     return {
         "name": f"HG-MADDPG training {preset} (U={u}, batch 512, T=5)",
         "unit": "updates/s",

@@ -78,23 +78,44 @@ class Diffusion(nn.Module):
             return mean
         return mean + self._sigma[t] * noise
 
+    def _conditioning(self, obs: torch.Tensor):
+        """The part of ε_θ's first layer that does not change along the chain, computed once:
+        W_o·o + b for the observation, and W_e·emb(t) for every step. A reverse step then only
+        adds W_x·x_t; the arithmetic is `epsilon`'s, regrouped (equal up to float rounding)."""
+        first = self.eps_net.hidden[0]
+        a, n = self.act_dim, obs.shape[-1]
+        w = first.weight  # (U, A + N + TIME_DIM, H), input order [x_t, o, emb] as in `epsilon`
+        h_obs = torch.baddbmm(first.bias, obs, w[:, a:a + n])  # (U, B, H)
+        h_time = torch.matmul(self.time_table, w[:, a + n:])  # (U, T, H)
+        return w[:, :a], h_obs, h_time
+
+    def _epsilon_step(self, x_t: torch.Tensor, cond, t: int) -> torch.Tensor:
+        """ε_θ(x_t, o, t) from `_conditioning(o)`."""
+        w_x, h_obs, h_time = cond
+        h = torch.relu(torch.baddbmm(h_obs + h_time[:, t:t + 1], x_t, w_x))
+        for layer in self.eps_net.hidden[1:]:
+            h = torch.relu(layer(h))
+        return self.eps_net.out(h)
+
     def sample(self, obs: torch.Tensor, generator: torch.Generator | None = None) -> torch.Tensor:
         """x_T ~ N(0, I), T reverse steps, then clip to [−1, 1] (out of place). Differentiable."""
         shape = (self.agents, obs.shape[1], self.act_dim)
         noise = torch.randn((self.steps,) + shape, generator=generator, device=obs.device)
+        cond = self._conditioning(obs)
         if not torch.is_grad_enabled():  # acting: the same chain with fewer, in-place ops
-            return self._sample_no_grad(obs, noise)
+            return self._sample_no_grad(cond, noise)
         x = noise[0]  # x_T; noise[t] for t ≥ 1 is the z of step t
         for t in reversed(range(self.steps)):
-            x = self.p_sample(x, obs, t, noise[t] if t > 0 else None)
+            mean = self._c_x[t] * x - self._c_eps[t] * self._epsilon_step(x, cond, t)
+            x = mean + self._sigma[t] * noise[t] if t > 0 else mean
         return torch.clamp(x, -1.0, 1.0)
 
-    def _sample_no_grad(self, obs: torch.Tensor, noise: torch.Tensor) -> torch.Tensor:
+    def _sample_no_grad(self, cond, noise: torch.Tensor) -> torch.Tensor:
         """`sample` without autograd: x_{t−1} = c_x x_t − c_ε ε_θ + σ_t z in two in-place ops per step
         (the same arithmetic as `p_sample`, to float rounding)."""
         x = noise[0].clone()
         for t in reversed(range(self.steps)):
-            eps = self.epsilon(x, obs, t)
+            eps = self._epsilon_step(x, cond, t)
             x.mul_(self._c_x[t]).sub_(eps, alpha=self._c_eps[t])
             if t > 0:
                 x.add_(noise[t], alpha=self._sigma[t])

@@ -79,6 +79,28 @@ def test_sampler_is_clipped_and_differentiable():
     assert d.eps_net.hidden[0].weight.grad.abs().sum() > 0
 
 
+def test_sampler_equals_the_reference_chain():
+    """The sampler (conditioning hoisted out of the chain) against T plain `p_sample` steps
+    through `epsilon`, with the same noise, with and without autograd."""
+    torch.manual_seed(0)
+    d = Diffusion(3, 7, 4, steps=5, hidden=32)
+    obs = torch.randn(3, 64, 7)
+    x = d.sample(obs, generator=torch.Generator().manual_seed(1))
+    with torch.no_grad():
+        x_ng = d.sample(obs, generator=torch.Generator().manual_seed(1))
+        noise = torch.randn((5, 3, 64, 4), generator=torch.Generator().manual_seed(1))
+        ref = noise[0]
+        for t in reversed(range(5)):
+            ref = d.p_sample(ref, obs, t, noise[t] if t > 0 else None)
+    assert torch.allclose(x, ref.clamp(-1, 1), atol=1e-5)
+    assert torch.allclose(x_ng, ref.clamp(-1, 1), atol=1e-5)
+    with torch.no_grad():  # and step by step before the clip
+        cond = d._conditioning(obs)
+        for t in range(5):
+            xt = torch.randn(3, 64, 4)
+            assert torch.allclose(d._epsilon_step(xt, cond, t), d.epsilon(xt, obs, t), rtol=1e-5, atol=1e-5)
+
+
 def test_denoising_loss_learns_a_fixed_action():
     torch.manual_seed(0)
     d = Diffusion(1, 2, 2, steps=5, hidden=64)
