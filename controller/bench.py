@@ -227,7 +227,7 @@ def _per_agent_update_loop(learner) -> Callable[[], int]:
     import torch
 
     from policies.diffusion import Diffusion
-    from policies.nets import AgentMLP, soft_update
+    from policies.nets import AgentMLP, frozen, soft_update
 
     c, u = learner.config, learner.agents
     n, a = learner.obs_dim, learner.act_dim
@@ -257,7 +257,8 @@ def _per_agent_update_loop(learner) -> Callable[[], int]:
             opt_c[i].step()
             own = actors[i].sample(obs[:, i][None])[0]
             joint = torch.cat([act[:, :i], own[:, None], act[:, i + 1:]], 1)
-            actor_loss = -critics[i](flat(obs, joint)).mean()
+            with frozen(critics[i]):
+                actor_loss = -critics[i].forward_split(obs.reshape(b, -1)[None], joint.reshape(b, -1)[None]).mean()
             opt_a[i].zero_grad()
             actor_loss.backward()
             torch.nn.utils.clip_grad_norm_(actors[i].parameters(), c.grad_clip)

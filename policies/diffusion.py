@@ -57,6 +57,10 @@ class Diffusion(nn.Module):
         self._sigma = betas.sqrt().tolist()
         self.register_buffer("time_table", timestep_embedding(torch.arange(steps), TIME_DIM),
                              persistent=False)
+        # the same coefficients as (T, 1, 1, 1) columns for the no-grad chain; σ = 0 at the last step
+        self.register_buffer("_sigma_col", torch.tensor([0.0] + self._sigma[1:])[:, None, None, None],
+                             persistent=False)
+        self.register_buffer("_c_eps_col", torch.tensor(self._c_eps)[:, None, None, None], persistent=False)
 
     def epsilon(self, x_t: torch.Tensor, obs: torch.Tensor, t: torch.Tensor | int) -> torch.Tensor:
         """ε_θ(x_t, o, t); t (B,) integer steps in 0…T−1, or one int for the whole batch
@@ -111,14 +115,29 @@ class Diffusion(nn.Module):
         return torch.clamp(x, -1.0, 1.0)
 
     def _sample_no_grad(self, cond, noise: torch.Tensor) -> torch.Tensor:
-        """`sample` without autograd: x_{t−1} = c_x x_t − c_ε ε_θ + σ_t z in two in-place ops per step
-        (the same arithmetic as `p_sample`, to float rounding)."""
-        x = noise[0].clone()
+        """`sample` without autograd, the same arithmetic regrouped into four ops per step:
+
+        h = relu(W_x·x_t + [W_o·o + b + W_e·emb(t)]),
+        x_{t−1} = c_x x_t − c_ε (W_out·h) + [σ_t z_t − c_ε b_out],
+
+        the bracketed terms computed for every step before the chain starts.
+        """
+        w_x, h_obs, h_time = cond
+        if len(self.eps_net.hidden) != 1:  # a deeper ε-network: step by step
+            x = noise[0].clone()
+            for t in reversed(range(self.steps)):
+                eps = self._epsilon_step(x, cond, t)
+                x.mul_(self._c_x[t]).sub_(eps, alpha=self._c_eps[t])
+                if t > 0:
+                    x.add_(noise[t], alpha=self._sigma[t])
+            return x.clamp_(-1.0, 1.0)
+        out = self.eps_net.out
+        first_bias = h_obs[:, None] + h_time[:, :, None]  # (U, T, B, H)
+        step_bias = self._sigma_col * noise - self._c_eps_col * out.bias[None]  # (T, U, B, A); x_T gets σ = 0
+        x = noise[0]
         for t in reversed(range(self.steps)):
-            eps = self._epsilon_step(x, cond, t)
-            x.mul_(self._c_x[t]).sub_(eps, alpha=self._c_eps[t])
-            if t > 0:
-                x.add_(noise[t], alpha=self._sigma[t])
+            h = torch.baddbmm(first_bias[:, t], x, w_x).relu_()
+            x = torch.baddbmm(x, h, out.weight, beta=self._c_x[t], alpha=-self._c_eps[t]).add_(step_bias[t])
         return x.clamp_(-1.0, 1.0)
 
     def loss(self, x0: torch.Tensor, obs: torch.Tensor, weight: torch.Tensor | None = None,

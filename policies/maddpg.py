@@ -17,7 +17,7 @@ import torch
 from torch import nn
 
 from .diffusion import Diffusion
-from .nets import AgentMLP, soft_update
+from .nets import AgentMLP, frozen, soft_update
 from .replay import PrioritizedReplay
 
 
@@ -158,12 +158,16 @@ class MADDPG(nn.Module):
     # -- learning -------------------------------------------------------------------
     def _joint(self, obs: torch.Tensor, act: torch.Tensor) -> torch.Tensor:
         """Critic input (U, B, U·(N + A)) from (B, U, N) observations and (…, B, U, A) actions."""
+        return torch.cat(self._joint_parts(obs, act), dim=-1)
+
+    def _joint_parts(self, obs: torch.Tensor, act: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """`_joint`'s observation columns (U, B, U·N) and action columns (U, B, U·A)."""
         b = obs.shape[0]
         flat_obs = obs.reshape(b, -1).expand(self.agents, b, -1)
         flat_act = act.reshape(act.shape[:-2] + (-1,))
         if flat_act.dim() == 2:
             flat_act = flat_act.expand(self.agents, b, -1)
-        return torch.cat([flat_obs, flat_act], dim=-1)
+        return flat_obs, flat_act
 
     def update(self) -> dict[str, float]:
         """One critic and one actor step on a prioritised batch (S38–S39)."""
@@ -191,7 +195,8 @@ class MADDPG(nn.Module):
         own = self.policy(self.actor, obs.transpose(0, 1))  # (U, B, A)
         eye = torch.eye(self.agents)[:, None, :, None]  # (U, 1, U, 1)
         joint_act = act[None] * (1 - eye) + own[:, :, None, :] * eye  # (U, B, U, A)
-        q_own = self.critic(self._joint(obs, joint_act))[..., 0]  # (U, B)
+        with frozen(self.critic):  # the gradient for the actions only, not the critic's weights
+            q_own = self.critic.forward_split(*self._joint_parts(obs, joint_act))[..., 0]  # (U, B)
         actor_loss = -q_own.mean(dim=1).sum()
         bc = torch.zeros(())
         if c.bc_weight > 0 and isinstance(self.actor, Diffusion):

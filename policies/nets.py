@@ -7,6 +7,7 @@ over agents. Inputs and outputs carry the agent axis first: (A, B, features).
 
 from __future__ import annotations
 
+import contextlib
 import math
 
 import torch
@@ -47,6 +48,31 @@ class AgentMLP(nn.Module):
         for layer in self.hidden:
             x = torch.relu(layer(x))
         return self.out(x)
+
+    def forward_split(self, fixed: torch.Tensor, varying: torch.Tensor) -> torch.Tensor:
+        """`forward(cat([fixed, varying], -1))` with the first layer split along its input, so
+        that autograd differentiates through the `varying` columns only (an actor step needs the
+        critic's gradient for the actions, not for the observations)."""
+        first = self.hidden[0]
+        k = fixed.shape[-1]
+        x = torch.baddbmm(first.bias, fixed, first.weight[:, :k]).baddbmm_(varying, first.weight[:, k:])
+        x = torch.relu(x)
+        for layer in self.hidden[1:]:
+            x = torch.relu(layer(x))
+        return self.out(x)
+
+
+@contextlib.contextmanager
+def frozen(module: nn.Module):
+    """Autograd skips the module's parameter gradients inside the block (they are not wanted)."""
+    params = [p for p in module.parameters() if p.requires_grad]
+    for p in params:
+        p.requires_grad_(False)
+    try:
+        yield module
+    finally:
+        for p in params:
+            p.requires_grad_(True)
 
 
 def timestep_embedding(t: torch.Tensor, dim: int) -> torch.Tensor:

@@ -16,7 +16,7 @@ from controller.train import train
 from policies import checkpoint
 from policies.diffusion import Diffusion, vp_beta_schedule
 from policies.maddpg import MADDPG, MADDPGConfig
-from policies.nets import AgentLinear, AgentMLP
+from policies.nets import AgentLinear, AgentMLP, frozen
 from policies.replay import PrioritizedReplay
 from sitl.model.scenario import load
 
@@ -44,6 +44,23 @@ def test_agent_mlp_agents_do_not_share_parameters():
     mlp(x)[0].sum().backward()
     assert mlp.out.weight.grad[0].abs().sum() > 0
     assert mlp.out.weight.grad[1].abs().sum() == 0
+
+
+def test_split_forward_equals_the_concatenated_one_and_frozen_skips_weight_grads():
+    mlp = AgentMLP(3, 7, 1, hidden=16)
+    fixed = torch.randn(3, 5, 4)
+    a = torch.randn(3, 5, 3, requires_grad=True)
+    b = a.detach().clone().requires_grad_(True)
+    full = mlp(torch.cat([fixed, b], -1))
+    full.sum().backward()
+    mlp.zero_grad()
+    with frozen(mlp):
+        split = mlp.forward_split(fixed, a)
+        split.sum().backward()
+    torch.testing.assert_close(split, full)
+    torch.testing.assert_close(a.grad, b.grad)
+    assert all(p.grad is None or p.grad.abs().sum() == 0 for p in mlp.parameters())
+    assert all(p.requires_grad for p in mlp.parameters())
 
 
 # -- diffusion actor (SPEC §10) ---------------------------------------------------
