@@ -46,6 +46,9 @@ class MADDPGConfig:
     """Weight of a behaviour-cloning loss on demonstration transitions (DDPG from
     demonstrations): S37's denoising loss for the diffusion actor, squared error for the MLP
     actor; 0 turns it off (ours, not the paper's; see docs/learning.md)."""
+    demo_q_filter: bool = True
+    """Clone a demonstration action only where the critic rates it above the actor's own action
+    for that agent (the Q-filter of Nair et al. 2018): bad demonstrations are not copied."""
     eps_start: float = 0.9
     """ε₀ of ε-greedy exploration (paper)."""
     eps_decay: float = 1e-4
@@ -114,15 +117,28 @@ class MADDPG(nn.Module):
             self.demos = {"obs": np.concatenate([self.demos["obs"], o]),
                           "act": np.concatenate([self.demos["act"], a])}
 
-    def _demo_loss(self) -> torch.Tensor:
+    def _demo_loss(self) -> tuple[torch.Tensor, float]:
+        """The behaviour-cloning term on a batch of demonstrations, and the share of it kept."""
         c = self.config
         n = len(self.demos["obs"])
         idx = self.rng.integers(0, n, c.batch)
-        obs = torch.from_numpy(self.demos["obs"][idx].transpose(1, 0, 2).copy())
-        act = torch.from_numpy(self.demos["act"][idx].transpose(1, 0, 2).copy())
+        obs_j = torch.from_numpy(self.demos["obs"][idx])  # (B, U, N): every agent's, for the critic
+        act_j = torch.from_numpy(self.demos["act"][idx])
+        obs, act = obs_j.transpose(0, 1), act_j.transpose(0, 1)  # (U, B, …)
+        weight = None
+        if c.demo_q_filter:
+            with torch.no_grad():
+                eye = torch.eye(self.agents)[:, None, :, None]
+                own = self.policy(self.actor, obs)
+                with_own = act_j[None] * (1 - eye) + own[:, :, None, :] * eye  # (U, B, U, A)
+                q_demo = self.critic(self._joint(obs_j, act_j))[..., 0]  # (U, B)
+                q_own = self.critic(self._joint(obs_j, with_own))[..., 0]
+                weight = (q_demo > q_own).float()
+        kept = 1.0 if weight is None else weight.mean().item()
         if isinstance(self.actor, Diffusion):
-            return self.actor.loss(act, obs, generator=self.gen)
-        return (torch.tanh(self.actor(obs)) - act).pow(2).mean()
+            return self.actor.loss(act, obs, weight=weight, generator=self.gen), kept
+        err = (torch.tanh(self.actor(obs)) - act).pow(2).mean(dim=-1)
+        return (err if weight is None else err * weight).mean(), kept
 
     # -- acting ---------------------------------------------------------------------
     def policy(self, actor: nn.Module, obs: torch.Tensor) -> torch.Tensor:
@@ -205,9 +221,9 @@ class MADDPG(nn.Module):
             better = (y > q_own.detach()).float()
             bc = self.actor.loss(act.transpose(0, 1), obs.transpose(0, 1), weight=better,
                                  generator=self.gen)
-        demo = torch.zeros(())
+        demo, demo_kept = torch.zeros(()), 0.0
         if c.demo_weight > 0 and self.demos is not None:
-            demo = self._demo_loss()
+            demo, demo_kept = self._demo_loss()
         self.actor_opt.zero_grad()
         (actor_loss + c.bc_weight * bc + c.demo_weight * demo).backward()
         nn.utils.clip_grad_norm_(self.actor.parameters(), c.grad_clip)
@@ -217,8 +233,8 @@ class MADDPG(nn.Module):
         soft_update(self.actor_target, self.actor, c.tau)
         self.updates += 1
         return {"losses/critic": critic_loss.item(), "losses/actor": actor_loss.item(),
-                "losses/denoise": bc.item(), "losses/demo": demo.item(), "charts/q_mean": q.detach().mean().item(),
-                "charts/epsilon": self.epsilon}
+                "losses/denoise": bc.item(), "losses/demo": demo.item(), "charts/demo_kept": demo_kept,
+                "charts/q_mean": q.detach().mean().item(), "charts/epsilon": self.epsilon}
 
     def ready(self) -> bool:
         return len(self.replay) >= self.config.warmup

@@ -220,11 +220,22 @@ def test_demonstrations_seed_replay_and_clone_the_heuristic(tmp_path: Path, algo
     d = make_policy("greedy")(env.context())
     back = decode_action(learner.demos["act"][:4], env.context().mask)
     assert (back.target == d.target).all() and np.allclose(back.local_share, d.local_share)
-    mean_loss = lambda: float(np.mean([learner._demo_loss().item() for _ in range(20)]))  # noqa: E731
-    before = mean_loss()
+    def mean_loss(q_filter: bool) -> float:
+        learner.config.demo_q_filter = q_filter
+        try:
+            return float(np.mean([learner._demo_loss()[0].item() for _ in range(20)]))
+        finally:
+            learner.config.demo_q_filter = True
+
+    before = mean_loss(False)
     for _ in range(100):
         out = learner.update()
-    assert out["losses/demo"] > 0 and mean_loss() < before
+    assert out["losses/demo"] > 0 and 0 < out["charts/demo_kept"] <= 1 and mean_loss(False) < before
+    # the Q-filter: a critic that rates every action alike keeps no demonstration
+    with torch.no_grad():
+        learner.critic.out.weight.zero_()
+    loss, kept = learner._demo_loss()
+    assert kept == 0.0 and loss.item() == 0.0
 
 
 def test_bad_checkpoints_are_clear_errors(tmp_path: Path):
