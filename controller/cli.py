@@ -140,6 +140,7 @@ def train(
                                         "seed the replay and a behaviour-cloning term (DDPG from demonstrations)."),
     demo_episodes: int = typer.Option(200, help="Episodes of --demos to record."),
     demo_weight: float = typer.Option(1.0, help="Weight of the behaviour-cloning term on --demos."),
+    critic_layers: int = typer.Option(0, help="hg-maddpg/maddpg: hidden layers per critic (0: SPEC's one)."),
 ) -> None:
     """Train HG-MADDPG, MADDPG or MAPPO on the vectorised environment, with resumable checkpoints."""
     import torch
@@ -178,6 +179,10 @@ def train(
         if not demo_weight >= 0:
             raise UsageProblem(f"--demo-weight = {demo_weight}: must be ≥ 0")
         overrides["demo_weight"] = demo_weight
+    if critic_layers:
+        if algo == "mappo":
+            raise UsageProblem("--critic-layers applies to hg-maddpg and maddpg")
+        overrides["critic_layers"] = _positive("--critic-layers", critic_layers)
     if resume and not (out / "checkpoint.pt").is_file():
         raise UsageProblem(f"--resume: no checkpoint at {out / 'checkpoint.pt'}")
     torch.set_num_threads(threads)

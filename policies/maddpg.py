@@ -39,6 +39,8 @@ class MADDPGConfig:
     """Hidden units of the one hidden layer of actors and critics (SPEC §10)."""
     diffusion_steps: int = 5
     """T of the DDPM actor (SPEC §10 default 5)."""
+    critic_layers: int = 1
+    """Hidden layers of each critic (SPEC §10: one; more is a documented, measured option)."""
     bc_weight: float = 0.0
     """Weight of the S37 denoising loss on high-value replay actions (those with a positive
     one-step advantage over the actor's action); hg-maddpg only; 0 turns it off."""
@@ -91,7 +93,7 @@ class MADDPG(nn.Module):
         else:
             self.actor = AgentMLP(agents, obs_dim, act_dim, config.hidden)
         joint = agents * (obs_dim + act_dim)
-        self.critic = AgentMLP(agents, joint, 1, config.hidden)
+        self.critic = AgentMLP(agents, joint, 1, config.hidden, layers=config.critic_layers)
         self.actor_target = copy.deepcopy(self.actor).requires_grad_(False)
         self.critic_target = copy.deepcopy(self.critic).requires_grad_(False)
         self.actor_opt = torch.optim.Adam(self.actor.parameters(), lr=config.lr_actor)

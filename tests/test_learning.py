@@ -155,10 +155,11 @@ def test_prioritised_replay_samples_by_priority():
 # -- MADDPG / HG-MADDPG ------------------------------------------------------------
 
 
-@pytest.mark.parametrize("algo", ["hg-maddpg", "maddpg"])
-def test_maddpg_update_runs_and_fits_the_critic(algo):
-    cfg = MADDPGConfig(algo=algo, batch=64, hidden=32, warmup=8, lr_critic=1e-3)
+@pytest.mark.parametrize("algo,critic_layers", [("hg-maddpg", 1), ("maddpg", 1), ("hg-maddpg", 2)])
+def test_maddpg_update_runs_and_fits_the_critic(algo, critic_layers):
+    cfg = MADDPGConfig(algo=algo, batch=64, hidden=32, warmup=8, lr_critic=1e-3, critic_layers=critic_layers)
     m = MADDPG(2, 5, 3, cfg, seed=0)
+    assert len(m.critic.hidden) == critic_layers
     rng = np.random.default_rng(0)
     for _ in range(8):
         obs = rng.random((16, 2, 5), dtype=np.float32)
