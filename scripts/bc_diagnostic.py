@@ -5,7 +5,9 @@ greedy episodes of paper-fig9 (worlds 10**6…), checked on 200 held-out episode
 on 200 episodes of seed 1000. `--candidate-features` appends each candidate's mean-channel
 remote time and energy and the local time and energy (greedy's own inputs) to the observation.
 
-    .venv/bin/python scripts/bc_diagnostic.py [--candidate-features]
+    .venv/bin/python scripts/bc_diagnostic.py [--candidate-features] [--episodes 1000] [--steps 4000]
+
+`--episodes` sets the greedy episodes cloned (5 slots each), `--steps` the Adam steps.
 """
 import sys
 import time
@@ -38,6 +40,13 @@ def cand_features(ctx):
 WITH_FEATURES = "--candidate-features" in sys.argv
 
 
+def _arg(name: str, default: int) -> int:
+    return int(sys.argv[sys.argv.index(name) + 1]) if name in sys.argv else default
+
+
+EPISODES, STEPS = _arg("--episodes", 1000), _arg("--steps", 4000)
+
+
 def aug(ctx):
     return np.concatenate([ctx.obs, cand_features(ctx)], -1) if WITH_FEATURES else ctx.obs
 def collect(n, first):
@@ -49,18 +58,18 @@ def collect(n, first):
         r = env.step(d)
         if r.done: break
     return np.concatenate(O).astype(np.float32), np.concatenate(A).astype(np.float32), np.concatenate(M)
-O, A, M = collect(1000, 10**6); Ov, Av, Mv = collect(200, 2*10**6)
+O, A, M = collect(EPISODES, 10**6); Ov, Av, Mv = collect(200, 2*10**6)
 print(O.shape)
 U, N = O.shape[1], O.shape[2]
 net = AgentMLP(U, N, A.shape[-1], 256); opt = torch.optim.Adam(net.parameters(), lr=1e-3)
 To, Ta = torch.from_numpy(O.transpose(1,0,2).copy()), torch.from_numpy(A.transpose(1,0,2).copy())
 Vo = torch.from_numpy(Ov.transpose(1,0,2).copy())
 rng = np.random.default_rng(0); t0 = time.time()
-for step in range(4001):
+for step in range(STEPS + 1):
     idx = torch.from_numpy(rng.integers(0, O.shape[0], 512))
     loss = (torch.tanh(net(To[:, idx])) - Ta[:, idx]).pow(2).mean()
     opt.zero_grad(); loss.backward(); opt.step()
-    if step % 1000 == 0:
+    if step % max(STEPS // 4, 1) == 0:
         with torch.no_grad():
             x = torch.tanh(net(Vo)).numpy().transpose(1,0,2)
         d = decode_action(x, Mv); g = decode_action(Av, Mv)
