@@ -74,6 +74,7 @@ class UavTelemetry:
     armed: bool = False
     reached: int = -1
     mission_complete: bool = False
+    positions: int = 0  # GLOBAL_POSITION_INT frames received
     track: list = field(default_factory=list)
 
 
@@ -121,6 +122,7 @@ class Telemetry:
         s = self.uavs[u]
         if t == "GLOBAL_POSITION_INT":
             s.lat, s.lon, s.rel_alt, s.amsl = m.lat * 1e-7, m.lon * 1e-7, m.relative_alt * 1e-3, m.alt * 1e-3
+            s.positions += 1
             self.recorder.location(f"uav{u}", s.lat, s.lon, m.alt * 1e-3)
         elif t == "RESCUE_UAV_STATE":
             s.xy, s.state_slot = (m.x, m.y), m.slot
@@ -391,6 +393,9 @@ class LiveController:
         tel = self.tel
         await self._until(lambda: all(tel.uavs[i].landed_state == mavlink.MAV_LANDED_STATE_IN_AIR
                                       for i in self._alive_idx()), "take-off")
+        seen = {i: tel.uavs[i].positions for i in self._alive_idx()}  # positions may lag the landed state
+        await self._until(lambda: all(tel.uavs[i].positions >= seen[i] + 2 for i in self._alive_idx()),
+                          "positions after take-off")
         # MAVSDK sets MIS_TAKEOFF_ALT only once it has identified the autopilot as PX4; before that it keeps
         # the altitude to itself and may send it in NAV_TAKEOFF's param7, which PX4 reads as AMSL (seen in CI:
         # a UAV held at 0.5 m). A UAV holding below H is sent on up with a reposition (DO_REPOSITION).

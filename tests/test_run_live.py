@@ -261,6 +261,8 @@ def test_replay_summarises_and_resends_the_recording(tiny_run):
     assert s["frames"] == tiny_run["out"]["summary"]["frames"]
     # re-sent to a ground station: every received frame, byte for byte
     gcs = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    # --speed inf sends faster than a busy machine lets this test read: room for the whole recording
+    gcs.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4 << 20)
     gcs.bind(("127.0.0.1", 0))
     gcs.settimeout(5)
     proc = subprocess.Popen([sys.executable, "-m", "controller.cli", "replay", str(rec), "--to",
