@@ -83,6 +83,7 @@ class Relay:
         self._by_sock[s] = (link, "system")
         if mavsdk:
             m = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+            m.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 22)
             m.bind(("127.0.0.1", 0))
             m.setblocking(False)
             link.mavsdk = m

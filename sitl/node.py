@@ -76,6 +76,7 @@ class MavNode:
         if self._thread is not None:
             return
         s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        s.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 22)  # bursts wait while the I/O thread is busy
         s.bind(self._bind)
         s.setblocking(False)
         self.sock = s
