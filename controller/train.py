@@ -30,7 +30,7 @@ ALGOS = ("hg-maddpg", "maddpg", "mappo")
 SCALARS = ("episodes", "charts/episode_reward", "charts/p3_cost", "charts/latency_s",
            "charts/completion_rate", "losses/critic", "losses/actor", "losses/policy",
            "losses/value", "losses/entropy", "charts/epsilon", "charts/updates",
-           "charts/updates_per_s", "charts/wall_s", "losses/demo", "charts/demo_kept")
+           "losses/demo", "charts/demo_kept", "charts/updates_per_s", "charts/wall_s")
 
 
 def make_learner(algo: str, scenario: Scenario, seed: int, overrides: dict | None = None):

@@ -3,6 +3,7 @@ MADDPG/HG-MADDPG updates, checkpoints, and `rescue-ctl train` end to end."""
 
 from __future__ import annotations
 
+import csv
 import subprocess
 import sys
 from pathlib import Path
@@ -191,10 +192,12 @@ def test_train_writes_a_loadable_checkpoint_and_resumes_exactly(tmp_path: Path):
     split = tmp_path / "split"
     train("hg-maddpg", scn, episodes=8, seed=3, out=split, worlds=4)
     train("hg-maddpg", scn, episodes=16, seed=3, out=split, worlds=4, resume=True)
-    a = (straight / "scalars.csv").read_text().splitlines()
-    b = (split / "scalars.csv").read_text().splitlines()
-    strip = lambda rows: [",".join(r.split(",")[:-2]) for r in rows]  # drop timings  # noqa: E731
-    assert strip(a) == strip(b)
+    def untimed(path: Path) -> list[dict]:
+        rows = list(csv.DictReader(path.open()))
+        return [{k: v for k, v in r.items() if k not in ("charts/updates_per_s", "charts/wall_s")} for r in rows]
+
+    a, b = untimed(straight / "scalars.csv"), untimed(split / "scalars.csv")
+    assert len(a) == 4 and a == b
     meta, _ = checkpoint.load(split / "policy.pt")
     assert meta["algo"] == "hg-maddpg" and meta["episodes"] == 16
     assert meta["scenario_digest"] == scn.digest() and meta["seed"] == 3

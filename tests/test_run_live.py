@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import select
 import signal
 import socket
@@ -297,7 +298,13 @@ def test_run_connect_flies_against_a_sitl_started_by_hand(tmp_path):
         _, sitl_err = sitl.communicate(timeout=20)
     assert proc.returncode == 0, proc.stderr[-3000:] + "\n--- SITL ---\n" + sitl_err[-2000:]
     out = json.loads(proc.stdout)
-    assert "uav0 holds at 10.0 m after take-off: climbing to 50 m" in proc.stderr  # and it flew the leg at H
+    # Unless MAVSDK itself wrote MIS_TAKEOFF_ALT = H, uav0 stopped low (at 10 m, or at 0.5 m where
+    # MAVSDK put its altitude in param7) and was sent on up to H; either way the leg was flown at H.
+    parser = mavlink.MAVLink(None)
+    sdk_set_alt = any(m.get_type() == "PARAM_SET" and m.param_id == "MIS_TAKEOFF_ALT"
+                      for fr in iter_raw(tmp_path / "c.mcap", "tx") if fr.link == "uav0"
+                      for m in parser.parse_buffer(fr.data) or [])
+    assert sdk_set_alt or re.search(r"uav0 holds at (10\.0|0\.5) m after take-off: climbing to 50 m", proc.stderr)
     assert [s["slot"] for s in out["summary"]["slots"]] == [0]
     assert out["summary"]["slots"][0]["areas"] == out["slot_model"][0]["area"]
     assert sitl.returncode == 0
