@@ -76,7 +76,10 @@ class Diffusion(nn.Module):
 
     def p_sample(self, x_t, obs, t: int, noise: torch.Tensor | None) -> torch.Tensor:
         """One reverse step: x_{t−1} = (x_t − β_t/√(1−ᾱ_t) ε_θ)/√α_t + √β_t z (z = 0 at the last)."""
-        eps = self.epsilon(x_t, obs, t)
+        return self._reverse(x_t, self.epsilon(x_t, obs, t), t, noise)
+
+    def _reverse(self, x_t, eps, t: int, noise: torch.Tensor | None) -> torch.Tensor:
+        """The reverse step's update from ε_θ's output (no noise at t = 0)."""
         mean = self._c_x[t] * x_t - self._c_eps[t] * eps
         if t == 0 or noise is None:
             return mean
@@ -110,8 +113,7 @@ class Diffusion(nn.Module):
             return self._sample_no_grad(cond, noise)
         x = noise[0]  # x_T; noise[t] for t ≥ 1 is the z of step t
         for t in reversed(range(self.steps)):
-            mean = self._c_x[t] * x - self._c_eps[t] * self._epsilon_step(x, cond, t)
-            x = mean + self._sigma[t] * noise[t] if t > 0 else mean
+            x = self._reverse(x, self._epsilon_step(x, cond, t), t, noise[t])
         return torch.clamp(x, -1.0, 1.0)
 
     def _sample_no_grad(self, cond, noise: torch.Tensor) -> torch.Tensor:
