@@ -33,8 +33,10 @@ app = typer.Typer(
 scenario_app = typer.Typer(help="Inspect and check scenario files.", no_args_is_help=True)
 app.add_typer(scenario_app, name="scenario")
 
-err = Console(stderr=True)
-out = Console()
+# soft_wrap: a message is one line whatever the terminal width (or none, in a pipe),
+# so long paths never split a line that scripts and tests grep for.
+err = Console(stderr=True, soft_wrap=True)
+out = Console(soft_wrap=True)
 
 
 class UsageProblem(ValueError):

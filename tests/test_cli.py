@@ -51,11 +51,14 @@ def test_validate_rejects_bad_files(tmp_path: Path, body: str, expect: list[str]
 
 
 def test_validate_accepts_a_good_file(tmp_path: Path):
-    path = tmp_path / "ok.toml"
+    # A path longer than rich's 80-column default must not split the line.
+    folder = tmp_path / ("long-folder-name-" * 6)
+    folder.mkdir()
+    path = folder / "ok.toml"
     path.write_text('base = "large"\nname = "mine"\n[episode]\nlatency_weight = 2.0\n')
     result = cli("scenario", "validate", str(path))
     assert result.returncode == 0, result.stderr
-    assert "ok (mine" in result.stdout
+    assert result.stdout.splitlines() == [f"{path}: ok (mine, digest {result.stdout.split()[-1]}"]
 
 
 @pytest.mark.parametrize("name", PRESETS)
