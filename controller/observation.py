@@ -18,6 +18,12 @@ def observation_size(k_max: int) -> int:
     return len(OWN_FEATURES) + len(GER_FEATURES) * k_max
 
 
+def valid_columns(k_max: int) -> list[int]:
+    """The observation columns of the K_max GER slots' validity flags."""
+    own, per, valid = len(OWN_FEATURES), len(GER_FEATURES), GER_FEATURES.index("valid")
+    return [own + per * k + valid for k in range(k_max)]
+
+
 def action_size(k_max: int) -> int:
     """S26: K_max GER scores, one airship score, the local share."""
     return k_max + 2

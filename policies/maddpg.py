@@ -41,6 +41,13 @@ class MADDPGConfig:
     """T of the DDPM actor (SPEC §10 default 5)."""
     critic_layers: int = 1
     """Hidden layers of each critic (SPEC §10: one; more is a documented, measured option)."""
+    critic_input: str = "x0"
+    """'x0': the critic sees the raw action vector (S26). 'decision' (ours, a deviation): it sees
+    the decision x₀ decodes to — the arg-max target one-hot, the share — and the actor's
+    gradient reaches its scores through a straight-through softmax (the Gumbel-softmax
+    estimator MADDPG uses for discrete actions, without the noise); see docs/learning.md."""
+    decision_temperature: float = 0.2
+    """Softmax temperature of the straight-through target gradient ('decision' only)."""
     bc_weight: float = 0.0
     """Weight of the S37 denoising loss on high-value replay actions (those with a positive
     one-step advantage over the actor's action); hg-maddpg only; 0 turns it off."""
@@ -81,10 +88,18 @@ class MADDPGConfig:
 class MADDPG(nn.Module):
     """U actors and U centralised critics, updated together."""
 
-    def __init__(self, agents: int, obs_dim: int, act_dim: int, config: MADDPGConfig, seed: int = 0):
+    def __init__(self, agents: int, obs_dim: int, act_dim: int, config: MADDPGConfig, seed: int = 0,
+                 valid_columns: list[int] | None = None):
+        """`valid_columns`: the observation columns of the K_max GER validity flags (S25), needed
+        by `critic_input='decision'` to decode x₀ as S26 does (the airship is always valid)."""
         super().__init__()
         if config.algo not in ("hg-maddpg", "maddpg"):
             raise ValueError(f"algo {config.algo!r}: expected 'hg-maddpg' or 'maddpg'")
+        if config.critic_input not in ("x0", "decision"):
+            raise ValueError(f"critic_input {config.critic_input!r}: expected 'x0' or 'decision'")
+        if config.critic_input == "decision" and (valid_columns is None or len(valid_columns) != act_dim - 2):
+            raise ValueError("critic_input 'decision' needs the K_max = act_dim - 2 validity columns")
+        self.valid_columns = list(valid_columns or [])
         torch.manual_seed(seed)
         self.agents, self.obs_dim, self.act_dim, self.config = agents, obs_dim, act_dim, config
         self.algo = config.algo
@@ -142,6 +157,25 @@ class MADDPG(nn.Module):
         err = (torch.tanh(self.actor(obs)) - act).pow(2).mean(dim=-1)
         return (err if weight is None else err * weight).mean(), kept
 
+    def _decision(self, act: torch.Tensor, obs: torch.Tensor) -> torch.Tensor:
+        """What the critic sees of actions (…, A) taken on observations (…, N).
+
+        'x0': the actions themselves. 'decision': the S26 decoding re-encoded — +1 at the
+        arg-max valid score, −1 elsewhere, the share unchanged — with the gradient of a
+        softmax over the valid scores passed straight through to the scores.
+        """
+        if self.config.critic_input == "x0":
+            return act
+        scores, share = act[..., :-1], act[..., -1:]
+        valid = torch.cat([obs[..., self.valid_columns] > 0.5,
+                           torch.ones(obs.shape[:-1] + (1,), dtype=torch.bool)], dim=-1)
+        scores = scores.masked_fill(~valid, -1e4)
+        hard = nn.functional.one_hot(scores.argmax(dim=-1), scores.shape[-1]).to(act.dtype)
+        if act.requires_grad:
+            soft = torch.softmax(scores / self.config.decision_temperature, dim=-1)
+            hard = hard + soft - soft.detach()
+        return torch.cat([2.0 * hard - 1.0, share], dim=-1)
+
     # -- acting ---------------------------------------------------------------------
     def policy(self, actor: nn.Module, obs: torch.Tensor) -> torch.Tensor:
         """x₀ (U, B, act) from observations (U, B, obs): the DDPM chain or tanh(MLP)."""
@@ -182,6 +216,7 @@ class MADDPG(nn.Module):
         """`_joint`'s observation columns (U, B, U·N) and action columns (U, B, U·A)."""
         b = obs.shape[0]
         flat_obs = obs.reshape(b, -1).expand(self.agents, b, -1)
+        act = self._decision(act, obs)
         flat_act = act.reshape(act.shape[:-2] + (-1,))
         if flat_act.dim() == 2:
             flat_act = flat_act.expand(self.agents, b, -1)

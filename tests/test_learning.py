@@ -12,8 +12,10 @@ import numpy as np
 import pytest
 import torch
 
+from controller.env import RescueEnv
 from controller.learned import load_policy
-from controller.train import train
+from controller.observation import decode_action, encode_decision
+from controller.train import make_learner, train
 from policies import checkpoint
 from policies.diffusion import Diffusion, vp_beta_schedule
 from policies.maddpg import MADDPG, MADDPGConfig
@@ -170,6 +172,27 @@ def test_maddpg_update_runs_and_fits_the_critic(algo, critic_layers):
     # Terminal transitions with scaled reward −1: Q → −1, the loss falls.
     assert losses[-1] < losses[0] / 5
     assert np.isfinite(losses).all()
+
+
+def test_decision_critic_input_is_the_s26_decoding_with_a_gradient_to_the_scores():
+    scn = load("paper-fig9")
+    env = RescueEnv(scn, 6, 0)
+    obs, mask = env.reset()
+    m = make_learner("hg-maddpg", scn, 0, {"critic_input": "decision", "hidden": 16})
+    x = np.random.default_rng(1).uniform(-1, 1, obs.shape[:2] + (scn.k_max + 2,)).astype(np.float32)
+    seen = m._decision(torch.from_numpy(x), torch.from_numpy(obs))
+    # Exactly the decision S26 decodes (masked GERs never win), re-encoded.
+    np.testing.assert_array_equal(seen.numpy(), encode_decision(decode_action(x, mask), scn.k_max))
+    # The straight-through softmax carries a gradient to the valid scores only.
+    xt = torch.from_numpy(x).requires_grad_(True)
+    weights = torch.randn(seen.shape, generator=torch.Generator().manual_seed(0))
+    (m._decision(xt, torch.from_numpy(obs)) * weights).sum().backward()
+    grad = xt.grad.numpy()
+    assert (np.abs(grad[..., :-2][mask]) > 0).any()
+    np.testing.assert_array_equal(grad[..., :-2][~mask], 0.0)
+    # The x0 default leaves actions as they are.
+    plain = make_learner("hg-maddpg", scn, 0, {"hidden": 16})
+    np.testing.assert_array_equal(plain._decision(torch.from_numpy(x), torch.from_numpy(obs)).numpy(), x)
 
 
 def test_actions_are_in_range_and_exploration_decays():

@@ -1,0 +1,56 @@
+"""Diagnostic (docs/learning.md): does a trained critic know when greedy beats local?
+
+For a checkpoint of hg-maddpg or maddpg, every UAV in every slot takes greedy's decision where
+its critic rates greedy's joint action above the same joint action with its own entry set to
+local, and local's otherwise. This "critic-pick" policy is centralised (it needs every UAV's
+observation), so it is a measurement of the critic, not a policy to ship. It prints its P3 cost
+on 200 episodes of seed 1000 of paper-fig9 and the share of decisions where greedy was picked.
+
+    .venv/bin/python scripts/critic_diagnostic.py CHECKPOINT [CHECKPOINT ...]
+"""
+import json
+import sys
+
+import numpy as np
+import torch
+
+from controller.baselines import make_policy
+from controller.evaluate import interval, run_episodes
+from controller.learned import load_policy
+from controller.observation import Decision, encode_decision
+from sitl.model.scenario import load
+
+torch.set_num_threads(1)
+SCENARIO = load("paper-fig9")
+
+
+def critic_pick(path: str) -> dict:
+    learner = load_policy(path, SCENARIO).learner
+    k, u = SCENARIO.k_max, learner.agents
+    greedy, local = make_policy("greedy"), make_policy("local")
+    eye = torch.eye(u)[:, None, :, None]  # (U, 1, U, 1): agent u's own entry
+    picked = []
+
+    def make(first_world: int):
+        def policy(ctx) -> Decision:
+            g, loc = greedy(ctx), local(ctx)
+            a_g = torch.from_numpy(encode_decision(g, k).astype(np.float32))  # (W, U, A)
+            a_l = torch.from_numpy(encode_decision(loc, k).astype(np.float32))
+            obs = torch.from_numpy(ctx.obs)
+            with torch.no_grad():
+                q_g = learner.critic(learner._joint(obs, a_g))[..., 0]  # (U, W)
+                own_local = a_g[None] * (1 - eye) + a_l.transpose(0, 1)[:, :, None, :] * eye
+                q_l = learner.critic(learner._joint(obs, own_local))[..., 0]
+            pick = (q_g > q_l).T.numpy()  # (W, U)
+            picked.append(pick.mean())
+            return Decision(np.where(pick, g.target, loc.target),
+                            np.where(pick, g.local_share, loc.local_share))
+        return policy
+
+    ep = run_episodes(SCENARIO, make, 200, 1000)
+    return {"checkpoint": path, "p3_cost": interval(ep.p3_cost), "greedy_picked": float(np.mean(picked))}
+
+
+if __name__ == "__main__":
+    for arg in sys.argv[1:]:
+        print(json.dumps(critic_pick(arg)), flush=True)
