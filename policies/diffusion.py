@@ -12,7 +12,7 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-from .nets import AgentMLP, timestep_embedding
+from .nets import AgentCandidateNet, AgentMLP, timestep_embedding
 
 TIME_DIM = 16
 
@@ -38,8 +38,13 @@ class Diffusion(nn.Module):
     """
 
     def __init__(self, agents: int, obs_dim: int, act_dim: int, steps: int = 5,
-                 hidden: int = 256, schedule: str = "vp"):
+                 hidden: int = 256, schedule: str = "vp", candidates: tuple[int, int, int] | None = None):
+        """`candidates` = (own features, features per GER slot, index of the validity flag among
+        them) of the S25 layout selects a per-candidate ε-network (`AgentCandidateNet`, ours)
+        in place of SPEC §10's one-hidden-layer MLP: x₀'s K_max + 1 scores are the candidates'
+        outputs, its share the pooled one."""
         super().__init__()
+        self.candidates = candidates
         self.agents, self.obs_dim, self.act_dim, self.steps = agents, obs_dim, act_dim, steps
         betas = vp_beta_schedule(steps) if schedule == "vp" else linear_beta_schedule(steps)
         alphas = 1.0 - betas
@@ -49,7 +54,14 @@ class Diffusion(nn.Module):
         self.register_buffer("alphas_cumprod", alphas_cumprod)
         self.register_buffer("sqrt_alphas_cumprod", alphas_cumprod.sqrt())
         self.register_buffer("sqrt_one_minus_alphas_cumprod", (1.0 - alphas_cumprod).sqrt())
-        self.eps_net = AgentMLP(agents, act_dim + obs_dim + TIME_DIM, act_dim, hidden)
+        if candidates is None:
+            self.eps_net = AgentMLP(agents, act_dim + obs_dim + TIME_DIM, act_dim, hidden)
+        else:
+            own, per_ger, _ = candidates
+            if own + per_ger * (act_dim - 2) != obs_dim:
+                raise ValueError(f"candidates {candidates}: do not match obs {obs_dim}, act {act_dim}")
+            # z_c = [own, GER c (zeros for the airship), is-airship, x_t[c], x_t[ς], emb(t)]
+            self.eps_net = AgentCandidateNet(agents, own + per_ger + 3 + TIME_DIM, hidden)
         # The reverse step's coefficients as plain floats: indexing buffers costs more
         # than the arithmetic at acting batch sizes.
         self._c_x = (1.0 / alphas.sqrt()).tolist()
@@ -67,7 +79,24 @@ class Diffusion(nn.Module):
         (step index t ↔ the paper's t + 1)."""
         emb = self.time_table[t]
         emb = emb.expand(self.agents, x_t.shape[1], -1) if emb.dim() == 1 else emb.expand(self.agents, -1, -1)
+        if self.candidates is not None:
+            return self._candidate_epsilon(x_t, obs, emb)
         return self.eps_net(torch.cat([x_t, obs, emb], dim=-1))
+
+    def _candidate_epsilon(self, x_t: torch.Tensor, obs: torch.Tensor, emb: torch.Tensor) -> torch.Tensor:
+        own_dim, per_ger, valid_at = self.candidates
+        a, b, _ = obs.shape
+        k = self.act_dim - 2
+        gers = obs[..., own_dim:].reshape(a, b, k, per_ger)
+        gers = torch.cat([gers, gers.new_zeros(a, b, 1, per_ger)], dim=2)  # the airship: no GER row
+        valid = torch.cat([gers[..., :k, valid_at] > 0.5, torch.ones(a, b, 1, dtype=torch.bool)], dim=2)
+        is_air = torch.zeros(k + 1, 1)
+        is_air[k] = 1.0
+        c = k + 1
+        z = torch.cat([obs[..., None, :own_dim].expand(a, b, c, own_dim), gers,
+                       is_air.expand(a, b, c, 1), x_t[..., :c, None],
+                       x_t[..., None, c:].expand(a, b, c, 1), emb[:, :, None].expand(a, b, c, -1)], dim=-1)
+        return self.eps_net(z, valid)
 
     def q_sample(self, x0: torch.Tensor, t: torch.Tensor, noise: torch.Tensor) -> torch.Tensor:
         """Forward noising: x_t = √ᾱ_t x₀ + √(1 − ᾱ_t) ε."""
@@ -89,6 +118,8 @@ class Diffusion(nn.Module):
         """The part of ε_θ's first layer that does not change along the chain, computed once:
         W_o·o + b for the observation, and W_e·emb(t) for every step. A reverse step then only
         adds W_x·x_t; the arithmetic is `epsilon`'s, regrouped (equal up to float rounding)."""
+        if self.candidates is not None:  # nothing to hoist: `_epsilon_step` calls `epsilon`
+            return obs
         first = self.eps_net.hidden[0]
         a, n = self.act_dim, obs.shape[-1]
         w = first.weight  # (U, A + N + TIME_DIM, H), input order [x_t, o, emb] as in `epsilon`
@@ -98,6 +129,8 @@ class Diffusion(nn.Module):
 
     def _epsilon_step(self, x_t: torch.Tensor, cond, t: int) -> torch.Tensor:
         """ε_θ(x_t, o, t) from `_conditioning(o)`."""
+        if self.candidates is not None:
+            return self.epsilon(x_t, cond, t)
         w_x, h_obs, h_time = cond
         h = torch.relu(torch.baddbmm(h_obs + h_time[:, t:t + 1], x_t, w_x))
         for layer in self.eps_net.hidden[1:]:
@@ -124,8 +157,7 @@ class Diffusion(nn.Module):
 
         the bracketed terms computed for every step before the chain starts.
         """
-        w_x, h_obs, h_time = cond
-        if len(self.eps_net.hidden) != 1:  # a deeper ε-network: step by step
+        if self.candidates is not None or len(self.eps_net.hidden) != 1:  # step by step
             x = noise[0].clone()
             for t in reversed(range(self.steps)):
                 eps = self._epsilon_step(x, cond, t)
@@ -133,6 +165,7 @@ class Diffusion(nn.Module):
                 if t > 0:
                     x.add_(noise[t], alpha=self._sigma[t])
             return x.clamp_(-1.0, 1.0)
+        w_x, h_obs, h_time = cond
         out = self.eps_net.out
         first_bias = h_obs[:, None] + h_time[:, :, None]  # (U, T, B, H)
         step_bias = self._sigma_col * noise - self._c_eps_col * out.bias[None]  # (T, U, B, A); x_T gets σ = 0

@@ -41,6 +41,12 @@ class MADDPGConfig:
     """T of the DDPM actor (SPEC §10 default 5)."""
     critic_layers: int = 1
     """Hidden layers of each critic (SPEC §10: one; more is a documented, measured option)."""
+    actor_net: str = "mlp"
+    """hg-maddpg's ε-network: 'mlp' (SPEC §10: one hidden layer of `hidden`) or 'candidates'
+    (ours, a deviation): `policies.nets.AgentCandidateNet`, one shared two-layer network per GER
+    slot and the airship with a max-pool between them, `candidate_hidden` units per candidate."""
+    candidate_hidden: int = 64
+    """Hidden units per candidate of the 'candidates' ε-network."""
     critic_input: str = "x0"
     """'x0': the critic sees the raw action vector (S26). 'decision' (ours, a deviation): it sees
     the decision x₀ decodes to — the arg-max target one-hot, the share — and the actor's
@@ -89,9 +95,11 @@ class MADDPG(nn.Module):
     """U actors and U centralised critics, updated together."""
 
     def __init__(self, agents: int, obs_dim: int, act_dim: int, config: MADDPGConfig, seed: int = 0,
-                 valid_columns: list[int] | None = None):
+                 valid_columns: list[int] | None = None, candidates: tuple[int, int, int] | None = None):
         """`valid_columns`: the observation columns of the K_max GER validity flags (S25), needed
-        by `critic_input='decision'` to decode x₀ as S26 does (the airship is always valid)."""
+        by `critic_input='decision'` to decode x₀ as S26 does (the airship is always valid).
+        `candidates`: the S25 layout (own features, features per GER slot, index of the validity
+        flag among them), needed by `actor_net='candidates'`."""
         super().__init__()
         if config.algo not in ("hg-maddpg", "maddpg"):
             raise ValueError(f"algo {config.algo!r}: expected 'hg-maddpg' or 'maddpg'")
@@ -103,8 +111,15 @@ class MADDPG(nn.Module):
         torch.manual_seed(seed)
         self.agents, self.obs_dim, self.act_dim, self.config = agents, obs_dim, act_dim, config
         self.algo = config.algo
+        if config.actor_net not in ("mlp", "candidates"):
+            raise ValueError(f"actor_net {config.actor_net!r}: expected 'mlp' or 'candidates'")
+        if config.actor_net == "candidates" and (config.algo != "hg-maddpg" or candidates is None):
+            raise ValueError("actor_net 'candidates' is for hg-maddpg and needs the observation layout")
         if config.algo == "hg-maddpg":
-            self.actor = Diffusion(agents, obs_dim, act_dim, config.diffusion_steps, config.hidden)
+            per_candidate = config.actor_net == "candidates"
+            self.actor = Diffusion(agents, obs_dim, act_dim, config.diffusion_steps,
+                                   config.candidate_hidden if per_candidate else config.hidden,
+                                   candidates=candidates if per_candidate else None)
         else:
             self.actor = AgentMLP(agents, obs_dim, act_dim, config.hidden)
         joint = agents * (obs_dim + act_dim)

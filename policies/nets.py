@@ -62,6 +62,37 @@ class AgentMLP(nn.Module):
         return self.out(x)
 
 
+class AgentCandidateNet(nn.Module):
+    """A per-candidate (permutation-equivariant) network per agent, for choosing one of C.
+
+    Every candidate c (a GER slot or the airship) gets the same two layers on its own features
+    z_c, the second also seeing a max-pool over the agent's valid candidates; each candidate
+    gives one output (its score), the pool of the second layer one more (the share):
+        h_c = relu(W₁ z_c),  g_c = relu(W₂ [h_c, max_valid h]),  out = [w_s·g_c …, w_ς·max_valid g].
+    Shapes: z (A, B, C, in), valid (B, C) or (A, B, C) bool → (A, B, C + 1).
+    """
+
+    def __init__(self, agents: int, fan_in: int, hidden: int = 128):
+        super().__init__()
+        self.first = AgentLinear(agents, fan_in, hidden)
+        self.second = AgentLinear(agents, 2 * hidden, hidden)
+        self.out = AgentLinear(agents, hidden, 2)
+
+    @staticmethod
+    def _pool(h: torch.Tensor, valid: torch.Tensor) -> torch.Tensor:
+        return h.masked_fill(~valid[..., None], float("-inf")).amax(dim=2)
+
+    def forward(self, z: torch.Tensor, valid: torch.Tensor) -> torch.Tensor:
+        a, b, c, _ = z.shape
+        valid = valid.expand(a, b, c)
+        h = torch.relu(self.first(z.reshape(a, b * c, -1))).reshape(a, b, c, -1)
+        both = torch.cat([h, self._pool(h, valid)[:, :, None].expand_as(h)], dim=-1)
+        g = torch.relu(self.second(both.reshape(a, b * c, -1))).reshape(a, b, c, -1)
+        score = self.out(g.reshape(a, b * c, -1))[..., 0].reshape(a, b, c)
+        share = self.out(self._pool(g, valid))[..., 1:]  # (A, B, 1)
+        return torch.cat([score, share], dim=-1)
+
+
 @contextlib.contextmanager
 def frozen(module: nn.Module):
     """Autograd skips the module's parameter gradients inside the block (they are not wanted)."""

@@ -19,7 +19,7 @@ from controller.train import make_learner, train
 from policies import checkpoint
 from policies.diffusion import Diffusion, vp_beta_schedule
 from policies.maddpg import MADDPG, MADDPGConfig
-from policies.nets import AgentLinear, AgentMLP, frozen
+from policies.nets import AgentCandidateNet, AgentLinear, AgentMLP, frozen
 from policies.replay import PrioritizedReplay
 from sitl.model.scenario import load
 
@@ -119,6 +119,40 @@ def test_sampler_equals_the_reference_chain():
         for t in range(5):
             xt = torch.randn(3, 64, 4)
             assert torch.allclose(d._epsilon_step(xt, cond, t), d.epsilon(xt, obs, t), rtol=1e-5, atol=1e-5)
+
+
+def test_candidate_net_is_equivariant_and_ignores_invalid_candidates():
+    torch.manual_seed(0)
+    net = AgentCandidateNet(2, 5, hidden=16)
+    z = torch.randn(2, 8, 4, 5)
+    valid = torch.tensor([True, True, False, True]).expand(8, 4)
+    out = net(z, valid)
+    assert out.shape == (2, 8, 5)
+    perm = torch.tensor([3, 0, 2, 1])  # permuting the candidates permutes their scores only
+    out_p = net(z[:, :, perm], valid[:, perm])
+    assert torch.allclose(out_p[..., :4], out[..., perm], atol=1e-6)
+    assert torch.allclose(out_p[..., 4], out[..., 4], atol=1e-6)
+    z2 = z.clone()
+    z2[:, :, 2] = 100.0  # an invalid candidate changes nothing of the valid ones or the share
+    out2 = net(z2, valid)
+    keep = torch.tensor([0, 1, 3, 4])
+    assert torch.allclose(out2[..., keep], out[..., keep], atol=1e-6)
+
+
+def test_candidate_diffusion_samples_through_the_chain():
+    torch.manual_seed(0)
+    k, own, per = 3, 4, 4  # obs = own 4 + 3 GER slots of (dx, dy, compute, valid)
+    d = Diffusion(2, own + per * k, k + 2, steps=5, hidden=16, candidates=(own, per, 3))
+    obs = torch.randn(2, 32, own + per * k)
+    obs[..., own + 3::per] = (torch.rand(2, 32, k) > 0.3).float()
+    x = d.sample(obs, generator=torch.Generator().manual_seed(1))
+    with torch.no_grad():
+        x_ng = d.sample(obs, generator=torch.Generator().manual_seed(1))
+    assert x.shape == (2, 32, k + 2) and torch.allclose(x, x_ng, atol=1e-6)
+    x.sum().backward()
+    assert d.eps_net.first.weight.grad.abs().sum() > 0
+    with pytest.raises(ValueError):
+        Diffusion(2, own + per * k + 1, k + 2, candidates=(own, per, 3))
 
 
 def test_denoising_loss_learns_a_fixed_action():
