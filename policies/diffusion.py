@@ -149,6 +149,14 @@ class Diffusion(nn.Module):
             x = self._reverse(x, self._epsilon_step(x, cond, t), t, noise[t])
         return torch.clamp(x, -1.0, 1.0)
 
+    def sample_without_noise(self, obs: torch.Tensor) -> torch.Tensor:
+        """The chain with every draw set to zero: x_T = 0 and no noise added (a deterministic
+        variant of S10's sampler, measured in docs/learning.md; not the default)."""
+        x = obs.new_zeros((self.agents, obs.shape[1], self.act_dim))
+        for t in reversed(range(self.steps)):
+            x = self.p_sample(x, obs, t, None)
+        return torch.clamp(x, -1.0, 1.0)
+
     def _sample_no_grad(self, cond, noise: torch.Tensor) -> torch.Tensor:
         """`sample` without autograd, the same arithmetic regrouped into four ops per step:
 

@@ -10,7 +10,10 @@ STEPS steps of 512 slots), evaluated on 200 episodes of seed 1000 (local 57.78, 
   loss only, with SPEC's MLP ε-network (256 units) or the per-candidate one (64 units). Both are
   evaluated with the usual noisy sampler and with a deterministic one (x_T = 0, no noise).
 
-    .venv/bin/python scripts/bc_candidates.py head|diffusion-mlp|diffusion-candidates [EPISODES] [STEPS]
+    .venv/bin/python scripts/bc_candidates.py head|diffusion-mlp|diffusion-candidates [EPISODES] [STEPS] [SEED]
+
+SEED (default 0) seeds torch and the batches and moves the cloned worlds to 10**6 + SEED·10**5;
+the evaluation episodes stay those of seed 1000.
 """
 import json
 import sys
@@ -107,13 +110,7 @@ def train_diffusion(obs, target, share, mask, steps: int, rng, per_candidate: bo
         def policy(ctx) -> Decision:
             o = torch.from_numpy(np.ascontiguousarray(ctx.obs.transpose(1, 0, 2)))
             with torch.no_grad():
-                if deterministic:  # x_T = 0 and no noise along the chain
-                    x = torch.zeros(o.shape[:2] + (K + 2,))
-                    for t in reversed(range(net.steps)):
-                        x = net.p_sample(x, o, t, None)
-                    x = x.clamp(-1, 1)
-                else:
-                    x = net.sample(o, gen)
+                x = net.sample_without_noise(o) if deterministic else net.sample(o, gen)
             return decode_action(x.numpy().transpose(1, 0, 2), ctx.mask)
         return policy
     return {"noisy": make(False), "deterministic": make(True)}
@@ -123,9 +120,10 @@ if __name__ == "__main__":
     mode = sys.argv[1]
     episodes = int(sys.argv[2]) if len(sys.argv) > 2 else 1000
     steps = int(sys.argv[3]) if len(sys.argv) > 3 else 4000
-    torch.manual_seed(0)
-    data = collect(episodes, 10**6)
-    rng = np.random.default_rng(0)
+    seed = int(sys.argv[4]) if len(sys.argv) > 4 else 0
+    torch.manual_seed(seed)
+    data = collect(episodes, 10**6 + seed * 10**5)
+    rng = np.random.default_rng(seed)
     if mode == "head":
         policies = train_head(*data, steps, rng)
     elif mode in ("diffusion-mlp", "diffusion-candidates"):
@@ -134,6 +132,6 @@ if __name__ == "__main__":
         sys.exit(f"mode {mode!r}: expected head, diffusion-mlp or diffusion-candidates")
     for name, policy in policies.items():
         ep = run_episodes(SCN, lambda first: policy, 200, 1000)
-        print(json.dumps({"mode": mode, "sampler": name or None, "episodes": episodes, "steps": steps,
+        print(json.dumps({"mode": mode, "sampler": name or None, "episodes": episodes, "steps": steps, "seed": seed,
                           "p3_cost": interval(ep.p3_cost), "latency_s": float(np.nanmean(ep.latency_s)),
                           "completion": float(ep.completion_rate.mean())}), flush=True)

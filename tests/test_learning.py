@@ -151,6 +151,13 @@ def test_candidate_diffusion_samples_through_the_chain():
     assert x.shape == (2, 32, k + 2) and torch.allclose(x, x_ng, atol=1e-6)
     x.sum().backward()
     assert d.eps_net.first.weight.grad.abs().sum() > 0
+    with torch.no_grad():  # the noiseless chain: deterministic, and the plain chain with zero draws
+        quiet = d.sample_without_noise(obs)
+        ref = torch.zeros_like(quiet)
+        for t in reversed(range(5)):
+            c_eps = d.betas[t] / d.sqrt_one_minus_alphas_cumprod[t]
+            ref = (ref - c_eps * d.epsilon(ref, obs, t)) / d.alphas[t].sqrt()
+    assert torch.allclose(quiet, ref.clamp(-1, 1), atol=1e-5)
     with pytest.raises(ValueError):
         Diffusion(2, own + per * k + 1, k + 2, candidates=(own, per, 3))
 
