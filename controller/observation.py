@@ -18,12 +18,6 @@ def observation_size(k_max: int) -> int:
     return len(OWN_FEATURES) + len(GER_FEATURES) * k_max
 
 
-def valid_columns(k_max: int) -> list[int]:
-    """The observation columns of the K_max GER slots' validity flags."""
-    own, per, valid = candidate_layout()
-    return [own + per * k + valid for k in range(k_max)]
-
-
 def candidate_layout() -> tuple[int, int, int]:
     """(own features, features per GER slot, index of the validity flag among them)."""
     return len(OWN_FEATURES), len(GER_FEATURES), GER_FEATURES.index("valid")

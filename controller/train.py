@@ -34,7 +34,7 @@ SCALARS = ("episodes", "charts/episode_reward", "charts/p3_cost", "charts/latenc
 
 
 def make_learner(algo: str, scenario: Scenario, seed: int, overrides: dict | None = None):
-    from .observation import action_size, candidate_layout, observation_size, valid_columns
+    from .observation import action_size, candidate_layout, observation_size
 
     u, k = scenario.uav.count, scenario.k_max
     overrides = dict(overrides or {})
@@ -44,8 +44,7 @@ def make_learner(algo: str, scenario: Scenario, seed: int, overrides: dict | Non
         overrides.setdefault("gamma", scenario.episode.discount)
         overrides.setdefault("reward_scale", scenario.episode.latency_weight * scenario.tasks.deadline_s)
         cfg = MADDPGConfig(algo=algo, **overrides)
-        return MADDPG(u, observation_size(k), action_size(k), cfg, seed, valid_columns=valid_columns(k),
-                      candidates=candidate_layout())
+        return MADDPG(u, observation_size(k), action_size(k), cfg, seed, layout=candidate_layout())
     if algo == "mappo":
         from policies.mappo import MAPPO, MAPPOConfig
 

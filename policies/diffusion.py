@@ -12,7 +12,7 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-from .nets import AgentCandidateNet, AgentMLP, timestep_embedding
+from .nets import AgentCandidateNet, AgentMLP, timestep_embedding, valid_candidates
 
 TIME_DIM = 16
 
@@ -84,12 +84,12 @@ class Diffusion(nn.Module):
         return self.eps_net(torch.cat([x_t, obs, emb], dim=-1))
 
     def _candidate_epsilon(self, x_t: torch.Tensor, obs: torch.Tensor, emb: torch.Tensor) -> torch.Tensor:
-        own_dim, per_ger, valid_at = self.candidates
+        own_dim, per_ger, _ = self.candidates
         a, b, _ = obs.shape
         k = self.act_dim - 2
         gers = obs[..., own_dim:].reshape(a, b, k, per_ger)
         gers = torch.cat([gers, gers.new_zeros(a, b, 1, per_ger)], dim=2)  # the airship: no GER row
-        valid = torch.cat([gers[..., :k, valid_at] > 0.5, torch.ones(a, b, 1, dtype=torch.bool)], dim=2)
+        valid = valid_candidates(obs, self.candidates, k)
         is_air = torch.zeros(k + 1, 1)
         is_air[k] = 1.0
         c = k + 1

@@ -17,7 +17,7 @@ import torch
 from torch import nn
 
 from .diffusion import Diffusion
-from .nets import AgentMLP, frozen, soft_update
+from .nets import AgentMLP, frozen, soft_update, valid_candidates
 from .replay import PrioritizedReplay
 
 
@@ -95,31 +95,30 @@ class MADDPG(nn.Module):
     """U actors and U centralised critics, updated together."""
 
     def __init__(self, agents: int, obs_dim: int, act_dim: int, config: MADDPGConfig, seed: int = 0,
-                 valid_columns: list[int] | None = None, candidates: tuple[int, int, int] | None = None):
-        """`valid_columns`: the observation columns of the K_max GER validity flags (S25), needed
-        by `critic_input='decision'` to decode x₀ as S26 does (the airship is always valid).
-        `candidates`: the S25 layout (own features, features per GER slot, index of the validity
-        flag among them), needed by `actor_net='candidates'`."""
+                 layout: tuple[int, int, int] | None = None):
+        """`layout`: the S25 observation layout (own features, features per GER slot, index of
+        the validity flag among them), needed by `actor_net='candidates'` and by
+        `critic_input='decision'` (to decode x₀ as S26 does)."""
         super().__init__()
         if config.algo not in ("hg-maddpg", "maddpg"):
             raise ValueError(f"algo {config.algo!r}: expected 'hg-maddpg' or 'maddpg'")
         if config.critic_input not in ("x0", "decision"):
             raise ValueError(f"critic_input {config.critic_input!r}: expected 'x0' or 'decision'")
-        if config.critic_input == "decision" and (valid_columns is None or len(valid_columns) != act_dim - 2):
-            raise ValueError("critic_input 'decision' needs the K_max = act_dim - 2 validity columns")
-        self.valid_columns = list(valid_columns or [])
+        if config.critic_input == "decision" and layout is None:
+            raise ValueError("critic_input 'decision' needs the observation layout")
+        self.layout = layout
         torch.manual_seed(seed)
         self.agents, self.obs_dim, self.act_dim, self.config = agents, obs_dim, act_dim, config
         self.algo = config.algo
         if config.actor_net not in ("mlp", "candidates"):
             raise ValueError(f"actor_net {config.actor_net!r}: expected 'mlp' or 'candidates'")
-        if config.actor_net == "candidates" and (config.algo != "hg-maddpg" or candidates is None):
+        if config.actor_net == "candidates" and (config.algo != "hg-maddpg" or layout is None):
             raise ValueError("actor_net 'candidates' is for hg-maddpg and needs the observation layout")
         if config.algo == "hg-maddpg":
             per_candidate = config.actor_net == "candidates"
             self.actor = Diffusion(agents, obs_dim, act_dim, config.diffusion_steps,
                                    config.candidate_hidden if per_candidate else config.hidden,
-                                   candidates=candidates if per_candidate else None)
+                                   candidates=layout if per_candidate else None)
         else:
             self.actor = AgentMLP(agents, obs_dim, act_dim, config.hidden)
         joint = agents * (obs_dim + act_dim)
@@ -182,8 +181,7 @@ class MADDPG(nn.Module):
         if self.config.critic_input == "x0":
             return act
         scores, share = act[..., :-1], act[..., -1:]
-        valid = torch.cat([obs[..., self.valid_columns] > 0.5,
-                           torch.ones(obs.shape[:-1] + (1,), dtype=torch.bool)], dim=-1)
+        valid = valid_candidates(obs, self.layout, self.act_dim - 2)
         scores = scores.masked_fill(~valid, -1e4)
         hard = nn.functional.one_hot(scores.argmax(dim=-1), scores.shape[-1]).to(act.dtype)
         if act.requires_grad:

@@ -62,6 +62,15 @@ class AgentMLP(nn.Module):
         return self.out(x)
 
 
+def valid_candidates(obs: torch.Tensor, layout: tuple[int, int, int], k_max: int) -> torch.Tensor:
+    """(…, K_max + 1) bool from observations (…, N) with the S25 layout (own features, features
+    per GER slot, index of the validity flag among them): the valid GER slots, then the airship
+    (always valid), as `controller.observation.candidate_mask` gives them."""
+    own, per_ger, valid_at = layout
+    flags = obs[..., own + valid_at:own + per_ger * k_max:per_ger] > 0.5
+    return torch.cat([flags, torch.ones(obs.shape[:-1] + (1,), dtype=torch.bool)], dim=-1)
+
+
 class AgentCandidateNet(nn.Module):
     """A per-candidate (permutation-equivariant) network per agent, for choosing one of C.
 
