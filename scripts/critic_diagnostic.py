@@ -6,7 +6,10 @@ local, and local's otherwise. This "critic-pick" policy is centralised (it needs
 observation), so it is a measurement of the critic, not a policy to ship. It prints its P3 cost
 on 200 episodes of seed 1000 of paper-fig9 and the share of decisions where greedy was picked.
 
-    .venv/bin/python scripts/critic_diagnostic.py CHECKPOINT [CHECKPOINT ...]
+    .venv/bin/python scripts/critic_diagnostic.py [--corners] CHECKPOINT [CHECKPOINT ...]
+
+`--corners`: the critic chooses instead among all K_max + 2 corners of the action space (local,
+or a full offload to each valid GER slot or the airship), the other UAVs acting from their actors.
 """
 import json
 import sys
@@ -17,7 +20,7 @@ import torch
 from controller.baselines import make_policy
 from controller.evaluate import interval, run_episodes
 from controller.learned import load_policy
-from controller.observation import Decision, encode_decision
+from controller.observation import Decision, candidate_mask, decode_action, encode_decision
 from sitl.model.scenario import load
 
 torch.set_num_threads(1)
@@ -51,6 +54,40 @@ def critic_pick(path: str) -> dict:
     return {"checkpoint": path, "p3_cost": interval(ep.p3_cost), "greedy_picked": float(np.mean(picked))}
 
 
+def corner_pick(path: str) -> dict:
+    learner = load_policy(path, SCENARIO).learner
+    k, u = SCENARIO.k_max, learner.agents
+    eye = torch.eye(u)[:, None, :, None]
+    corners = -torch.ones(k + 2, k + 2)  # row c < K+1: full offload to candidate c; row K+1: local
+    corners[torch.arange(k + 1), torch.arange(k + 1)] = 1.0
+    corners[k + 1, 0] = corners[k + 1, -1] = 1.0
+    local_share = []
+
+    def make(first_world: int):
+        def policy(ctx) -> Decision:
+            obs = torch.from_numpy(ctx.obs)
+            own = torch.from_numpy(learner.act(ctx.obs, explore=False))  # (W, U, A)
+            w = own.shape[0]
+            q = []
+            with torch.no_grad():
+                for x in corners:
+                    joint = own[None] * (1 - eye) + x.expand(u, w, 1, -1) * eye
+                    q.append(learner.critic(learner._joint(obs, joint))[..., 0].T)  # (W, U)
+            q = torch.stack(q, dim=-1).numpy()
+            valid = np.concatenate([candidate_mask(ctx.mask), np.ones((w, u, 1), bool)], axis=-1)
+            best = np.where(valid, q, -np.inf).argmax(axis=-1)
+            d = decode_action(corners.numpy()[best], ctx.mask)
+            local_share.append((d.local_share >= 1.0).mean())
+            return d
+        return policy
+
+    ep = run_episodes(SCENARIO, make, 200, 1000)
+    return {"checkpoint": path, "corners": True, "p3_cost": interval(ep.p3_cost),
+            "completion": float(ep.completion_rate.mean()), "local": float(np.mean(local_share))}
+
+
 if __name__ == "__main__":
-    for arg in sys.argv[1:]:
-        print(json.dumps(critic_pick(arg)), flush=True)
+    args = sys.argv[1:]
+    pick = corner_pick if "--corners" in args else critic_pick
+    for arg in (a for a in args if a != "--corners"):
+        print(json.dumps(pick(arg)), flush=True)
