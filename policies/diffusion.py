@@ -12,7 +12,7 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-from .nets import AgentCandidateNet, AgentMLP, timestep_embedding, valid_candidates
+from .nets import AgentCandidateNet, AgentMLP, candidate_features, timestep_embedding, valid_candidates
 
 TIME_DIM = 16
 
@@ -84,19 +84,12 @@ class Diffusion(nn.Module):
         return self.eps_net(torch.cat([x_t, obs, emb], dim=-1))
 
     def _candidate_epsilon(self, x_t: torch.Tensor, obs: torch.Tensor, emb: torch.Tensor) -> torch.Tensor:
-        own_dim, per_ger, _ = self.candidates
         a, b, _ = obs.shape
         k = self.act_dim - 2
-        gers = obs[..., own_dim:].reshape(a, b, k, per_ger)
-        gers = torch.cat([gers, gers.new_zeros(a, b, 1, per_ger)], dim=2)  # the airship: no GER row
-        valid = valid_candidates(obs, self.candidates, k)
-        is_air = torch.zeros(k + 1, 1)
-        is_air[k] = 1.0
         c = k + 1
-        z = torch.cat([obs[..., None, :own_dim].expand(a, b, c, own_dim), gers,
-                       is_air.expand(a, b, c, 1), x_t[..., :c, None],
+        z = torch.cat([candidate_features(obs, self.candidates, k), x_t[..., :c, None],
                        x_t[..., None, c:].expand(a, b, c, 1), emb[:, :, None].expand(a, b, c, -1)], dim=-1)
-        return self.eps_net(z, valid)
+        return self.eps_net(z, valid_candidates(obs, self.candidates, k))
 
     def q_sample(self, x0: torch.Tensor, t: torch.Tensor, noise: torch.Tensor) -> torch.Tensor:
         """Forward noising: x_t = √ᾱ_t x₀ + √(1 − ᾱ_t) ε."""

@@ -71,6 +71,19 @@ def valid_candidates(obs: torch.Tensor, layout: tuple[int, int, int], k_max: int
     return torch.cat([flags, torch.ones(obs.shape[:-1] + (1,), dtype=torch.bool)], dim=-1)
 
 
+def candidate_features(obs: torch.Tensor, layout: tuple[int, int, int], k_max: int) -> torch.Tensor:
+    """Each candidate's own view (…, K_max + 1, own + per-GER + 1) from observations (…, N):
+    [own features, that GER slot's features (zeros for the airship), is-airship]."""
+    own, per_ger, _ = layout
+    lead = obs.shape[:-1]
+    c = k_max + 1
+    gers = obs[..., own:own + per_ger * k_max].reshape(lead + (k_max, per_ger))
+    gers = torch.cat([gers, obs.new_zeros(lead + (1, per_ger))], dim=-2)
+    is_air = obs.new_zeros(c, 1)
+    is_air[k_max] = 1.0
+    return torch.cat([obs[..., None, :own].expand(lead + (c, own)), gers, is_air.expand(lead + (c, 1))], dim=-1)
+
+
 class AgentCandidateNet(nn.Module):
     """A per-candidate (permutation-equivariant) network per agent, for choosing one of C.
 

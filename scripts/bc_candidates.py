@@ -28,6 +28,7 @@ from controller.evaluate import interval, run_episodes
 from controller.observation import (Decision, candidate_layout, candidate_mask, decode_action,
                                     encode_decision)
 from policies.diffusion import Diffusion
+from policies.nets import candidate_features
 from sitl.model.scenario import load
 
 torch.set_num_threads(1)
@@ -60,11 +61,7 @@ class CandidateHead(nn.Module):
 
     def forward(self, obs, mask):
         """obs (B, N), mask (B, K+1) → masked scores (B, K+1), ς if each were chosen (B, K+1)."""
-        b = obs.shape[0]
-        gers = torch.cat([obs[:, OWN:].reshape(b, K, PER_GER), torch.zeros(b, 1, PER_GER)], 1)
-        flag = torch.zeros(b, K + 1, 1)
-        flag[:, K] = 1.0
-        h = self.body(torch.cat([obs[:, None, :OWN].expand(b, K + 1, OWN), gers, flag], -1))
+        h = self.body(candidate_features(obs, candidate_layout(), K))
         return self.score(h)[..., 0].masked_fill(~mask, -1e9), torch.sigmoid(self.share(h)[..., 0])
 
 

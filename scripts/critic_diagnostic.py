@@ -58,9 +58,9 @@ def corner_pick(path: str) -> dict:
     learner = load_policy(path, SCENARIO).learner
     k, u = SCENARIO.k_max, learner.agents
     eye = torch.eye(u)[:, None, :, None]
-    corners = -torch.ones(k + 2, k + 2)  # row c < K+1: full offload to candidate c; row K+1: local
-    corners[torch.arange(k + 1), torch.arange(k + 1)] = 1.0
-    corners[k + 1, 0] = corners[k + 1, -1] = 1.0
+    # row c ≤ K: a full offload to candidate c; row K + 1: local
+    corners = torch.from_numpy(encode_decision(Decision(np.r_[np.arange(k + 1), 0][None],
+                                                        np.r_[np.zeros(k + 1), 1.0][None]), k)[0]).float()
     local_share = []
 
     def make(first_world: int):
