@@ -143,11 +143,14 @@ def train(
     demo_episodes: int = typer.Option(200, help="Episodes of --demos to record."),
     demo_weight: float = typer.Option(1.0, help="Weight of the behaviour-cloning term on --demos."),
     critic_layers: int = typer.Option(0, help="hg-maddpg/maddpg: hidden layers per critic (0: SPEC's one)."),
+    set_: list[str] = typer.Option([], "--set", help="KEY=VALUE: any setting of the learner's config "
+                                   "(policies/maddpg.py MADDPGConfig, policies/mappo.py MAPPOConfig); repeatable, "
+                                   "applied after the flags above."),
 ) -> None:
     """Train HG-MADDPG, MADDPG or MAPPO on the vectorised environment, with resumable checkpoints."""
     import torch
 
-    from .train import ALGOS, train as run
+    from .train import ALGOS, config_class, parse_overrides, train as run
 
     if algo not in ALGOS:
         raise UsageProblem(f"--algo '{algo}': use one of {', '.join(ALGOS)}")
@@ -185,6 +188,11 @@ def train(
         if algo == "mappo":
             raise UsageProblem("--critic-layers applies to hg-maddpg and maddpg")
         overrides["critic_layers"] = _positive("--critic-layers", critic_layers)
+    try:
+        overrides.update(parse_overrides(algo, set_))
+        config_class(algo)(**({"algo": algo} if algo != "mappo" else {}), **overrides)  # checks the values
+    except ValueError as e:
+        raise UsageProblem(str(e)) from None
     if resume and not (out / "checkpoint.pt").is_file():
         raise UsageProblem(f"--resume: no checkpoint at {out / 'checkpoint.pt'}")
     torch.set_num_threads(threads)

@@ -33,6 +33,44 @@ SCALARS = ("episodes", "charts/episode_reward", "charts/p3_cost", "charts/latenc
            "losses/demo", "charts/demo_kept", "charts/updates_per_s", "charts/wall_s")
 
 
+def config_class(algo: str):
+    """The configuration dataclass of a learner."""
+    if algo in ("hg-maddpg", "maddpg"):
+        from policies.maddpg import MADDPGConfig
+        return MADDPGConfig
+    if algo == "mappo":
+        from policies.mappo import MAPPOConfig
+        return MAPPOConfig
+    raise ValueError(f"algo {algo!r}")
+
+
+def parse_overrides(algo: str, pairs: list[str]) -> dict:
+    """`KEY=VALUE` strings → {field: value} of the learner's config, typed by its fields
+    (bool accepts true/false/1/0). Unknown keys and unparsable values raise ValueError."""
+    from dataclasses import fields
+
+    known = {f.name: f.type if isinstance(f.type, str) else f.type.__name__ for f in fields(config_class(algo))}
+    known.pop("algo", None)
+    out: dict = {}
+    for pair in pairs:
+        key, sep, text = pair.partition("=")
+        key = key.strip().replace("-", "_")
+        if not sep or key not in known:
+            raise ValueError(f"--set {pair!r}: expected KEY=VALUE with KEY one of {algo}'s settings: "
+                             + ", ".join(sorted(known)))
+        kind = known[key]
+        try:
+            if kind == "bool":
+                if text.lower() not in ("true", "false", "1", "0"):
+                    raise ValueError
+                out[key] = text.lower() in ("true", "1")
+            else:
+                out[key] = {"int": int, "float": float, "str": str}[kind](text)
+        except (ValueError, KeyError):
+            raise ValueError(f"--set {pair!r}: {key} takes a {kind}") from None
+    return out
+
+
 def make_learner(algo: str, scenario: Scenario, seed: int, overrides: dict | None = None):
     from .observation import action_size, candidate_layout, observation_size
 

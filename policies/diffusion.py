@@ -38,13 +38,23 @@ class Diffusion(nn.Module):
     """
 
     def __init__(self, agents: int, obs_dim: int, act_dim: int, steps: int = 5,
-                 hidden: int = 256, schedule: str = "vp", candidates: tuple[int, int, int] | None = None):
+                 hidden: int = 256, schedule: str = "vp", candidates: tuple[int, int, int] | None = None,
+                 share_from: str = "pool", predict: str = "epsilon"):
         """`candidates` = (own features, features per GER slot, index of the validity flag among
         them) of the S25 layout selects a per-candidate ε-network (`AgentCandidateNet`, ours)
         in place of SPEC §10's one-hidden-layer MLP: x₀'s K_max + 1 scores are the candidates'
-        outputs, its share the pooled one."""
+        outputs, its share the pooled one (`share_from="pool"`) or that of the candidate x_t's
+        scores point to (`"chosen"`: weights softmax(x_t's valid scores / 0.2)).
+
+        `predict="x0"` (ours) has the network output x̂₀ and forms ε_θ = (x_t − √ᾱ_t x̂₀)/√(1 − ᾱ_t)
+        from it, the x₀-parameterisation of the same ε_θ: the last reverse step then returns x̂₀
+        itself, so the chain can make a decision that does not depend on its noise."""
         super().__init__()
-        self.candidates = candidates
+        if share_from not in ("pool", "chosen"):
+            raise ValueError(f"share_from {share_from!r}: expected 'pool' or 'chosen'")
+        if predict not in ("epsilon", "x0"):
+            raise ValueError(f"predict {predict!r}: expected 'epsilon' or 'x0'")
+        self.candidates, self.share_from, self.predict = candidates, share_from, predict
         self.agents, self.obs_dim, self.act_dim, self.steps = agents, obs_dim, act_dim, steps
         betas = vp_beta_schedule(steps) if schedule == "vp" else linear_beta_schedule(steps)
         alphas = 1.0 - betas
@@ -80,8 +90,16 @@ class Diffusion(nn.Module):
         emb = self.time_table[t]
         emb = emb.expand(self.agents, x_t.shape[1], -1) if emb.dim() == 1 else emb.expand(self.agents, -1, -1)
         if self.candidates is not None:
-            return self._candidate_epsilon(x_t, obs, emb)
-        return self.eps_net(torch.cat([x_t, obs, emb], dim=-1))
+            out = self._candidate_epsilon(x_t, obs, emb)
+        else:
+            out = self.eps_net(torch.cat([x_t, obs, emb], dim=-1))
+        if self.predict == "epsilon":
+            return out
+        if isinstance(t, int):
+            a, s = self.sqrt_alphas_cumprod[t], self.sqrt_one_minus_alphas_cumprod[t]
+        else:
+            a, s = self.sqrt_alphas_cumprod[t][None, :, None], self.sqrt_one_minus_alphas_cumprod[t][None, :, None]
+        return (x_t - a * out) / s
 
     def _candidate_epsilon(self, x_t: torch.Tensor, obs: torch.Tensor, emb: torch.Tensor) -> torch.Tensor:
         a, b, _ = obs.shape
@@ -89,7 +107,11 @@ class Diffusion(nn.Module):
         c = k + 1
         z = torch.cat([candidate_features(obs, self.candidates, k), x_t[..., :c, None],
                        x_t[..., None, c:].expand(a, b, c, 1), emb[:, :, None].expand(a, b, c, -1)], dim=-1)
-        return self.eps_net(z, valid_candidates(obs, self.candidates, k))
+        valid = valid_candidates(obs, self.candidates, k)
+        chosen = None
+        if self.share_from == "chosen":
+            chosen = torch.softmax(x_t[..., :c].masked_fill(~valid, -1e9) / 0.2, dim=-1)
+        return self.eps_net(z, valid, chosen)
 
     def q_sample(self, x0: torch.Tensor, t: torch.Tensor, noise: torch.Tensor) -> torch.Tensor:
         """Forward noising: x_t = √ᾱ_t x₀ + √(1 − ᾱ_t) ε."""
@@ -111,7 +133,7 @@ class Diffusion(nn.Module):
         """The part of ε_θ's first layer that does not change along the chain, computed once:
         W_o·o + b for the observation, and W_e·emb(t) for every step. A reverse step then only
         adds W_x·x_t; the arithmetic is `epsilon`'s, regrouped (equal up to float rounding)."""
-        if self.candidates is not None:  # nothing to hoist: `_epsilon_step` calls `epsilon`
+        if self.candidates is not None or self.predict != "epsilon":  # `_epsilon_step` calls `epsilon`
             return obs
         first = self.eps_net.hidden[0]
         a, n = self.act_dim, obs.shape[-1]
@@ -122,7 +144,7 @@ class Diffusion(nn.Module):
 
     def _epsilon_step(self, x_t: torch.Tensor, cond, t: int) -> torch.Tensor:
         """ε_θ(x_t, o, t) from `_conditioning(o)`."""
-        if self.candidates is not None:
+        if self.candidates is not None or self.predict != "epsilon":
             return self.epsilon(x_t, cond, t)
         w_x, h_obs, h_time = cond
         h = torch.relu(torch.baddbmm(h_obs + h_time[:, t:t + 1], x_t, w_x))
@@ -130,17 +152,20 @@ class Diffusion(nn.Module):
             h = torch.relu(layer(h))
         return self.eps_net.out(h)
 
-    def sample(self, obs: torch.Tensor, generator: torch.Generator | None = None) -> torch.Tensor:
-        """x_T ~ N(0, I), T reverse steps, then clip to [−1, 1] (out of place). Differentiable."""
+    def sample(self, obs: torch.Tensor, generator: torch.Generator | None = None,
+               clip: bool = True) -> torch.Tensor:
+        """x_T ~ N(0, I), T reverse steps, then clip to [−1, 1] (out of place). Differentiable.
+        `clip=False` returns the chain's end unclipped (for losses whose gradient the clip
+        would cut where x₀ leaves [−1, 1])."""
         shape = (self.agents, obs.shape[1], self.act_dim)
         noise = torch.randn((self.steps,) + shape, generator=generator, device=obs.device)
         cond = self._conditioning(obs)
-        if not torch.is_grad_enabled():  # acting: the same chain with fewer, in-place ops
+        if not torch.is_grad_enabled() and clip:  # acting: the same chain with fewer, in-place ops
             return self._sample_no_grad(cond, noise)
         x = noise[0]  # x_T; noise[t] for t ≥ 1 is the z of step t
         for t in reversed(range(self.steps)):
             x = self._reverse(x, self._epsilon_step(x, cond, t), t, noise[t])
-        return torch.clamp(x, -1.0, 1.0)
+        return torch.clamp(x, -1.0, 1.0) if clip else x
 
     def sample_without_noise(self, obs: torch.Tensor) -> torch.Tensor:
         """The chain with every draw set to zero: x_T = 0 and no noise added (a deterministic
@@ -158,7 +183,7 @@ class Diffusion(nn.Module):
 
         the bracketed terms computed for every step before the chain starts.
         """
-        if self.candidates is not None or len(self.eps_net.hidden) != 1:  # step by step
+        if self.candidates is not None or self.predict != "epsilon" or len(self.eps_net.hidden) != 1:
             x = noise[0].clone()
             for t in reversed(range(self.steps)):
                 eps = self._epsilon_step(x, cond, t)

@@ -17,7 +17,7 @@ import torch
 from torch import nn
 
 from .diffusion import Diffusion
-from .nets import AgentMLP, frozen, soft_update, valid_candidates
+from .nets import AgentMLP, decision_cloning_loss, frozen, soft_update, valid_candidates
 from .replay import PrioritizedReplay
 
 
@@ -47,6 +47,12 @@ class MADDPGConfig:
     slot and the airship with a max-pool between them, `candidate_hidden` units per candidate."""
     candidate_hidden: int = 64
     """Hidden units per candidate of the 'candidates' ε-network."""
+    candidate_share: str = "pool"
+    """Where the 'candidates' ε-network takes the share from: 'pool' (a max-pool over the
+    candidates) or 'chosen' (the candidate x_t's scores point to; `Diffusion(share_from=…)`)."""
+    diffusion_predict: str = "epsilon"
+    """What hg-maddpg's network outputs: 'epsilon' (SPEC §10) or 'x0' (ours: x̂₀, from which
+    ε_θ is formed; `Diffusion(predict=…)`)."""
     critic_input: str = "x0"
     """'x0': the critic sees the raw action vector (S26). 'decision' (ours, a deviation): it sees
     the decision x₀ decodes to — the arg-max target one-hot, the share — and the actor's
@@ -61,6 +67,12 @@ class MADDPGConfig:
     """Weight of a behaviour-cloning loss on demonstration transitions (DDPG from
     demonstrations): S37's denoising loss for the diffusion actor, squared error for the MLP
     actor; 0 turns it off (ours, not the paper's; see docs/learning.md)."""
+    demo_loss: str = "denoise"
+    """The behaviour-cloning term: 'denoise' (S37's denoising loss for the diffusion actor,
+    squared error for the MLP actor) or 'decision' (ours): `policies.nets.decision_cloning_loss`
+    on the actor's own x₀ — through the whole denoising chain for the diffusion actor — read as
+    S26 decodes it (cross-entropy on the target where the demonstration offloads, squared error
+    on the share)."""
     demo_q_filter: bool = True
     """Clone a demonstration action only where the critic rates it above the actor's own action
     for that agent (the Q-filter of Nair et al. 2018): bad demonstrations are not copied."""
@@ -90,6 +102,15 @@ class MADDPGConfig:
     """Scaled rewards are clipped below at −reward_clip (a task that misses its deadline
     by hours would otherwise dominate the critic); evaluation uses the true S22 cost."""
 
+    def __post_init__(self) -> None:
+        for name, allowed in (("algo", ("hg-maddpg", "maddpg")), ("actor_net", ("mlp", "candidates")),
+                              ("candidate_share", ("pool", "chosen")), ("diffusion_predict", ("epsilon", "x0")),
+                              ("critic_input", ("x0", "decision")), ("demo_loss", ("denoise", "decision"))):
+            if getattr(self, name) not in allowed:
+                raise ValueError(f"{name} {getattr(self, name)!r}: expected " + " or ".join(map(repr, allowed)))
+        if self.actor_net == "candidates" and self.algo != "hg-maddpg":
+            raise ValueError("actor_net 'candidates' is hg-maddpg's ε-network")
+
 
 class MADDPG(nn.Module):
     """U actors and U centralised critics, updated together."""
@@ -100,25 +121,19 @@ class MADDPG(nn.Module):
         the validity flag among them), needed by `actor_net='candidates'` and by
         `critic_input='decision'` (to decode x₀ as S26 does)."""
         super().__init__()
-        if config.algo not in ("hg-maddpg", "maddpg"):
-            raise ValueError(f"algo {config.algo!r}: expected 'hg-maddpg' or 'maddpg'")
-        if config.critic_input not in ("x0", "decision"):
-            raise ValueError(f"critic_input {config.critic_input!r}: expected 'x0' or 'decision'")
-        if config.critic_input == "decision" and layout is None:
-            raise ValueError("critic_input 'decision' needs the observation layout")
+        if layout is None and (config.critic_input == "decision" or config.demo_loss == "decision"
+                               or config.actor_net == "candidates"):
+            raise ValueError("critic_input/demo_loss 'decision' and actor_net 'candidates' need the observation layout")
         self.layout = layout
         torch.manual_seed(seed)
         self.agents, self.obs_dim, self.act_dim, self.config = agents, obs_dim, act_dim, config
         self.algo = config.algo
-        if config.actor_net not in ("mlp", "candidates"):
-            raise ValueError(f"actor_net {config.actor_net!r}: expected 'mlp' or 'candidates'")
-        if config.actor_net == "candidates" and (config.algo != "hg-maddpg" or layout is None):
-            raise ValueError("actor_net 'candidates' is for hg-maddpg and needs the observation layout")
         if config.algo == "hg-maddpg":
             per_candidate = config.actor_net == "candidates"
             self.actor = Diffusion(agents, obs_dim, act_dim, config.diffusion_steps,
                                    config.candidate_hidden if per_candidate else config.hidden,
-                                   candidates=layout if per_candidate else None)
+                                   candidates=layout if per_candidate else None,
+                                   share_from=config.candidate_share, predict=config.diffusion_predict)
         else:
             self.actor = AgentMLP(agents, obs_dim, act_dim, config.hidden)
         joint = agents * (obs_dim + act_dim)
@@ -166,6 +181,12 @@ class MADDPG(nn.Module):
                 q_own = self.critic(self._joint(obs_j, with_own))[..., 0]
                 weight = (q_demo > q_own).float()
         kept = 1.0 if weight is None else weight.mean().item()
+        if c.demo_loss == "decision":
+            valid = valid_candidates(obs, self.layout, self.act_dim - 2)
+            x0 = (self.actor.sample(obs, self.gen, clip=False) if isinstance(self.actor, Diffusion)
+                  else torch.tanh(self.actor(obs)))
+            err = decision_cloning_loss(x0, act[..., :-1].argmax(dim=-1), (act[..., -1] + 1.0) / 2.0, valid)
+            return (err if weight is None else err * weight).mean(), kept
         if isinstance(self.actor, Diffusion):
             return self.actor.loss(act, obs, weight=weight, generator=self.gen), kept
         err = (torch.tanh(self.actor(obs)) - act).pow(2).mean(dim=-1)

@@ -84,6 +84,26 @@ def candidate_features(obs: torch.Tensor, layout: tuple[int, int, int], k_max: i
     return torch.cat([obs[..., None, :own].expand(lead + (c, own)), gers, is_air.expand(lead + (c, 1))], dim=-1)
 
 
+def decision_cloning_loss(x0: torch.Tensor, target: torch.Tensor, share: torch.Tensor,
+                          valid: torch.Tensor, temperature: float = 0.2,
+                          share_weight: float = 10.0) -> torch.Tensor:
+    """Per-sample loss (…) of an actor's x₀ (…, K_max + 2) against demonstrated decisions, read
+    the way S26 decodes x₀: cross-entropy of the valid scores / `temperature` on the target
+    where the demonstration offloads (ς < 1; the target is moot when ς = 1), plus
+    `share_weight` × the squared error of ς = (x₀[last] + 1)/2, plus the squared excess of x₀
+    beyond [−1, 1]. Give it x₀ before the final clip: the clip cuts the gradient of exactly the
+    entries that must move back (a share stuck above 1, a wrong score stuck at 1), and the
+    excess term keeps the scores where decoding (which clips first) still ranks them. Ours
+    (docs/learning.md): for cloning through the sampler, where S37 regresses the noise."""
+    logits = (x0[..., :-1] / temperature).masked_fill(~valid, -1e9)  # finite: 0 × CE stays 0
+    ce = nn.functional.cross_entropy(logits.flatten(0, -2), target.flatten(), reduction="none")
+    offload = (share < 0.999).to(x0.dtype)
+    pred = (x0[..., -1] + 1.0) / 2.0
+    excess = (x0.abs() - 1.0).clamp(min=0.0).pow(2).sum(dim=-1)
+    return (ce.reshape(target.shape) * offload + share_weight * (pred - share.to(x0.dtype)).pow(2)
+            + excess)
+
+
 class AgentCandidateNet(nn.Module):
     """A per-candidate (permutation-equivariant) network per agent, for choosing one of C.
 
@@ -104,15 +124,20 @@ class AgentCandidateNet(nn.Module):
     def _pool(h: torch.Tensor, valid: torch.Tensor) -> torch.Tensor:
         return h.masked_fill(~valid[..., None], float("-inf")).amax(dim=2)
 
-    def forward(self, z: torch.Tensor, valid: torch.Tensor) -> torch.Tensor:
+    def forward(self, z: torch.Tensor, valid: torch.Tensor, chosen: torch.Tensor | None = None) -> torch.Tensor:
+        """`chosen` (A, B, C), weights summing to 1 over the candidates: the share becomes
+        Σ_c chosen_c · w_ς·g_c, the share of the candidate being chosen, in place of the pool's."""
         a, b, c, _ = z.shape
         valid = valid.expand(a, b, c)
         h = torch.relu(self.first(z.reshape(a, b * c, -1))).reshape(a, b, c, -1)
         both = torch.cat([h, self._pool(h, valid)[:, :, None].expand_as(h)], dim=-1)
         g = torch.relu(self.second(both.reshape(a, b * c, -1))).reshape(a, b, c, -1)
-        score = self.out(g.reshape(a, b * c, -1))[..., 0].reshape(a, b, c)
-        share = self.out(self._pool(g, valid))[..., 1:]  # (A, B, 1)
-        return torch.cat([score, share], dim=-1)
+        per = self.out(g.reshape(a, b * c, -1)).reshape(a, b, c, 2)
+        if chosen is None:
+            share = self.out(self._pool(g, valid))[..., 1:]  # (A, B, 1)
+        else:
+            share = (chosen * per[..., 1]).sum(dim=-1, keepdim=True)
+        return torch.cat([per[..., 0], share], dim=-1)
 
 
 @contextlib.contextmanager

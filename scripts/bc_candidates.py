@@ -28,7 +28,7 @@ from controller.evaluate import interval, run_episodes
 from controller.observation import (Decision, candidate_layout, candidate_mask, decode_action,
                                     encode_decision)
 from policies.diffusion import Diffusion
-from policies.nets import candidate_features
+from policies.nets import candidate_features, decision_cloning_loss
 from sitl.model.scenario import load
 
 torch.set_num_threads(1)
@@ -91,16 +91,23 @@ def train_head(obs, target, share, mask, steps: int, rng):
     return {"": policy}
 
 
-def train_diffusion(obs, target, share, mask, steps: int, rng, per_candidate: bool):
+def train_diffusion(obs, target, share, mask, steps: int, rng, per_candidate: bool, chain: bool = False):
     act = torch.from_numpy(encode_decision(Decision(target.numpy(), share.numpy()), K).astype(np.float32))
     o, a = obs.transpose(0, 1).contiguous(), act.transpose(0, 1).contiguous()  # (U, S, …)
-    net = Diffusion(o.shape[0], o.shape[2], K + 2, 5, 64 if per_candidate else 256,
-                    candidates=candidate_layout() if per_candidate else None)
+    import os
+    net = Diffusion(o.shape[0], o.shape[2], K + 2, 5, int(os.environ.get("HID", 64)) if per_candidate else 256,
+                    candidates=candidate_layout() if per_candidate else None,
+                    share_from=os.environ.get("SHARE", "pool"), predict=os.environ.get("PRED", "epsilon"))
     opt = torch.optim.Adam(net.parameters(), lr=1e-3)
     gen = torch.Generator().manual_seed(0)
     for _ in range(steps):
         i = torch.from_numpy(rng.integers(0, o.shape[1], 512))
-        loss = net.loss(a[:, i], o[:, i], generator=gen)
+        if chain:  # the decision loss on the sampled x₀, through the whole chain
+            x = net.sample(o[:, i], gen, clip=False)
+            tg, sh, mk = (v.transpose(0, 1)[:, i] for v in (target, share, mask))
+            loss = decision_cloning_loss(x, tg, sh, mk).mean()
+        else:
+            loss = net.loss(a[:, i], o[:, i], generator=gen)
         opt.zero_grad(), loss.backward(), opt.step()
 
     def make(deterministic: bool):
@@ -123,8 +130,9 @@ if __name__ == "__main__":
     rng = np.random.default_rng(seed)
     if mode == "head":
         policies = train_head(*data, steps, rng)
-    elif mode in ("diffusion-mlp", "diffusion-candidates"):
-        policies = train_diffusion(*data, steps, rng, per_candidate=mode == "diffusion-candidates")
+    elif mode in ("diffusion-mlp", "diffusion-candidates", "chain-mlp", "chain-candidates"):
+        policies = train_diffusion(*data, steps, rng, per_candidate=mode.endswith("candidates"),
+                                   chain=mode.startswith("chain"))
     else:
         sys.exit(f"mode {mode!r}: expected head, diffusion-mlp or diffusion-candidates")
     for name, policy in policies.items():

@@ -11,15 +11,16 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
+from torch import nn
 
 from controller.env import RescueEnv
 from controller.learned import load_policy
-from controller.observation import decode_action, encode_decision
+from controller.observation import Decision, decode_action, encode_decision
 from controller.train import make_learner, train
 from policies import checkpoint
 from policies.diffusion import Diffusion, vp_beta_schedule
 from policies.maddpg import MADDPG, MADDPGConfig
-from policies.nets import AgentCandidateNet, AgentLinear, AgentMLP, frozen
+from policies.nets import AgentCandidateNet, AgentLinear, AgentMLP, decision_cloning_loss, frozen
 from policies.replay import PrioritizedReplay
 from sitl.model.scenario import load
 
@@ -137,6 +138,57 @@ def test_candidate_net_is_equivariant_and_ignores_invalid_candidates():
     out2 = net(z2, valid)
     keep = torch.tensor([0, 1, 3, 4])
     assert torch.allclose(out2[..., keep], out[..., keep], atol=1e-6)
+
+
+def test_candidate_net_share_follows_the_chosen_candidate():
+    torch.manual_seed(0)
+    net = AgentCandidateNet(2, 5, hidden=16)
+    z = torch.randn(2, 8, 4, 5)
+    valid = torch.ones(8, 4, dtype=torch.bool)
+    per_share = []
+    for c in range(4):  # a one-hot choice gives that candidate's own share
+        chosen = nn.functional.one_hot(torch.full((2, 8), c), 4).float()
+        per_share.append(net(z, valid, chosen)[..., 4])
+    mix = torch.tensor([0.5, 0.0, 0.25, 0.25]).expand(2, 8, 4)
+    out = net(z, valid, mix)
+    torch.testing.assert_close(out[..., 4], 0.5 * per_share[0] + 0.25 * per_share[2] + 0.25 * per_share[3])
+    torch.testing.assert_close(out[..., :4], net(z, valid)[..., :4])  # the scores do not change
+    assert not torch.allclose(per_share[0], per_share[1])
+    with pytest.raises(ValueError):
+        Diffusion(2, 16, 5, candidates=(4, 4, 3), share_from="mean")
+
+
+def test_decision_cloning_loss_reads_x0_as_decoding_does():
+    valid = torch.tensor([[True, False, True, True]] * 3)
+    target = torch.tensor([2, 2, 0])
+    share = torch.tensor([0.2, 1.0, 0.0], dtype=torch.float64)
+    demo = torch.from_numpy(encode_decision(Decision(target.numpy()[None], share.numpy()[None]), 3))[0]
+    right = decision_cloning_loss(demo, target, share, valid)
+    wrong = demo.clone()
+    wrong[:, [0, 2]] = wrong[:, [2, 0]]  # the other valid GER wins
+    loss_wrong = decision_cloning_loss(wrong, target, share, valid)
+    assert right.max() < 1e-3
+    assert loss_wrong[0] > 5 and loss_wrong[2] > 5  # offloads to the wrong target are costly
+    assert loss_wrong[1] == pytest.approx(right[1].item())  # ς = 1: the target is moot
+    invalid = demo.clone()
+    invalid[:, 1] = 5.0  # a masked slot's score, however high, is ignored; only its excess counts
+    torch.testing.assert_close(decision_cloning_loss(invalid, target, share, valid), right + 16.0)
+    x = demo.clone().requires_grad_(True)  # above 1 the share still gets a gradient back
+    with torch.no_grad():
+        x[0, -1] = 1.5
+    decision_cloning_loss(x, target, share, valid).sum().backward()
+    assert x.grad[0, -1] > 0
+
+
+def test_unclipped_sample_is_the_chain_before_the_clip():
+    torch.manual_seed(0)
+    d = Diffusion(2, 6, 4, steps=5, hidden=16)
+    obs = 3 * torch.randn(2, 64, 6)
+    raw = d.sample(obs, torch.Generator().manual_seed(3), clip=False)
+    assert raw.abs().max() > 1  # the test is not vacuous
+    torch.testing.assert_close(d.sample(obs, torch.Generator().manual_seed(3)), raw.clamp(-1, 1))
+    with torch.no_grad():
+        torch.testing.assert_close(d.sample(obs, torch.Generator().manual_seed(3), clip=False), raw.detach())
 
 
 def test_candidate_diffusion_samples_through_the_chain():
@@ -351,6 +403,23 @@ def test_cli_train_bad_input(tmp_path: Path):
     assert r.returncode == 2 and "hg-maddpg only" in r.stderr
     r = cli("train", "--lr", "-1", "--out", str(tmp_path))
     assert r.returncode == 2 and "--lr" in r.stderr
+    for bad, says in ((["--set", "nonsense=1"], "--set 'nonsense=1'"), (["--set", "gamma=high"], "gamma takes a float"),
+                      (["--set", "actor_net=transformer"], "actor_net 'transformer'"),
+                      (["--algo", "maddpg", "--set", "actor_net=candidates"], "hg-maddpg's ε-network"),
+                      (["--algo", "mappo", "--set", "demo_weight=1"], "mappo's settings")):
+        r = cli("train", *bad, "--out", str(tmp_path / "set"))
+        assert r.returncode == 2 and says in r.stderr and "Traceback" not in r.stderr, r.stderr
+    assert not (tmp_path / "set").exists()
+
+
+def test_set_overrides_are_typed_by_the_config():
+    from controller.train import parse_overrides
+
+    got = parse_overrides("hg-maddpg", ["gamma=0", "updates_per_step=16", "demo-q-filter=false",
+                                        "actor_net=candidates"])
+    assert got == {"gamma": 0.0, "updates_per_step": 16, "demo_q_filter": False, "actor_net": "candidates"}
+    assert isinstance(got["updates_per_step"], int) and isinstance(got["gamma"], float)
+    assert parse_overrides("mappo", ["clip=0.1"]) == {"clip": 0.1}
 
 
 @pytest.mark.parametrize("algo", ["hg-maddpg", "maddpg", "mappo"])
