@@ -44,14 +44,16 @@ class Diffusion(nn.Module):
         them) of the S25 layout selects a per-candidate ε-network (`AgentCandidateNet`, ours)
         in place of SPEC §10's one-hidden-layer MLP: x₀'s K_max + 1 scores are the candidates'
         outputs, its share the pooled one (`share_from="pool"`) or that of the candidate x_t's
-        scores point to (`"chosen"`: weights softmax(x_t's valid scores / 0.2)).
+        scores point to (`"chosen"`: weights softmax(x_t's valid scores / 0.2)) or that of the
+        candidate the network's own scores point to (`"scored"`, meant for `predict="x0"`, where
+        those scores are x̂₀'s and the last step's decision).
 
         `predict="x0"` (ours) has the network output x̂₀ and forms ε_θ = (x_t − √ᾱ_t x̂₀)/√(1 − ᾱ_t)
         from it, the x₀-parameterisation of the same ε_θ: the last reverse step then returns x̂₀
         itself, so the chain can make a decision that does not depend on its noise."""
         super().__init__()
-        if share_from not in ("pool", "chosen"):
-            raise ValueError(f"share_from {share_from!r}: expected 'pool' or 'chosen'")
+        if share_from not in ("pool", "chosen", "scored"):
+            raise ValueError(f"share_from {share_from!r}: expected 'pool', 'chosen' or 'scored'")
         if predict not in ("epsilon", "x0"):
             raise ValueError(f"predict {predict!r}: expected 'epsilon' or 'x0'")
         self.candidates, self.share_from, self.predict = candidates, share_from, predict
@@ -108,7 +110,7 @@ class Diffusion(nn.Module):
         z = torch.cat([candidate_features(obs, self.candidates, k), x_t[..., :c, None],
                        x_t[..., None, c:].expand(a, b, c, 1), emb[:, :, None].expand(a, b, c, -1)], dim=-1)
         valid = valid_candidates(obs, self.candidates, k)
-        chosen = None
+        chosen = {"pool": None, "scored": "scores"}.get(self.share_from)
         if self.share_from == "chosen":
             chosen = torch.softmax(x_t[..., :c].masked_fill(~valid, -1e9) / 0.2, dim=-1)
         return self.eps_net(z, valid, chosen)

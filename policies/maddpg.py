@@ -49,7 +49,8 @@ class MADDPGConfig:
     """Hidden units per candidate of the 'candidates' ε-network."""
     candidate_share: str = "pool"
     """Where the 'candidates' ε-network takes the share from: 'pool' (a max-pool over the
-    candidates) or 'chosen' (the candidate x_t's scores point to; `Diffusion(share_from=…)`)."""
+    candidates), 'chosen' (the candidate x_t's scores point to) or 'scored' (the one its own
+    output scores point to); `Diffusion(share_from=…)`."""
     diffusion_predict: str = "epsilon"
     """What hg-maddpg's network outputs: 'epsilon' (SPEC §10) or 'x0' (ours: x̂₀, from which
     ε_θ is formed; `Diffusion(predict=…)`)."""
@@ -104,7 +105,7 @@ class MADDPGConfig:
 
     def __post_init__(self) -> None:
         for name, allowed in (("algo", ("hg-maddpg", "maddpg")), ("actor_net", ("mlp", "candidates")),
-                              ("candidate_share", ("pool", "chosen")), ("diffusion_predict", ("epsilon", "x0")),
+                              ("candidate_share", ("pool", "chosen", "scored")), ("diffusion_predict", ("epsilon", "x0")),
                               ("critic_input", ("x0", "decision")), ("demo_loss", ("denoise", "decision"))):
             if getattr(self, name) not in allowed:
                 raise ValueError(f"{name} {getattr(self, name)!r}: expected " + " or ".join(map(repr, allowed)))

@@ -124,9 +124,10 @@ class AgentCandidateNet(nn.Module):
     def _pool(h: torch.Tensor, valid: torch.Tensor) -> torch.Tensor:
         return h.masked_fill(~valid[..., None], float("-inf")).amax(dim=2)
 
-    def forward(self, z: torch.Tensor, valid: torch.Tensor, chosen: torch.Tensor | None = None) -> torch.Tensor:
+    def forward(self, z: torch.Tensor, valid: torch.Tensor, chosen: torch.Tensor | str | None = None) -> torch.Tensor:
         """`chosen` (A, B, C), weights summing to 1 over the candidates: the share becomes
-        Σ_c chosen_c · w_ς·g_c, the share of the candidate being chosen, in place of the pool's."""
+        Σ_c chosen_c · w_ς·g_c, the share of the candidate being chosen, in place of the pool's.
+        `chosen="scores"` takes the weights from this call's own scores, softmax(valid / 0.2)."""
         a, b, c, _ = z.shape
         valid = valid.expand(a, b, c)
         h = torch.relu(self.first(z.reshape(a, b * c, -1))).reshape(a, b, c, -1)
@@ -136,6 +137,8 @@ class AgentCandidateNet(nn.Module):
         if chosen is None:
             share = self.out(self._pool(g, valid))[..., 1:]  # (A, B, 1)
         else:
+            if isinstance(chosen, str):
+                chosen = torch.softmax(per[..., 0].masked_fill(~valid, -1e9) / 0.2, dim=-1)
             share = (chosen * per[..., 1]).sum(dim=-1, keepdim=True)
         return torch.cat([per[..., 0], share], dim=-1)
 

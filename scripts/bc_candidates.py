@@ -7,10 +7,14 @@ STEPS steps of 512 slots), evaluated on 200 episodes of seed 1000 (local 57.78, 
   airship from [own features, that candidate's features, is-airship]; cross-entropy on greedy's
   target where greedy offloads. The share comes from a head on the chosen candidate's features.
 - `diffusion-mlp`, `diffusion-candidates`: the S10 DDPM actor trained with the S37 denoising
-  loss only, with SPEC's MLP ε-network (256 units) or the per-candidate one (64 units). Both are
-  evaluated with the usual noisy sampler and with a deterministic one (x_T = 0, no noise).
+  loss only, with SPEC's MLP ε-network (256 units) or the per-candidate one (--hidden units).
+  Both are evaluated with the usual noisy sampler and with a deterministic one (x_T = 0, no noise).
+- `chain-mlp`, `chain-candidates`: the same actors trained through the whole sampler with
+  `policies.nets.decision_cloning_loss` on the unclipped x₀ (cross-entropy on the target,
+  squared error on the share) instead of S37.
 
-    .venv/bin/python scripts/bc_candidates.py head|diffusion-mlp|diffusion-candidates [EPISODES] [STEPS] [SEED]
+    .venv/bin/python scripts/bc_candidates.py MODE [EPISODES] [STEPS] [SEED] [--hidden H]
+        [--share pool|chosen] [--predict epsilon|x0]
 
 SEED (default 0) seeds torch and the batches and moves the cloned worlds to 10**6 + SEED·10**5;
 the evaluation episodes stay those of seed 1000.
@@ -91,13 +95,13 @@ def train_head(obs, target, share, mask, steps: int, rng):
     return {"": policy}
 
 
-def train_diffusion(obs, target, share, mask, steps: int, rng, per_candidate: bool, chain: bool = False):
+def train_diffusion(obs, target, share, mask, steps: int, rng, per_candidate: bool, chain: bool,
+                    hidden: int, share_from: str, predict: str):
     act = torch.from_numpy(encode_decision(Decision(target.numpy(), share.numpy()), K).astype(np.float32))
     o, a = obs.transpose(0, 1).contiguous(), act.transpose(0, 1).contiguous()  # (U, S, …)
-    import os
-    net = Diffusion(o.shape[0], o.shape[2], K + 2, 5, int(os.environ.get("HID", 64)) if per_candidate else 256,
-                    candidates=candidate_layout() if per_candidate else None,
-                    share_from=os.environ.get("SHARE", "pool"), predict=os.environ.get("PRED", "epsilon"))
+    net = Diffusion(o.shape[0], o.shape[2], K + 2, 5, hidden if per_candidate else 256,
+                    candidates=candidate_layout() if per_candidate else None, share_from=share_from,
+                    predict=predict)
     opt = torch.optim.Adam(net.parameters(), lr=1e-3)
     gen = torch.Generator().manual_seed(0)
     for _ in range(steps):
@@ -121,22 +125,30 @@ def train_diffusion(obs, target, share, mask, steps: int, rng, per_candidate: bo
 
 
 if __name__ == "__main__":
-    mode = sys.argv[1]
-    episodes = int(sys.argv[2]) if len(sys.argv) > 2 else 1000
-    steps = int(sys.argv[3]) if len(sys.argv) > 3 else 4000
-    seed = int(sys.argv[4]) if len(sys.argv) > 4 else 0
+    import argparse
+
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("mode", choices=("head", "diffusion-mlp", "diffusion-candidates", "chain-mlp", "chain-candidates"))
+    ap.add_argument("episodes", nargs="?", type=int, default=1000)
+    ap.add_argument("steps", nargs="?", type=int, default=4000)
+    ap.add_argument("seed", nargs="?", type=int, default=0)
+    ap.add_argument("--hidden", type=int, default=64, help="units per candidate of the per-candidate ε-network")
+    ap.add_argument("--share", choices=("pool", "chosen", "scored"), default="pool", help="Diffusion(share_from=…)")
+    ap.add_argument("--predict", choices=("epsilon", "x0"), default="epsilon", help="Diffusion(predict=…)")
+    args = ap.parse_args()
+    mode, episodes, steps, seed = args.mode, args.episodes, args.steps, args.seed
     torch.manual_seed(seed)
     data = collect(episodes, 10**6 + seed * 10**5)
     rng = np.random.default_rng(seed)
     if mode == "head":
         policies = train_head(*data, steps, rng)
-    elif mode in ("diffusion-mlp", "diffusion-candidates", "chain-mlp", "chain-candidates"):
-        policies = train_diffusion(*data, steps, rng, per_candidate=mode.endswith("candidates"),
-                                   chain=mode.startswith("chain"))
     else:
-        sys.exit(f"mode {mode!r}: expected head, diffusion-mlp or diffusion-candidates")
+        policies = train_diffusion(*data, steps, rng, per_candidate=mode.endswith("candidates"),
+                                   chain=mode.startswith("chain"), hidden=args.hidden, share_from=args.share,
+                                   predict=args.predict)
     for name, policy in policies.items():
         ep = run_episodes(SCN, lambda first: policy, 200, 1000)
         print(json.dumps({"mode": mode, "sampler": name or None, "episodes": episodes, "steps": steps, "seed": seed,
+                          "hidden": args.hidden, "share": args.share, "predict": args.predict,
                           "p3_cost": interval(ep.p3_cost), "latency_s": float(np.nanmean(ep.latency_s)),
                           "completion": float(ep.completion_rate.mean())}), flush=True)

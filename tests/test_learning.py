@@ -154,6 +154,8 @@ def test_candidate_net_share_follows_the_chosen_candidate():
     torch.testing.assert_close(out[..., 4], 0.5 * per_share[0] + 0.25 * per_share[2] + 0.25 * per_share[3])
     torch.testing.assert_close(out[..., :4], net(z, valid)[..., :4])  # the scores do not change
     assert not torch.allclose(per_share[0], per_share[1])
+    own = torch.softmax(out[..., :4] / 0.2, dim=-1)  # "scores": weights from the call's own scores
+    torch.testing.assert_close(net(z, valid, "scores"), net(z, valid, own))
     with pytest.raises(ValueError):
         Diffusion(2, 16, 5, candidates=(4, 4, 3), share_from="mean")
 
