@@ -185,7 +185,7 @@ class Diffusion(nn.Module):
 
         the bracketed terms computed for every step before the chain starts.
         """
-        if self.candidates is not None or self.predict != "epsilon" or len(self.eps_net.hidden) != 1:
+        if self.candidates is not None or self.predict != "epsilon" or len(self.eps_net.hidden) != 1:  # step by step
             x = noise[0].clone()
             for t in reversed(range(self.steps)):
                 eps = self._epsilon_step(x, cond, t)

@@ -127,7 +127,7 @@ class AgentCandidateNet(nn.Module):
     def forward(self, z: torch.Tensor, valid: torch.Tensor, chosen: torch.Tensor | str | None = None) -> torch.Tensor:
         """`chosen` (A, B, C), weights summing to 1 over the candidates: the share becomes
         Σ_c chosen_c · w_ς·g_c, the share of the candidate being chosen, in place of the pool's.
-        `chosen="scores"` takes the weights from this call's own scores, softmax(valid / 0.2)."""
+        `chosen="scores"` takes the weights from this call's own valid scores, softmax(score / 0.2)."""
         a, b, c, _ = z.shape
         valid = valid.expand(a, b, c)
         h = torch.relu(self.first(z.reshape(a, b * c, -1))).reshape(a, b, c, -1)

@@ -324,17 +324,24 @@ def test_train_writes_a_loadable_checkpoint_and_resumes_exactly(tmp_path: Path):
     assert policy.algo == "hg-maddpg"
 
 
-@pytest.mark.parametrize("algo", ["hg-maddpg", "maddpg"])
-def test_demonstrations_seed_replay_and_clone_the_heuristic(tmp_path: Path, algo: str):
+DECISION_CLONING = {"demo_loss": "decision", "lr_actor": 1e-3, "demo_q_filter": False}
+
+
+@pytest.mark.parametrize("algo, extra", [
+    ("hg-maddpg", {}), ("maddpg", {}), ("maddpg", DECISION_CLONING),
+    ("hg-maddpg", {**DECISION_CLONING, "actor_net": "candidates", "candidate_share": "chosen",
+                   "diffusion_predict": "x0"})])
+def test_demonstrations_seed_replay_and_clone_the_heuristic(tmp_path: Path, algo: str, extra: dict):
     """--demos greedy: its transitions are in the replay and the demonstration set, encoded so
-    that they decode back to greedy's decisions, and the behaviour-cloning term is trained."""
+    that they decode back to greedy's decisions, and the behaviour-cloning term is trained
+    (S37 / squared error, or the decision loss through the sampler)."""
     from controller.baselines import make_policy
     from controller.env import RescueEnv
     from controller.observation import decode_action
     from controller.train import _store_demos, make_learner
 
     scn = load("tiny")
-    learner = make_learner(algo, scn, 0, {"demo_weight": 1.0, "batch": 16})
+    learner = make_learner(algo, scn, 0, {"demo_weight": 1.0, "batch": 16, **extra})
     _store_demos(learner, scn, "greedy", episodes=6, worlds=4, seed=0)
     slots = scn.episode.slots
     assert len(learner.demos["obs"]) == 6 * slots == len(learner.replay)
@@ -347,13 +354,14 @@ def test_demonstrations_seed_replay_and_clone_the_heuristic(tmp_path: Path, algo
         try:
             return float(np.mean([learner._demo_loss()[0].item() for _ in range(20)]))
         finally:
-            learner.config.demo_q_filter = True
+            learner.config.demo_q_filter = extra.get("demo_q_filter", True)
 
     before = mean_loss(False)
     for _ in range(100):
         out = learner.update()
     assert out["losses/demo"] > 0 and 0 < out["charts/demo_kept"] <= 1 and mean_loss(False) < before
     # the Q-filter: a critic that rates every action alike keeps no demonstration
+    learner.config.demo_q_filter = True
     with torch.no_grad():
         learner.critic.out.weight.zero_()
     loss, kept = learner._demo_loss()
