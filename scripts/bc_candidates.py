@@ -14,13 +14,12 @@ STEPS steps of 512 slots), evaluated on 200 episodes of seed 1000 (local 57.78, 
   squared error on the share) instead of S37.
 
     .venv/bin/python scripts/bc_candidates.py MODE [EPISODES] [STEPS] [SEED] [--hidden H]
-        [--share pool|chosen] [--predict epsilon|x0]
+        [--share pool|chosen|scored] [--predict epsilon|x0]
 
 SEED (default 0) seeds torch and the batches and moves the cloned worlds to 10**6 + SEED·10**5;
 the evaluation episodes stay those of seed 1000.
 """
 import json
-import sys
 
 import numpy as np
 import torch
