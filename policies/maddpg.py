@@ -109,8 +109,10 @@ class MADDPGConfig:
                               ("critic_input", ("x0", "decision")), ("demo_loss", ("denoise", "decision"))):
             if getattr(self, name) not in allowed:
                 raise ValueError(f"{name} {getattr(self, name)!r}: expected " + " or ".join(map(repr, allowed)))
-        if self.actor_net == "candidates" and self.algo != "hg-maddpg":
-            raise ValueError("actor_net 'candidates' is hg-maddpg's ε-network")
+        if self.algo != "hg-maddpg":
+            for name, default in (("actor_net", "mlp"), ("candidate_share", "pool"), ("diffusion_predict", "epsilon")):
+                if getattr(self, name) != default:
+                    raise ValueError(f"{name} {getattr(self, name)!r} is a setting of hg-maddpg's ε-network")
 
 
 class MADDPG(nn.Module):

@@ -416,6 +416,7 @@ def test_cli_train_bad_input(tmp_path: Path):
     for bad, says in ((["--set", "nonsense=1"], "--set 'nonsense=1'"), (["--set", "gamma=high"], "gamma takes a float"),
                       (["--set", "actor_net=transformer"], "actor_net 'transformer'"),
                       (["--algo", "maddpg", "--set", "actor_net=candidates"], "hg-maddpg's ε-network"),
+                      (["--algo", "maddpg", "--set", "diffusion_predict=x0"], "hg-maddpg's ε-network"),
                       (["--algo", "mappo", "--set", "demo_weight=1"], "mappo's settings")):
         r = cli("train", *bad, "--out", str(tmp_path / "set"))
         assert r.returncode == 2 and says in r.stderr and "Traceback" not in r.stderr, r.stderr
