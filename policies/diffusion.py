@@ -12,7 +12,8 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-from .nets import AgentCandidateNet, AgentMLP, candidate_features, timestep_embedding, valid_candidates
+from .nets import (AgentCandidateNet, AgentMLP, candidate_features, choice_weights, timestep_embedding,
+                   valid_candidates)
 
 TIME_DIM = 16
 
@@ -44,7 +45,7 @@ class Diffusion(nn.Module):
         them) of the S25 layout selects a per-candidate ε-network (`AgentCandidateNet`, ours)
         in place of SPEC §10's one-hidden-layer MLP: x₀'s K_max + 1 scores are the candidates'
         outputs, its share the pooled one (`share_from="pool"`) or that of the candidate x_t's
-        scores point to (`"chosen"`: weights softmax(x_t's valid scores / 0.2)) or that of the
+        scores point to (`"chosen"`: weights `choice_weights` of x_t's scores) or that of the
         candidate the network's own scores point to (`"scored"`, meant for `predict="x0"`, where
         those scores are x̂₀'s and the last step's decision).
 
@@ -112,7 +113,7 @@ class Diffusion(nn.Module):
         valid = valid_candidates(obs, self.candidates, k)
         chosen = {"pool": None, "scored": "scores"}.get(self.share_from)
         if self.share_from == "chosen":
-            chosen = torch.softmax(x_t[..., :c].masked_fill(~valid, -1e9) / 0.2, dim=-1)
+            chosen = choice_weights(x_t[..., :c], valid)
         return self.eps_net(z, valid, chosen)
 
     def q_sample(self, x0: torch.Tensor, t: torch.Tensor, noise: torch.Tensor) -> torch.Tensor:

@@ -84,6 +84,11 @@ def candidate_features(obs: torch.Tensor, layout: tuple[int, int, int], k_max: i
     return torch.cat([obs[..., None, :own].expand(lead + (c, own)), gers, is_air.expand(lead + (c, 1))], dim=-1)
 
 
+def choice_weights(scores: torch.Tensor, valid: torch.Tensor, temperature: float = 0.2) -> torch.Tensor:
+    """softmax(scores / temperature) over the valid candidates (…, C); invalid ones get 0."""
+    return torch.softmax(scores.masked_fill(~valid, -1e9) / temperature, dim=-1)
+
+
 def decision_cloning_loss(x0: torch.Tensor, target: torch.Tensor, share: torch.Tensor,
                           valid: torch.Tensor, temperature: float = 0.2,
                           share_weight: float = 10.0) -> torch.Tensor:
@@ -127,7 +132,7 @@ class AgentCandidateNet(nn.Module):
     def forward(self, z: torch.Tensor, valid: torch.Tensor, chosen: torch.Tensor | str | None = None) -> torch.Tensor:
         """`chosen` (A, B, C), weights summing to 1 over the candidates: the share becomes
         Σ_c chosen_c · w_ς·g_c, the share of the candidate being chosen, in place of the pool's.
-        `chosen="scores"` takes the weights from this call's own valid scores, softmax(score / 0.2)."""
+        `chosen="scores"` takes the weights from this call's own scores (`choice_weights`)."""
         a, b, c, _ = z.shape
         valid = valid.expand(a, b, c)
         h = torch.relu(self.first(z.reshape(a, b * c, -1))).reshape(a, b, c, -1)
@@ -138,7 +143,7 @@ class AgentCandidateNet(nn.Module):
             share = self.out(self._pool(g, valid))[..., 1:]  # (A, B, 1)
         else:
             if isinstance(chosen, str):
-                chosen = torch.softmax(per[..., 0].masked_fill(~valid, -1e9) / 0.2, dim=-1)
+                chosen = choice_weights(per[..., 0], valid)
             share = (chosen * per[..., 1]).sum(dim=-1, keepdim=True)
         return torch.cat([per[..., 0], share], dim=-1)
 
