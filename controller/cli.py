@@ -193,6 +193,8 @@ def train(
         config_class(algo)(**({"algo": algo} if algo != "mappo" else {}), **overrides)  # checks the values
     except ValueError as e:
         raise UsageProblem(str(e)) from None
+    if overrides.get("demo_pretrain") and demos is None:
+        raise UsageProblem("--set demo_pretrain: pre-training clones demonstrations; add --demos (e.g. greedy)")
     if resume and not (out / "checkpoint.pt").is_file():
         raise UsageProblem(f"--resume: no checkpoint at {out / 'checkpoint.pt'}")
     torch.set_num_threads(threads)
@@ -203,6 +205,9 @@ def train(
         task = bar.add_task("train", total=episodes, info="")
 
         def progress(n: int, row: dict) -> None:
+            if "pretrain" in row:
+                bar.update(task, info=f"pre-training {row['pretrain']} updates, demo loss {row['losses/demo']:.3g}")
+                return
             info = (f"reward {row['charts/episode_reward']:.3g}  P3 {row['charts/p3_cost']:.4g}  "
                     f"critic {row.get('losses/critic', row.get('losses/value', float('nan'))):.3g}  "
                     f"{row['charts/updates_per_s']:.1f} upd/s")

@@ -7,7 +7,9 @@ the replay is warm; MAPPO collects the I-slot rollout of all worlds and
 updates at its end. Every iteration appends one row of scalars to
 `scalars.csv`; `checkpoint.pt` (everything, for `--resume`) and `policy.pt`
 (networks and metadata only, small) are written at the end and every
-`save_every` iterations.
+`save_every` iterations. With `demo_pretrain` (off-policy learners with demonstrations) the
+pre-trained networks are kept as `policy-pretrained.pt`, and scalars.csv's first row (episode 0)
+is the pre-training's.
 """
 
 from __future__ import annotations
@@ -151,10 +153,10 @@ class _EpisodeStats:
                 "charts/completion_rate": self.ok / self.n}
 
 
-def _save(learner, algo, scenario, seed, out: Path, episodes_done, env, metrics) -> None:
+def _meta(algo, scenario: Scenario, seed: int, episodes_done: int, env, metrics: dict) -> dict:
     from .observation import observation_size
 
-    meta = {
+    return {
         "algo": algo, "scenario": scenario.name, "scenario_digest": scenario.digest(),
         "scenario_values": scenario.model_dump(mode="json"),
         "shape": {"agents": scenario.uav.count, "obs_dim": observation_size(scenario.k_max),
@@ -162,6 +164,10 @@ def _save(learner, algo, scenario, seed, out: Path, episodes_done, env, metrics)
         "seed": seed, "episodes": episodes_done, "code_version": checkpoint.code_version(),
         "metrics": metrics, "worlds": env.num_worlds,
     }
+
+
+def _save(learner, algo, scenario, seed, out: Path, episodes_done, env, metrics) -> None:
+    meta = _meta(algo, scenario, seed, episodes_done, env, metrics)
     full = {"learner": learner_state(learner, full=True),
             "world_rngs": [rng.bit_generator.state for rng in env.world._rngs],
             "torch_rng": torch.get_rng_state()}
@@ -180,6 +186,8 @@ def train(
     `demos` names a heuristic (e.g. "greedy") whose `demo_episodes` episodes, in worlds of
     their own (first world 10⁶), seed the replay and the behaviour-cloning set of the
     off-policy learners before training (DDPG from demonstrations; weight `demo_weight`).
+    `progress(episodes, row)` is called after each iteration, and during `demo_pretrain` as
+    (0, {"pretrain": updates done, losses…}) every 100 updates.
     """
     if algo not in ALGOS:
         raise ValueError(f"algo {algo!r}")
@@ -215,6 +223,18 @@ def train(
         if algo == "mappo":
             raise ValueError("demonstrations apply to the off-policy learners (hg-maddpg, maddpg)")
         _store_demos(learner, scenario, demos, demo_episodes, worlds, seed)
+    if getattr(learner.config, "demo_pretrain", 0) and not resume:
+        if not demos:
+            raise ValueError("demo_pretrain needs demonstrations (--demos)")
+        t0 = time.perf_counter()
+        report = None if progress is None else (lambda done, losses: progress(0, {"pretrain": done, **losses}))
+        row = {"episodes": 0, **learner.pretrain(report), "charts/updates": _updates(learner),
+               "charts/updates_per_s": _updates(learner) / (time.perf_counter() - t0),
+               "charts/wall_s": time.perf_counter() - start}
+        with csv_path.open("a", newline="") as f:
+            csv.writer(f).writerow([_fmt(row.get(k)) for k in SCALARS])
+        checkpoint.save(out / "policy-pretrained.pt", _meta(algo, scenario, seed, 0, env, row),
+                        {"learner": learner_state(learner, full=False)})
     run_episode = _episode_mappo if algo == "mappo" else _episode_offpolicy
     row: dict = {}
     iteration = 0

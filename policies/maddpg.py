@@ -77,6 +77,13 @@ class MADDPGConfig:
     demo_q_filter: bool = True
     """Clone a demonstration action only where the critic rates it above the actor's own action
     for that agent (the Q-filter of Nair et al. 2018): bad demonstrations are not copied."""
+    demo_pretrain: int = 0
+    """Updates before the first environment step (the pre-training of DDPG from demonstrations,
+    Hester et al. 2018 / Nair et al. 2018; ours): the critic learns on the demonstrations'
+    replay while the actor learns the behaviour-cloning term alone, without the Q-filter, at
+    `demo_pretrain_lr`. Training then goes on at `lr_actor`. Needs demonstrations; 0: off."""
+    demo_pretrain_lr: float = 1e-3
+    """Actor learning rate of the `demo_pretrain` updates."""
     eps_start: float = 0.9
     """ε₀ of ε-greedy exploration (paper)."""
     eps_decay: float = 1e-4
@@ -166,7 +173,7 @@ class MADDPG(nn.Module):
             self.demos = {"obs": np.concatenate([self.demos["obs"], o]),
                           "act": np.concatenate([self.demos["act"], a])}
 
-    def _demo_loss(self) -> tuple[torch.Tensor, float]:
+    def _demo_loss(self, q_filter: bool) -> tuple[torch.Tensor, float]:
         """The behaviour-cloning term on a batch of demonstrations, and the share of it kept."""
         c = self.config
         n = len(self.demos["obs"])
@@ -175,7 +182,7 @@ class MADDPG(nn.Module):
         act_j = torch.from_numpy(self.demos["act"][idx])
         obs, act = obs_j.transpose(0, 1), act_j.transpose(0, 1)  # (U, B, …)
         weight = None
-        if c.demo_q_filter:
+        if q_filter:
             with torch.no_grad():
                 eye = torch.eye(self.agents)[:, None, :, None]
                 own = self.policy(self.actor, obs)
@@ -259,8 +266,28 @@ class MADDPG(nn.Module):
             flat_act = flat_act.expand(self.agents, b, -1)
         return flat_obs, flat_act
 
-    def update(self) -> dict[str, float]:
-        """One critic and one actor step on a prioritised batch (S38–S39)."""
+    def pretrain(self, report=None, every: int = 100) -> dict[str, float]:
+        """`demo_pretrain` updates on the demonstrations (the replay holds only theirs yet):
+        critic steps as in training, actor steps on the behaviour-cloning term alone.
+        `report(done, losses)` is called every `every` updates."""
+        c = self.config
+        if self.demos is None:
+            raise ValueError("demo_pretrain needs demonstrations (--demos)")
+        for group in self.actor_opt.param_groups:
+            group["lr"] = c.demo_pretrain_lr
+        losses: dict[str, float] = {}
+        for done in range(1, c.demo_pretrain + 1):
+            losses = self.update(clone_only=True)
+            if report is not None and (done % every == 0 or done == c.demo_pretrain):
+                report(done, losses)
+        for group in self.actor_opt.param_groups:
+            group["lr"] = c.lr_actor
+        self.actor_target.load_state_dict(self.actor.state_dict())
+        return losses
+
+    def update(self, clone_only: bool = False) -> dict[str, float]:
+        """One critic and one actor step on a prioritised batch (S38–S39). `clone_only`: the
+        actor's step follows the behaviour-cloning term alone (`pretrain`)."""
         c = self.config
         beta = min(1.0, c.per_beta + (1.0 - c.per_beta) * self.updates / c.per_beta_steps)
         idx, batch, weight = self.replay.sample(c.batch, beta)
@@ -281,6 +308,12 @@ class MADDPG(nn.Module):
         self.critic_opt.step()
         self.replay.update(idx, td.detach().abs().mean(dim=0).numpy())
 
+        if clone_only:
+            demo, demo_kept = self._demo_loss(q_filter=False)
+            self._actor_step(demo)
+            return {"losses/critic": critic_loss.item(), "losses/demo": demo.item(), "charts/demo_kept": demo_kept,
+                    "charts/q_mean": q.detach().mean().item()}
+
         # Agent u's critic sees its own action from the actor, the others' from replay.
         own = self.policy(self.actor, obs.transpose(0, 1))  # (U, B, A)
         eye = torch.eye(self.agents)[:, None, :, None]  # (U, 1, U, 1)
@@ -297,18 +330,22 @@ class MADDPG(nn.Module):
                                  generator=self.gen)
         demo, demo_kept = torch.zeros(()), 0.0
         if c.demo_weight > 0 and self.demos is not None:
-            demo, demo_kept = self._demo_loss()
-        self.actor_opt.zero_grad()
-        (actor_loss + c.bc_weight * bc + c.demo_weight * demo).backward()
-        nn.utils.clip_grad_norm_(self.actor.parameters(), c.grad_clip)
-        self.actor_opt.step()
-
-        soft_update(self.critic_target, self.critic, c.tau)
-        soft_update(self.actor_target, self.actor, c.tau)
-        self.updates += 1
+            demo, demo_kept = self._demo_loss(q_filter=c.demo_q_filter)
+        self._actor_step(actor_loss + c.bc_weight * bc + c.demo_weight * demo)
         return {"losses/critic": critic_loss.item(), "losses/actor": actor_loss.item(),
                 "losses/denoise": bc.item(), "losses/demo": demo.item(), "charts/demo_kept": demo_kept,
                 "charts/q_mean": q.detach().mean().item(), "charts/epsilon": self.epsilon}
+
+    def _actor_step(self, loss: torch.Tensor) -> None:
+        """The actor's step on `loss`, then both soft target updates and the update count."""
+        c = self.config
+        self.actor_opt.zero_grad()
+        loss.backward()
+        nn.utils.clip_grad_norm_(self.actor.parameters(), c.grad_clip)
+        self.actor_opt.step()
+        soft_update(self.critic_target, self.critic, c.tau)
+        soft_update(self.actor_target, self.actor, c.tau)
+        self.updates += 1
 
     def ready(self) -> bool:
         return len(self.replay) >= self.config.warmup

@@ -349,23 +349,50 @@ def test_demonstrations_seed_replay_and_clone_the_heuristic(tmp_path: Path, algo
     d = make_policy("greedy")(env.context())
     back = decode_action(learner.demos["act"][:4], env.context().mask)
     assert (back.target == d.target).all() and np.allclose(back.local_share, d.local_share)
-    def mean_loss(q_filter: bool) -> float:
-        learner.config.demo_q_filter = q_filter
-        try:
-            return float(np.mean([learner._demo_loss()[0].item() for _ in range(20)]))
-        finally:
-            learner.config.demo_q_filter = extra.get("demo_q_filter", True)
+    def mean_loss() -> float:
+        return float(np.mean([learner._demo_loss(q_filter=False)[0].item() for _ in range(20)]))
 
-    before = mean_loss(False)
+    before = mean_loss()
     for _ in range(100):
         out = learner.update()
-    assert out["losses/demo"] > 0 and 0 < out["charts/demo_kept"] <= 1 and mean_loss(False) < before
+    assert out["losses/demo"] > 0 and 0 < out["charts/demo_kept"] <= 1 and mean_loss() < before
     # the Q-filter: a critic that rates every action alike keeps no demonstration
-    learner.config.demo_q_filter = True
     with torch.no_grad():
         learner.critic.out.weight.zero_()
-    loss, kept = learner._demo_loss()
+    loss, kept = learner._demo_loss(q_filter=True)
     assert kept == 0.0 and loss.item() == 0.0
+
+
+def test_demo_pretrain_clones_before_the_first_step(tmp_path: Path):
+    """demo_pretrain: the critic and the cloning term train before any environment step, at
+    demo_pretrain_lr; training then goes on at lr_actor, and policy-pretrained.pt is the clone."""
+    scn, out = load("tiny"), tmp_path / "pre"
+    settings = {**DECISION_CLONING, "actor_net": "candidates", "candidate_share": "chosen",
+                "diffusion_predict": "x0", "batch": 16, "lr_actor": 1e-5, "demo_weight": 1.0,
+                "demo_pretrain": 60, "demo_pretrain_lr": 3e-3}
+    calls: list = []
+    row = train("hg-maddpg", scn, episodes=4, seed=0, out=out, worlds=4, overrides=settings,
+                demos="greedy", demo_episodes=8, progress=lambda n, r: calls.append((n, r.get("pretrain"))))
+    assert calls == [(0, 60), (4, None)]
+    rows = list(csv.DictReader((out / "scalars.csv").open()))
+    assert [r["episodes"] for r in rows] == ["0", "4"]
+    assert int(rows[0]["charts/updates"]) == 60 and int(row["charts/updates"]) > 60
+    assert float(rows[0]["losses/critic"]) > 0 and float(rows[0]["losses/demo"]) > 0
+    meta, _ = checkpoint.load(out / "policy-pretrained.pt")
+    assert meta["episodes"] == 0
+    assert load_policy(str(out / "policy-pretrained.pt"), scn).algo == "hg-maddpg"
+    # the same pre-training by hand: the cloning loss falls, and the learning rate comes back
+    from controller.train import _store_demos
+
+    learner = make_learner("hg-maddpg", scn, 0, settings)
+    _store_demos(learner, scn, "greedy", episodes=8, worlds=4, seed=0)
+    before = np.mean([learner._demo_loss(q_filter=False)[0].item() for _ in range(20)])
+    learner.pretrain()
+    after = np.mean([learner._demo_loss(q_filter=False)[0].item() for _ in range(20)])
+    assert after < before and learner.updates == 60
+    assert learner.actor_opt.param_groups[0]["lr"] == 1e-5
+    for p, q in zip(learner.actor.parameters(), learner.actor_target.parameters()):
+        assert torch.equal(p, q)
 
 
 def test_bad_checkpoints_are_clear_errors(tmp_path: Path):
@@ -417,7 +444,8 @@ def test_cli_train_bad_input(tmp_path: Path):
                       (["--set", "actor_net=transformer"], "actor_net 'transformer'"),
                       (["--algo", "maddpg", "--set", "actor_net=candidates"], "hg-maddpg's ε-network"),
                       (["--algo", "maddpg", "--set", "diffusion_predict=x0"], "hg-maddpg's ε-network"),
-                      (["--algo", "mappo", "--set", "demo_weight=1"], "mappo's settings")):
+                      (["--algo", "mappo", "--set", "demo_weight=1"], "mappo's settings"),
+                      (["--set", "demo_pretrain=100"], "add --demos")):
         r = cli("train", *bad, "--out", str(tmp_path / "set"))
         assert r.returncode == 2 and says in r.stderr and "Traceback" not in r.stderr, r.stderr
     assert not (tmp_path / "set").exists()
