@@ -74,6 +74,9 @@ class MADDPGConfig:
     on the actor's own x₀ — through the whole denoising chain for the diffusion actor — read as
     S26 decodes it (cross-entropy on the target where the demonstration offloads, squared error
     on the share)."""
+    demo_local_margin: float = 0.0
+    """'decision' loss only: where the demonstration processes locally, push ς to at least
+    1 + this (`decision_cloning_loss(local_margin=…)`) instead of to exactly 1; 0: off."""
     demo_q_filter: bool = True
     """Clone a demonstration action only where the critic rates it above the actor's own action
     for that agent (the Q-filter of Nair et al. 2018): bad demonstrations are not copied."""
@@ -195,7 +198,8 @@ class MADDPG(nn.Module):
             valid = valid_candidates(obs, self.layout, self.act_dim - 2)
             x0 = (self.actor.sample(obs, self.gen, clip=False) if isinstance(self.actor, Diffusion)
                   else torch.tanh(self.actor(obs)))
-            err = decision_cloning_loss(x0, act[..., :-1].argmax(dim=-1), (act[..., -1] + 1.0) / 2.0, valid)
+            err = decision_cloning_loss(x0, act[..., :-1].argmax(dim=-1), (act[..., -1] + 1.0) / 2.0, valid,
+                                        local_margin=c.demo_local_margin)
             return (err if weight is None else err * weight).mean(), kept
         if isinstance(self.actor, Diffusion):
             return self.actor.loss(act, obs, weight=weight, generator=self.gen), kept

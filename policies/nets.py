@@ -91,7 +91,7 @@ def choice_weights(scores: torch.Tensor, valid: torch.Tensor, temperature: float
 
 def decision_cloning_loss(x0: torch.Tensor, target: torch.Tensor, share: torch.Tensor,
                           valid: torch.Tensor, temperature: float = 0.2,
-                          share_weight: float = 10.0) -> torch.Tensor:
+                          share_weight: float = 10.0, local_margin: float = 0.0) -> torch.Tensor:
     """Per-sample loss (…) of an actor's x₀ (…, K_max + 2) against demonstrated decisions, read
     the way S26 decodes x₀: cross-entropy of the valid scores / `temperature` on the target
     where the demonstration offloads (ς < 1; the target is moot when ς = 1), plus
@@ -99,14 +99,22 @@ def decision_cloning_loss(x0: torch.Tensor, target: torch.Tensor, share: torch.T
     beyond [−1, 1]. Give it x₀ before the final clip: the clip cuts the gradient of exactly the
     entries that must move back (a share stuck above 1, a wrong score stuck at 1), and the
     excess term keeps the scores where decoding (which clips first) still ranks them. Ours
-    (docs/learning.md): for cloning through the sampler, where S37 regresses the noise."""
+    (docs/learning.md): for cloning through the sampler, where S37 regresses the noise.
+
+    `local_margin` > 0: where the demonstration processes locally (ς = 1), the share is only
+    pushed up to 1 + `local_margin` (a one-sided squared hinge, no excess term on it) instead
+    of to exactly 1. Decoding clips ς, so everything from 1 up is local, while ς = 0.99 flies
+    to whichever target scores highest, which the loss leaves untrained there."""
     logits = (x0[..., :-1] / temperature).masked_fill(~valid, -1e9)  # finite: 0 × CE stays 0
     ce = nn.functional.cross_entropy(logits.flatten(0, -2), target.flatten(), reduction="none")
-    offload = (share < 0.999).to(x0.dtype)
+    offload = share < 0.999
     pred = (x0[..., -1] + 1.0) / 2.0
-    excess = (x0.abs() - 1.0).clamp(min=0.0).pow(2).sum(dim=-1)
-    return (ce.reshape(target.shape) * offload + share_weight * (pred - share.to(x0.dtype)).pow(2)
-            + excess)
+    share_err = (pred - share.to(x0.dtype)).pow(2)
+    excess = (x0.abs() - 1.0).clamp(min=0.0).pow(2)
+    if local_margin > 0:
+        share_err = torch.where(offload, share_err, (1.0 + local_margin - pred).clamp(min=0.0).pow(2))
+        excess = torch.cat([excess[..., :-1], excess[..., -1:] * offload[..., None]], dim=-1)
+    return ce.reshape(target.shape) * offload + share_weight * share_err + excess.sum(dim=-1)
 
 
 class AgentCandidateNet(nn.Module):

@@ -14,7 +14,7 @@ STEPS steps of 512 slots), evaluated on 200 episodes of seed 1000 (local 57.78, 
   squared error on the share) instead of S37.
 
     .venv/bin/python scripts/bc_candidates.py MODE [EPISODES] [STEPS] [SEED] [--hidden H]
-        [--share pool|chosen|scored] [--predict epsilon|x0]
+        [--share pool|chosen|scored] [--predict epsilon|x0] [--local-margin M]
 
 SEED (default 0) seeds torch and the batches and moves the cloned worlds to 10**6 + SEED·10**5;
 the evaluation episodes stay those of seed 1000.
@@ -95,7 +95,7 @@ def train_head(obs, target, share, mask, steps: int, rng):
 
 
 def train_diffusion(obs, target, share, mask, steps: int, rng, per_candidate: bool, chain: bool,
-                    hidden: int, share_from: str, predict: str):
+                    hidden: int, share_from: str, predict: str, local_margin: float = 0.0):
     act = torch.from_numpy(encode_decision(Decision(target.numpy(), share.numpy()), K).astype(np.float32))
     o, a = obs.transpose(0, 1).contiguous(), act.transpose(0, 1).contiguous()  # (U, S, …)
     net = Diffusion(o.shape[0], o.shape[2], K + 2, 5, hidden if per_candidate else 256,
@@ -108,7 +108,7 @@ def train_diffusion(obs, target, share, mask, steps: int, rng, per_candidate: bo
         if chain:  # the decision loss on the sampled x₀, through the whole chain
             x = net.sample(o[:, i], gen, clip=False)
             tg, sh, mk = (v.transpose(0, 1)[:, i] for v in (target, share, mask))
-            loss = decision_cloning_loss(x, tg, sh, mk).mean()
+            loss = decision_cloning_loss(x, tg, sh, mk, local_margin=local_margin).mean()
         else:
             loss = net.loss(a[:, i], o[:, i], generator=gen)
         opt.zero_grad(), loss.backward(), opt.step()
@@ -134,6 +134,8 @@ if __name__ == "__main__":
     ap.add_argument("--hidden", type=int, default=64, help="units per candidate of the per-candidate ε-network")
     ap.add_argument("--share", choices=("pool", "chosen", "scored"), default="pool", help="Diffusion(share_from=…)")
     ap.add_argument("--predict", choices=("epsilon", "x0"), default="epsilon", help="Diffusion(predict=…)")
+    ap.add_argument("--local-margin", type=float, default=0.0,
+                    help="chain modes: decision_cloning_loss(local_margin=…)")
     args = ap.parse_args()
     mode, episodes, steps, seed = args.mode, args.episodes, args.steps, args.seed
     torch.manual_seed(seed)
@@ -144,10 +146,11 @@ if __name__ == "__main__":
     else:
         policies = train_diffusion(*data, steps, rng, per_candidate=mode.endswith("candidates"),
                                    chain=mode.startswith("chain"), hidden=args.hidden, share_from=args.share,
-                                   predict=args.predict)
+                                   predict=args.predict, local_margin=args.local_margin)
     for name, policy in policies.items():
         ep = run_episodes(SCN, lambda first: policy, 200, 1000)
         print(json.dumps({"mode": mode, "sampler": name or None, "episodes": episodes, "steps": steps, "seed": seed,
                           "hidden": args.hidden, "share": args.share, "predict": args.predict,
+                          "local_margin": args.local_margin,
                           "p3_cost": interval(ep.p3_cost), "latency_s": float(np.nanmean(ep.latency_s)),
                           "completion": float(ep.completion_rate.mean())}), flush=True)

@@ -180,6 +180,14 @@ def test_decision_cloning_loss_reads_x0_as_decoding_does():
         x[0, -1] = 1.5
     decision_cloning_loss(x, target, share, valid).sum().backward()
     assert x.grad[0, -1] > 0
+    # local_margin: a local demonstration (row 1) wants ς ≥ 1 + margin, any amount above is free
+    margin = lambda x: decision_cloning_loss(x, target, share, valid, local_margin=0.1)  # noqa: E731
+    torch.testing.assert_close(margin(demo)[[0, 2]], right[[0, 2]])  # offloading rows unchanged
+    assert margin(demo)[1] == pytest.approx(10 * 0.1**2, rel=1e-4)  # ς = 1 exactly: short of the margin
+    for above in (1.2, 3.0):  # ς = 1.1 and 2: past the margin, no loss, no excess
+        far = demo.clone()
+        far[1, -1] = above
+        assert margin(far)[1] == pytest.approx(0.0, abs=1e-6)
 
 
 def test_unclipped_sample_is_the_chain_before_the_clip():
