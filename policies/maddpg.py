@@ -119,6 +119,11 @@ class MADDPGConfig:
                               ("critic_input", ("x0", "decision")), ("demo_loss", ("denoise", "decision"))):
             if getattr(self, name) not in allowed:
                 raise ValueError(f"{name} {getattr(self, name)!r}: expected " + " or ".join(map(repr, allowed)))
+        for name in ("demo_pretrain", "demo_local_margin", "demo_weight"):
+            if getattr(self, name) < 0:
+                raise ValueError(f"{name} = {getattr(self, name)}: must be ≥ 0")
+        if not self.demo_pretrain_lr > 0:
+            raise ValueError(f"demo_pretrain_lr = {self.demo_pretrain_lr}: must be > 0")
         if self.algo != "hg-maddpg":
             for name, default in (("actor_net", "mlp"), ("candidate_share", "pool"), ("diffusion_predict", "epsilon")):
                 if getattr(self, name) != default:

@@ -453,7 +453,8 @@ def test_cli_train_bad_input(tmp_path: Path):
                       (["--algo", "maddpg", "--set", "actor_net=candidates"], "hg-maddpg's ε-network"),
                       (["--algo", "maddpg", "--set", "diffusion_predict=x0"], "hg-maddpg's ε-network"),
                       (["--algo", "mappo", "--set", "demo_weight=1"], "mappo's settings"),
-                      (["--set", "demo_pretrain=100"], "add --demos")):
+                      (["--set", "demo_pretrain=100"], "add --demos"),
+                      (["--set", "demo_local_margin=-0.1"], "demo_local_margin = -0.1: must be ≥ 0")):
         r = cli("train", *bad, "--out", str(tmp_path / "set"))
         assert r.returncode == 2 and says in r.stderr and "Traceback" not in r.stderr, r.stderr
     assert not (tmp_path / "set").exists()
