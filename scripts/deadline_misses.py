@@ -1,0 +1,42 @@
+"""Diagnostic (docs/learning.md, sixth session): which decisions of a policy miss deadlines?
+
+For every task that a policy fails on paper-fig9 (200 episodes of SEED), print the policy's
+target and ς beside greedy's decision for the same slot and state. Greedy is evaluated on the
+policy's own trajectory, so both read the same observation.
+
+    .venv/bin/python scripts/deadline_misses.py POLICY [SEED]
+
+POLICY: a policy name (hg-maddpg, maddpg, local, …) or a checkpoint file; SEED defaults to 1000.
+"""
+import sys
+
+import numpy as np
+import torch
+
+from controller.baselines import POLICIES, make_policy
+from controller.env import RescueEnv
+from controller.learned import load_policy
+from sitl.model.scenario import load
+
+torch.set_num_threads(1)
+SCN = load("paper-fig9")
+
+if __name__ == "__main__":
+    name, seed = sys.argv[1], int(sys.argv[2]) if len(sys.argv) > 2 else 1000
+    policy = make_policy(name, seed) if name in POLICIES else load_policy(name, SCN)
+    greedy = make_policy("greedy")
+    env = RescueEnv(SCN, 200, seed)
+    airship = SCN.k_max  # the candidate index of the airship
+    misses = 0
+    while True:
+        ctx = env.context()
+        d, g = policy(ctx), greedy(ctx)
+        r = env.step(d)
+        for w, u in zip(*np.nonzero(~r.outcome.success)):
+            misses += 1
+            print(f"episode {w} UAV {u}: target {d.target[w, u]} ς {d.local_share[w, u]:.4f} | "
+                  f"greedy: target {g.target[w, u]} ς {g.local_share[w, u]:.4f} | "
+                  f"latency {r.outcome.latency[w, u]:.0f} s (airship = {airship})")
+        if r.done:
+            break
+    print(f"{misses} missed deadlines of {200 * SCN.episode.slots * SCN.uav.count} tasks")
