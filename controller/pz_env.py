@@ -13,15 +13,17 @@ the current stream, except the first reset after construction, which starts
 the stream from the constructor's `seed` (so `RescuePZEnv(seed=s).reset()`
 equals `reset(seed=s)`).
 
-Infos: after `reset`, each agent's info holds `action_mask` (K_max,) bool,
-the valid GER slots of the slot now observed, and `next_area`, the subarea
+Infos: after `reset`, each agent's info holds `ger_mask` (K_max,) bool,
+the valid GER slots of the slot now observed (not PettingZoo's `action_mask`,
+which masks the sampling of a discrete action space: this one is a Box), and
+`next_area`, the subarea
 assigned for it. After `step`, each agent's info describes the slot just
 executed: `latency` (s), `energy_wh` (E^tota), `success` (latency ≤ τ),
 `target` (k < K_max a GER slot, K_max the airship), `local_share` (ς), `area`
 (subarea), `queue_wh` (Q_u(t_i) before the S20 update), `energy_deviation_wh`
 (y_u = E^tota − Ē_u), `queue_next_wh` (Q_u(t_{i+1})), `cost`
 (V·T_u + Q_u y_u, so reward = −cost); and, for the returned observation,
-`action_mask` and `next_area` (−1 once the episode is over).
+`ger_mask` and `next_area` (−1 once the episode is over).
 """
 
 from __future__ import annotations
@@ -113,7 +115,7 @@ class RescuePZEnv(ParallelEnv):
         self.agents = self.possible_agents[:]
         self.num_steps = 0
         obs = self._observations()
-        infos = {a: {"action_mask": self.env.mask[0, u].copy(),
+        infos = {a: {"ger_mask": self.env.mask[0, u].copy(),
                      "next_area": int(self.env.areas[0, u])}
                  for u, a in enumerate(self.possible_agents)}
         return obs, infos
@@ -153,7 +155,7 @@ class RescuePZEnv(ParallelEnv):
                 "energy_deviation_wh": float(y[u]),
                 "queue_next_wh": float(res.queue_wh[0, u]),
                 "cost": float(res.cost[0, u]),
-                "action_mask": res.mask[0, u].copy(),
+                "ger_mask": res.mask[0, u].copy(),
                 "next_area": -1 if res.done else int(self.env.areas[0, u]),
             }
         if res.done:

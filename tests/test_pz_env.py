@@ -53,7 +53,7 @@ def test_spaces(preset):
     while True:
         for ag in env.possible_agents:
             assert obs_space.contains(obs[ag]), (ag, obs[ag])
-            assert infos[ag]["action_mask"].shape == (scn.k_max,)
+            assert infos[ag]["ger_mask"].shape == (scn.k_max,)
         state = env.state()
         assert env.state_space.contains(state)
         np.testing.assert_array_equal(state, np.concatenate([obs[ag] for ag in env.possible_agents]))
@@ -131,10 +131,10 @@ def test_masked_ger_never_chosen():
         actions = {}
         for ag in env.agents:
             x = -np.ones(k + 2, dtype=np.float32)
-            x[:k] = np.where(infos[ag]["action_mask"], -1.0, 1.0)  # only masked slots score high
+            x[:k] = np.where(infos[ag]["ger_mask"], -1.0, 1.0)  # only masked slots score high
             x[-1] = -1.0  # offload everything
             actions[ag] = x
-        masks = {ag: infos[ag]["action_mask"] for ag in env.agents}
+        masks = {ag: infos[ag]["ger_mask"] for ag in env.agents}
         _, _, _, _, infos = env.step(actions)
         for ag, mask in masks.items():
             t = infos[ag]["target"]
