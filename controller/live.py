@@ -583,12 +583,8 @@ async def _retry(call, what: str, tries: int = 3):
     last = None
     for _ in range(tries):
         try:
-            # asyncio.timeout, not wait_for: on Python 3.11 wait_for can swallow a cancellation
-            # that arrives as the call completes (CPython gh-86296), and Ctrl-C reaches the run
-            # as the cancellation of its main task (a lost one let a run fly on, seen once in CI).
-            async with asyncio.timeout(10.0):
-                return await call()
-        except Exception as exc:  # MAVSDK raises its own error types per plugin; TimeoutError
+            return await asyncio.wait_for(call(), 10.0)
+        except Exception as exc:  # MAVSDK raises its own error types per plugin
             last = exc
             await asyncio.sleep(0.2)
     raise LiveError(f"could not {what}: {last}")
