@@ -185,8 +185,11 @@ def test_fault_injection_replans_and_finishes(tmp_path):
 
 def _start_long_run(tmp_path: Path) -> tuple[subprocess.Popen, Path]:
     record = tmp_path / "long.mcap"
+    # SIGINT as a terminal's foreground job has it: a shell without job control starts background
+    # jobs with SIGINT ignored, and the run would inherit that from pytest and ignore Ctrl-C.
     proc = subprocess.Popen(_run_cmd(tmp_path, "--speedup", "10", base=free_port_block(above=4, below=10), record=record),
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True,
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     deadline = time.monotonic() + 60
     while time.monotonic() < deadline:  # until frames are on disk (the recorder flushes every 2 s)
         time.sleep(0.5)
