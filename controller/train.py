@@ -223,16 +223,13 @@ def train(
         if algo == "mappo":
             raise ValueError("demonstrations apply to the off-policy learners (hg-maddpg, maddpg)")
         _store_demos(learner, scenario, demos, demo_episodes, worlds, seed)
-    if getattr(learner.config, "demo_pretrain", 0) and not resume:
-        if not demos:
-            raise ValueError("demo_pretrain needs demonstrations (--demos)")
+    if getattr(learner.config, "demo_pretrain", 0) and not resume:  # MADDPG.pretrain refuses it without demos
         t0 = time.perf_counter()
         report = None if progress is None else (lambda done, losses: progress(0, {"pretrain": done, **losses}))
         row = {"episodes": 0, **learner.pretrain(report), "charts/updates": _updates(learner),
                "charts/updates_per_s": _updates(learner) / (time.perf_counter() - t0),
                "charts/wall_s": time.perf_counter() - start}
-        with csv_path.open("a", newline="") as f:
-            csv.writer(f).writerow([_fmt(row.get(k)) for k in SCALARS])
+        _append_row(csv_path, row)
         checkpoint.save(out / "policy-pretrained.pt", _meta(algo, scenario, seed, 0, env, row),
                         {"learner": learner_state(learner, full=False)})
     run_episode = _episode_mappo if algo == "mappo" else _episode_offpolicy
@@ -249,8 +246,7 @@ def train(
                     "charts/wall_s": time.perf_counter() - start})
         if algo != "mappo":
             row["charts/epsilon"] = learner.epsilon
-        with csv_path.open("a", newline="") as f:
-            csv.writer(f).writerow([_fmt(row.get(k)) for k in SCALARS])
+        _append_row(csv_path, row)
         if progress is not None:
             progress(worlds, row)
         if iteration % save_every == 0:
@@ -296,6 +292,11 @@ def load_learner_state(learner, state: dict) -> None:
 
 def _updates(learner) -> int:
     return int(getattr(learner, "updates", 0))
+
+
+def _append_row(csv_path: Path, row: dict) -> None:
+    with csv_path.open("a", newline="") as f:
+        csv.writer(f).writerow([_fmt(row.get(k)) for k in SCALARS])
 
 
 def _fmt(value) -> str:

@@ -111,10 +111,11 @@ def decision_cloning_loss(x0: torch.Tensor, target: torch.Tensor, share: torch.T
     pred = (x0[..., -1] + 1.0) / 2.0
     share_err = (pred - share.to(x0.dtype)).pow(2)
     excess = (x0.abs() - 1.0).clamp(min=0.0).pow(2)
+    score_excess, share_excess = excess[..., :-1].sum(dim=-1), excess[..., -1]
     if local_margin > 0:
         share_err = torch.where(offload, share_err, (1.0 + local_margin - pred).clamp(min=0.0).pow(2))
-        excess = torch.cat([excess[..., :-1], excess[..., -1:] * offload[..., None]], dim=-1)
-    return ce.reshape(target.shape) * offload + share_weight * share_err + excess.sum(dim=-1)
+        share_excess = share_excess * offload
+    return ce.reshape(target.shape) * offload + share_weight * share_err + score_excess + share_excess
 
 
 class AgentCandidateNet(nn.Module):
