@@ -276,7 +276,7 @@ def sitl_command(
     """Run the SITL (UAVs, GER gateway, airship; MAVLink 2 over UDP, PX4 identities) until SIGINT or SIGTERM."""
     import signal
 
-    from sitl.mission import AIRSHIP_PORT_OFFSET, AIRSHIP_SYSID, GATEWAY_PORT_OFFSET, GATEWAY_SYSID
+    from mavlink_bridge.contract import AIRSHIP_PORT_OFFSET, AIRSHIP_SYSID, GATEWAY_PORT_OFFSET, GATEWAY_SYSID
     from sitl.model.world import uav_start_positions
     from sitl.vehicle import Fleet
 

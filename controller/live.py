@@ -35,9 +35,10 @@ import numpy as np
 
 from mavlink_bridge.dialect import rescue as mavlink
 from mavlink_bridge.relay import Link, Relay, RelayError
-from sitl.mission import (AIRSHIP_PORT_OFFSET, AIRSHIP_SYSID, GATEWAY_PORT_OFFSET, GATEWAY_SYSID,
-                          digest64)
+from mavlink_bridge.contract import (AIRSHIP_PORT_OFFSET, AIRSHIP_SYSID, GATEWAY_PORT_OFFSET, GATEWAY_SYSID,
+                                     digest64)
 from sitl.model import energy
+from sitl.model.geodesy import Geodesy
 from sitl.model.scenario import Scenario
 from sitl.model.view import WorldView
 from sitl.model.world import ChannelDraws, evaluate_slot
@@ -205,8 +206,6 @@ class LiveController:
         self.log = log
         # a slot's legs, tasks and results take about slot_s + τ of simulated time: each wait allows 3 slots + τ
         self.sim_budget_s = 3.0 * scenario.episode.slot_s + scenario.tasks.deadline_s
-        from sitl.vehicle import Geodesy
-
         z = scenario.zone
         self.geodesy = Geodesy(z.origin_lat, z.origin_lon, z.origin_alt_m)
         self.tel = Telemetry(scenario, recorder)
@@ -373,7 +372,7 @@ class LiveController:
         await self._until(lambda: self.tel.slot_status is not None, "the GER gateway's slot status", 20.0,
                           check_lost=False)
         st = self.tel.slot_status
-        if st.scenario_digest != digest64(self.scn):
+        if st.scenario_digest != digest64(self.scn.digest()):
             raise LiveError("the SITL runs a different scenario than the controller (digest mismatch)")
         if st.slot != 0:
             raise LiveError(f"the SITL's episode is at slot {st.slot}, not at its start; restart it")

@@ -20,11 +20,9 @@ import time
 from dataclasses import dataclass
 from typing import Callable, Optional
 
+from .contract import CONTROLLER_COMPID, CONTROLLER_SYSID
 from .dialect import rescue as mavlink
 from .signing import enable_signing
-
-CONTROLLER_SYSID = 246  # MAVSDK's ground station is 245
-CONTROLLER_COMPID = mavlink.MAV_COMP_ID_ONBOARD_COMPUTER  # 191
 
 
 class RelayError(RuntimeError):

@@ -44,6 +44,8 @@ from typing import Optional
 
 import numpy as np
 
+from mavlink_bridge.contract import (AIRSHIP_PORT_OFFSET, AIRSHIP_SYSID, GATEWAY_PORT_OFFSET,  # noqa: F401
+                                      GATEWAY_SYSID, digest64)
 from mavlink_bridge.dialect import rescue as mavlink
 from sitl.model import channel, energy, geometry, latency
 from sitl.model.scenario import Scenario
@@ -53,17 +55,8 @@ from .node import MavNode
 
 log = logging.getLogger(__name__)
 
-AIRSHIP_SYSID = 200
-GATEWAY_SYSID = 201
-AIRSHIP_PORT_OFFSET = -9  # the airship sends its API link to base_port − 9 (14531)
-GATEWAY_PORT_OFFSET = -10  # the GER gateway to base_port − 10 (14530)
 SLOT_GRACE_S = 2.0  # wall: start a slot this long after its first command even if some UAV is silent
 LOCAL, GER, AIRSHIP = (mavlink.RESCUE_TARGET_LOCAL, mavlink.RESCUE_TARGET_GER, mavlink.RESCUE_TARGET_AIRSHIP)
-
-
-def digest64(scenario: Scenario) -> int:
-    """The first 8 bytes of the scenario digest, as RESCUE_SLOT_STATUS carries it."""
-    return int(scenario.digest()[:16], 16)
 
 
 # --------------------------------------------------------------------------- stations
@@ -257,7 +250,7 @@ class MissionWorld:
         state = (mavlink.RESCUE_SLOT_EPISODE_DONE if w.done else
                  mavlink.RESCUE_SLOT_RUNNING if self._running else mavlink.RESCUE_SLOT_WAITING)
         return mav.rescue_slot_status_encode(t_ms, w.slot, self.scenario.episode.slots, state,
-                                             digest64(self.scenario), self.seed & 0xFFFFFFFF)
+                                             digest64(self.scenario.digest()), self.seed & 0xFFFFFFFF)
 
     def ger_status_msgs(self, mav, t_ms: int) -> list:
         w = self.world

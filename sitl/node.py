@@ -20,11 +20,12 @@ import time
 from typing import Callable, Optional
 
 from mavlink_bridge.dialect import rescue as mavlink
+from mavlink_bridge.contract import AUTOPILOT_COMPID
 from mavlink_bridge.signing import UNSIGNED_READ_ONLY, enable_signing
 
 log = logging.getLogger(__name__)
 
-COMP_ID = mavlink.MAV_COMP_ID_AUTOPILOT1  # 1
+COMP_ID = AUTOPILOT_COMPID  # 1
 PEER_TIMEOUT_S = 5.0  # wall: stop streaming to a peer silent this long
 MAX_PEERS = 32
 

@@ -52,57 +52,20 @@ from dataclasses import dataclass, field
 from typing import Callable, Optional
 
 import numpy as np
-import pymap3d
 from mavlink_bridge.dialect import rescue as mavlink
 
 from .node import COMP_ID, MavNode  # noqa: F401  (COMP_ID re-exported)
 
 log = logging.getLogger(__name__)
 
-DEFAULT_ORIGIN = (25.2736, 110.2900, 150.0)  # lat deg, lon deg, m AMSL (ground level)
-DEFAULT_BASE_PORT = 14540
-DEFAULT_GCS = ("127.0.0.1", 14550)
+from mavlink_bridge.contract import (  # noqa: F401  (re-exported for the SITL's users)
+    DEFAULT_BASE_PORT, DEFAULT_GCS, MODE_LAND, MODE_LOITER, MODE_MISSION, MODE_NAMES, MODE_POSCTL,
+    MODE_RTL, MODE_TAKEOFF, PX4_AUTO_LAND, PX4_AUTO_LOITER, PX4_AUTO_MISSION, PX4_AUTO_READY,
+    PX4_AUTO_RTL, PX4_AUTO_TAKEOFF, PX4_MAIN_ACRO, PX4_MAIN_ALTCTL, PX4_MAIN_AUTO, PX4_MAIN_MANUAL,
+    PX4_MAIN_OFFBOARD, PX4_MAIN_POSCTL, PX4_MAIN_STABILIZED, px4_custom_mode, px4_decode_custom_mode)
+from sitl.model.geodesy import DEFAULT_ORIGIN, Geodesy  # noqa: F401
 
-# --------------------------------------------------------------------------- PX4 modes
-PX4_MAIN_MANUAL = 1
-PX4_MAIN_ALTCTL = 2
-PX4_MAIN_POSCTL = 3
-PX4_MAIN_AUTO = 4
-PX4_MAIN_ACRO = 5
-PX4_MAIN_OFFBOARD = 6
-PX4_MAIN_STABILIZED = 7
-
-PX4_AUTO_READY = 1
-PX4_AUTO_TAKEOFF = 2
-PX4_AUTO_LOITER = 3
-PX4_AUTO_MISSION = 4
-PX4_AUTO_RTL = 5
-PX4_AUTO_LAND = 6
-
-MODE_POSCTL = (PX4_MAIN_POSCTL, 0)
-MODE_TAKEOFF = (PX4_MAIN_AUTO, PX4_AUTO_TAKEOFF)
-MODE_LOITER = (PX4_MAIN_AUTO, PX4_AUTO_LOITER)
-MODE_MISSION = (PX4_MAIN_AUTO, PX4_AUTO_MISSION)
-MODE_RTL = (PX4_MAIN_AUTO, PX4_AUTO_RTL)
-MODE_LAND = (PX4_MAIN_AUTO, PX4_AUTO_LAND)
 SUPPORTED_MODES = {MODE_POSCTL, MODE_TAKEOFF, MODE_LOITER, MODE_MISSION, MODE_RTL, MODE_LAND}
-MODE_NAMES = {
-    MODE_POSCTL: "POSCTL",
-    MODE_TAKEOFF: "AUTO.TAKEOFF",
-    MODE_LOITER: "AUTO.LOITER",
-    MODE_MISSION: "AUTO.MISSION",
-    MODE_RTL: "AUTO.RTL",
-    MODE_LAND: "AUTO.LAND",
-}
-
-
-def px4_custom_mode(main: int, sub: int) -> int:
-    """PX4's ``px4_custom_mode`` union as the uint32 in HEARTBEAT.custom_mode."""
-    return ((main & 0xFF) << 16) | ((sub & 0xFF) << 24)
-
-
-def px4_decode_custom_mode(custom_mode: int) -> tuple[int, int]:
-    return (custom_mode >> 16) & 0xFF, (custom_mode >> 24) & 0xFF
 
 
 # --------------------------------------------------------------------------- constants
@@ -217,7 +180,7 @@ def _finite(v) -> bool:
         return False
 
 
-# --------------------------------------------------------------------------- clock / geodesy
+# --------------------------------------------------------------------------- clock
 class SimClock:
     """Simulated time, advanced by the physics thread: sim = wall x speedup."""
 
@@ -229,23 +192,6 @@ class SimClock:
 
     def advance(self, dt: float) -> None:
         self.time += dt
-
-
-@dataclass(frozen=True)
-class Geodesy:
-    """ENU (east, north, up; metres) about a geodetic origin, via pymap3d (WGS84)."""
-
-    lat0: float = DEFAULT_ORIGIN[0]
-    lon0: float = DEFAULT_ORIGIN[1]
-    h0: float = DEFAULT_ORIGIN[2]
-
-    def to_geodetic(self, e: float, n: float, u: float) -> tuple[float, float, float]:
-        lat, lon, h = pymap3d.enu2geodetic(e, n, u, self.lat0, self.lon0, self.h0)
-        return float(lat), float(lon), float(h)
-
-    def to_enu(self, lat: float, lon: float, h: float) -> tuple[float, float, float]:
-        e, n, u = pymap3d.geodetic2enu(lat, lon, h, self.lat0, self.lon0, self.h0)
-        return float(e), float(n), float(u)
 
 
 # --------------------------------------------------------------------------- mission items

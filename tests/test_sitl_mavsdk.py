@@ -19,15 +19,10 @@ import pytest
 from pymavlink.dialects.v20 import common as mavlink
 
 from ports import free_port_block
-from sitl.vehicle import (
-    DEFAULT_ORIGIN,
-    MODE_LOITER,
-    PX4_AUTO_MISSION,
-    PX4_MAIN_AUTO,
-    Fleet,
-    px4_custom_mode,
-    px4_decode_custom_mode,
-)
+from mavlink_bridge.contract import (MODE_LOITER, PX4_AUTO_MISSION, PX4_MAIN_AUTO, px4_custom_mode,
+                                     px4_decode_custom_mode)
+from sitl.model.geodesy import DEFAULT_ORIGIN, Geodesy
+from sitl.vehicle import Fleet
 
 SPEEDUP = 40.0
 LAT0, LON0, H0 = DEFAULT_ORIGIN
@@ -461,7 +456,6 @@ def test_rescue_ctl_sitl_subprocess_serves_every_uav_and_stops_on_sigterm():
 
     from sitl.model.scenario import load
     from sitl.model.world import uav_start_positions
-    from sitl.vehicle import Geodesy
 
     scn = load("tiny")
     base = free_port_block(scn.uav.count)

@@ -17,7 +17,7 @@ import pytest
 
 from mavlink_bridge.dialect import rescue as mavlink
 from ports import free_port_block
-from sitl.mission import AIRSHIP_SYSID, GATEWAY_SYSID
+from mavlink_bridge.contract import AIRSHIP_SYSID, GATEWAY_SYSID
 from sitl.model import channel, latency
 from sitl.model import scenario as scenario_mod
 from sitl.model.world import World, link_gain, uav_start_positions

@@ -1,0 +1,77 @@
+"""The MAVLink contract between the SITL, the controller and ground stations.
+
+System and component ids, UDP port layout and PX4's ``custom_mode`` encoding,
+in one place for both sides (docs/mavlink.md documents the same table).
+
+Ports follow PX4's SITL convention: UAV i (0-based) has system id i + 1 and
+sends its API link to 127.0.0.1:(base_port + i), where MAVSDK listens with
+``udpin://0.0.0.0:14540``; every system also sends to the ground-station port.
+"""
+
+from __future__ import annotations
+
+from .dialect import rescue as mavlink
+
+# -- ids ------------------------------------------------------------------------------
+AUTOPILOT_COMPID = mavlink.MAV_COMP_ID_AUTOPILOT1  # 1: every simulated system's autopilot
+CONTROLLER_SYSID = 246  # MAVSDK's own ground-station identity is 245
+CONTROLLER_COMPID = mavlink.MAV_COMP_ID_ONBOARD_COMPUTER  # 191: the mission controller
+AIRSHIP_SYSID = 200
+GATEWAY_SYSID = 201
+
+
+def uav_sysid(index: int) -> int:
+    """UAV i (0-based) is system i + 1."""
+    return index + 1
+
+
+# -- ports ----------------------------------------------------------------------------
+DEFAULT_BASE_PORT = 14540
+DEFAULT_GCS = ("127.0.0.1", 14550)
+AIRSHIP_PORT_OFFSET = -9  # the airship sends its API link to base_port − 9 (14531)
+GATEWAY_PORT_OFFSET = -10  # the GER gateway to base_port − 10 (14530)
+
+# -- PX4 modes (px4_custom_mode.h) ------------------------------------------------------
+PX4_MAIN_MANUAL = 1
+PX4_MAIN_ALTCTL = 2
+PX4_MAIN_POSCTL = 3
+PX4_MAIN_AUTO = 4
+PX4_MAIN_ACRO = 5
+PX4_MAIN_OFFBOARD = 6
+PX4_MAIN_STABILIZED = 7
+
+PX4_AUTO_READY = 1
+PX4_AUTO_TAKEOFF = 2
+PX4_AUTO_LOITER = 3
+PX4_AUTO_MISSION = 4
+PX4_AUTO_RTL = 5
+PX4_AUTO_LAND = 6
+
+MODE_POSCTL = (PX4_MAIN_POSCTL, 0)
+MODE_TAKEOFF = (PX4_MAIN_AUTO, PX4_AUTO_TAKEOFF)
+MODE_LOITER = (PX4_MAIN_AUTO, PX4_AUTO_LOITER)
+MODE_MISSION = (PX4_MAIN_AUTO, PX4_AUTO_MISSION)
+MODE_RTL = (PX4_MAIN_AUTO, PX4_AUTO_RTL)
+MODE_LAND = (PX4_MAIN_AUTO, PX4_AUTO_LAND)
+MODE_NAMES = {
+    MODE_POSCTL: "POSCTL",
+    MODE_TAKEOFF: "AUTO.TAKEOFF",
+    MODE_LOITER: "AUTO.LOITER",
+    MODE_MISSION: "AUTO.MISSION",
+    MODE_RTL: "AUTO.RTL",
+    MODE_LAND: "AUTO.LAND",
+}
+
+
+def px4_custom_mode(main: int, sub: int) -> int:
+    """PX4's ``px4_custom_mode`` union as the uint32 in HEARTBEAT.custom_mode."""
+    return ((main & 0xFF) << 16) | ((sub & 0xFF) << 24)
+
+
+def px4_decode_custom_mode(custom_mode: int) -> tuple[int, int]:
+    return (custom_mode >> 16) & 0xFF, (custom_mode >> 24) & 0xFF
+
+
+def digest64(digest_hex: str) -> int:
+    """The first 8 bytes of a scenario digest (hex), as RESCUE_SLOT_STATUS carries it."""
+    return int(digest_hex[:16], 16)

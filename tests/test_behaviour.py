@@ -1,0 +1,64 @@
+"""Behaviour pinned by stored outputs: the slot model's figures and the live decisions.
+
+`tests/golden/` holds what the code produced when these outputs were pinned:
+`rescue-ctl evaluate --json` of every policy on `paper-fig9` and `default` (20 episodes,
+seed 5), and `rescue-ctl run --sitl --json --policy greedy --seed 1 --speedup 200` (the
+decisions of each slot and the slot model's run of the same episode). A refactor that
+changes any of them changes behaviour.
+
+The slot model is deterministic, so its figures must agree bit for bit. The live run's
+decisions (areas, targets, shares) must be identical; its latencies and energies come
+from a SITL whose physics runs on wall-clock ticks, so they agree to 1e-6 relative
+(two runs of the same commit differ in the last few digits).
+"""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from controller.evaluate import evaluate
+from ports import free_port_block
+from sitl.model.scenario import load
+
+GOLDEN = Path(__file__).parent / "golden"
+POLICIES = ("local", "random", "nearest", "greedy", "oracle", "hg-maddpg", "maddpg", "mappo")
+SCENARIOS = ("paper-fig9", "default")
+
+pytestmark = pytest.mark.slow
+
+
+@pytest.mark.parametrize("scenario", SCENARIOS)
+@pytest.mark.parametrize("policy", POLICIES)
+def test_evaluate_matches_the_stored_report_bit_for_bit(scenario, policy):
+    expected = json.loads((GOLDEN / f"evaluate-{scenario}-{policy}.json").read_text())
+    report = evaluate(load(scenario), policy, episodes=20, seed=5)
+    assert json.loads(json.dumps(report)) == expected
+
+
+DECISION_KEYS = ("slot", "areas", "target", "target_name", "local_share", "alive")
+OUTCOME_KEYS = ("latency_s", "energy_wh", "queue_wh")
+
+
+@pytest.mark.interop
+def test_live_run_makes_the_stored_decisions(tmp_path):
+    expected = json.loads((GOLDEN / "run-greedy-seed1.json").read_text())
+    base = free_port_block(above=4, below=10)
+    proc = subprocess.run(
+        [sys.executable, "-m", "controller.cli", "run", "--sitl", "--json", "--policy", "greedy", "--seed", "1",
+         "--speedup", "200", "--base-port", str(base), "--gcs", "none", "--record", str(tmp_path / "run.mcap")],
+        capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    out = json.loads(proc.stdout)
+    assert out["slot_model"] == expected["slot_model"]
+    slots = out["summary"]["slots"]
+    assert len(slots) == len(expected["slots"])
+    for got, want in zip(slots, expected["slots"]):
+        assert {k: got[k] for k in DECISION_KEYS} == {k: want[k] for k in DECISION_KEYS}
+        assert got["success"] == want["success"]
+        for k in OUTCOME_KEYS:
+            assert got[k] == pytest.approx(want[k], rel=1e-6, abs=1e-9), (got["slot"], k)
