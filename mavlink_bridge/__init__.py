@@ -1,1 +1,1 @@
-"""The rescue MAVLink dialect, links, mission helpers and the MCAP recorder (issue 4/5; empty so far)."""
+"""MAVLink for the controller and the SITL: the `rescue` dialect, the id/port contract, signing, the recording relay, the MCAP recorder and replay."""
