@@ -129,7 +129,7 @@ def test_every_subarea_once_with_the_default_preset():
 
 def test_separation_stops_the_later_uav_on_its_own_path():
     """Two legs ending at the same point: UAV 1 stops D short of UAV 0's end, on its path."""
-    from sitl.model.world import _keep_separation
+    from sitl.model.legs import _keep_separation
 
     # UAV 0: (0,0) → (1000,0); UAV 1: (1000,-1000) → (1000,0), both 1000 m long.
     path = np.array([[[[0, 0], [0, 0], [0, 0], [1000, 0]]],

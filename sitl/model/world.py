@@ -17,7 +17,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from . import channel, energy, geometry, latency
+from . import channel, energy, geometry, latency, offload
+from .legs import plan_legs, segment_centres
 from .scenario import Scenario
 from .view import WorldView
 
@@ -123,53 +124,14 @@ def evaluate_slot(
     """
     scn = view.scenario
     uav, ger_cfg = scn.uav, scn.ger
-    w_count, u_count = areas.shape
-    k_max = view.cell_gers.shape[1]
-    wi = np.arange(w_count)[:, None, None]
-
-    # -- where each leg goes (§3) -------------------------------------------------
-    ger_idx = view.cell_gers[areas[..., None], np.minimum(target, k_max - 1)]
-    to_ger = (target < k_max) & (ger_idx >= 0)
-    if np.any((target < k_max) & (ger_idx < 0)):
-        raise ValueError("a decision selects a padded GER slot (masked in S26)")
-    ger_idx = np.where(to_ger, ger_idx, -1)
-    ger_xy = view.ger_xy[wi, np.maximum(ger_idx, 0)]
-    start = np.broadcast_to(view.uav_xy[:, :, None, :], target.shape + (2,))
-    away = start - ger_xy
-    dist = np.linalg.norm(away, axis=-1, keepdims=True)
-    standoff = ger_xy + away / np.maximum(dist, 1e-9) * uav.standoff_m
-    standoff = np.where(dist > uav.standoff_m, standoff, start)
-    lo, hi = view.grid.bounds()
-    inset = np.minimum(uav.min_separation_m / 2, view.grid.cell_size / 4)
-    cell_lo, cell_hi = lo[areas][:, :, None, :] + inset, hi[areas][:, :, None, :] - inset
-    # Local processing (ς = 1) and the airship send the leg to the subarea centre.
+    w_count = areas.shape[0]
+    leg = plan_legs(view, areas, target, local_share, keep_separation)
+    ger_idx, to_ger, ger_xy, start, end = leg.ger, leg.to_ger, leg.ger_xy, leg.start, leg.end
+    path, distance, speed = leg.path, leg.distance, leg.speed
     offloads = local_share < 1.0
-    goal = np.where((to_ger & offloads)[..., None], np.clip(standoff, cell_lo, cell_hi),
-                    view.grid.centres()[areas][:, :, None, :])
 
-    # -- the path around tall solids, cut at the reach v_max·δ (S1, §3) ----------
-    c = target.shape[2]
-    flat = lambda a: a.reshape((w_count, u_count * c) + a.shape[3:])  # noqa: E731
-    tall = view.obstacle_height > uav.altitude_m
-    inflated = view.obstacle_radius + uav.obstacle_clearance_m
-    path = geometry.plan_path(
-        flat(start), flat(goal), view.obstacle_xy[:, None], inflated[:, None], tall[:, None],
-        zone=(scn.zone.width_m, scn.zone.height_m),
-    ).reshape(target.shape + (4, 2))
-    cum = geometry.path_lengths(path)
-    reach = uav.v_max * scn.episode.slot_s
-    distance = np.minimum(cum[..., -1], reach)
-    pushed = np.zeros(target.shape, dtype=bool)
-    if keep_separation:
-        distance, pushed = _keep_separation(path, cum, distance, uav.min_separation_m)
-    end = geometry.point_at(path, cum, distance[..., None])[..., 0, :]
-    path = _cut_path(path, cum, distance, end)
-    speed = distance / scn.episode.slot_s  # lowest constant speed reaching the end
-
-    # -- S19 detection along m equal segments of the flown leg -------------------
-    m = uav.detection_segments
-    s = (np.arange(1, m + 1) - 0.5) / m * distance[..., None]
-    centres = geometry.point_at(path, geometry.path_lengths(path), s)
+    # -- S19 detection at the centres of m equal segments of the flown leg -------
+    centres = segment_centres(path, distance, uav.detection_segments)
     # Only solids within r_s of the path's bounding box can be within r_s of a
     # segment centre (the centres lie on the path): a safe prefilter that keeps
     # S19's work sparse; S19 itself then applies the exact r_s test.
@@ -187,20 +149,22 @@ def evaluate_slot(
     ))
 
     # -- the node that serves and its link (S3–S9, §5 airship fallback) ----------
-    f_ger = np.where(to_ger, view.ger_available_hz[wi, np.maximum(ger_idx, 0)], 0.0)
-    fallback = to_ger & (f_ger <= 0.0)
-    airship = ~to_ger | fallback
+    f_ger = offload.ger_compute(view, ger_idx)
+    airship, fallback = offload.airship_fallback(to_ger, f_ger)
     if airship_users is None:
-        airship_users = (airship & offloads).sum(axis=1)  # (W, C)
-    n_g = np.maximum(airship_users, 1)[:, None, :]
+        n_g = offload.airship_users(airship, offloads)  # (W, C)
+    else:
+        n_g = np.maximum(airship_users, 1)
+    n_g = n_g[:, None, :]
     tx = np.concatenate([end, np.full(end.shape[:-1] + (1,), uav.altitude_m)], axis=-1)
     ger_xyz = np.concatenate([ger_xy, np.full(ger_xy.shape[:-1] + (1,), ger_cfg.height_m)], axis=-1)
     rx = np.where(airship[..., None], view.airship_xyz, ger_xyz)
     gain = link_gain(view, tx, rx, draws, always_los=airship)
-    bandwidth = np.where(airship, scn.airship.bandwidth_hz / n_g, view.uav_bandwidth_hz[:, :, None])
+    own_bandwidth = view.uav_bandwidth_hz[:, :, None]
+    bandwidth = offload.airship_share(airship, n_g, scn.airship.bandwidth_hz, own_bandwidth)
     power = view.uav_tx_power_w[:, :, None]
     rate = channel.rate(bandwidth, power, gain, channel.dbm_to_w(scn.channel.noise_dbm))
-    remote_hz = np.where(airship, scn.airship.compute_hz / n_g, f_ger)
+    remote_hz = offload.airship_share(airship, n_g, scn.airship.compute_hz, f_ger)
 
     # -- latency S10–S14 and energy S16–S18 --------------------------------------
     data = view.subarea_data_bits[np.arange(w_count)[:, None], areas][..., None]
@@ -234,7 +198,7 @@ def evaluate_slot(
         e_comp=energy.computation_energy(uav.kappa, uav.compute_hz, local_share, data, intensity),
         e_prop=energy.propulsion_energy(uav.propulsion_coeff, speed),
         e_dete=e_dete,
-        separation_pushed=pushed,
+        separation_pushed=leg.pushed,
     )
 
 
@@ -265,48 +229,6 @@ def link_gain(view: WorldView, tx: np.ndarray, rx: np.ndarray, draws: ChannelDra
     gain_los = channel.link_gain(draws.fading_los, loss_los, draws.shadow_los_db)
     gain_nlos = channel.link_gain(draws.fading_nlos, loss_nlos, draws.shadow_nlos_db)
     return channel.channel_gain(p_los, gain_los, gain_nlos)
-
-
-def _keep_separation(path, cum, distance, min_sep: float, samples: int = 64):
-    """Keep leg ends at least D apart (§3, all pairs) by stopping later UAVs earlier.
-
-    path (W, U, 1, 4, 2), cum (W, U, 1, 4), distance (W, U, 1). UAV u, in order,
-    stops at the farthest point of its own path (sampled every 1/64 of the leg)
-    that is D from the ends already fixed for UAVs 0…u−1, so the leg stays on
-    its planned, solid-free path within the reach, and its energy is costed on
-    the shortened leg. Goals lie D/2 inside distinct cells, so only legs that end
-    en route can meet. Returns the new distances and which UAVs were stopped early;
-    a UAV whose whole leg is within D of another end (an edge case) stays at its start.
-    """
-    distance = distance.copy()
-    pushed = np.zeros(distance.shape, dtype=bool)
-    w_count, u_count = distance.shape[:2]
-    if u_count < 2 or min_sep <= 0:
-        return distance, pushed
-    ends = geometry.point_at(path, cum, distance[..., None])[..., 0, :]  # (W, U, 1, 2)
-    frac = 1.0 - np.arange(samples + 1) / samples  # 1 → 0: farthest first
-    for u in range(1, u_count):
-        gap = np.linalg.norm(ends[:, u:u + 1, 0] - ends[:, :u, 0], axis=-1)  # (W, u)
-        rows = np.nonzero((gap < min_sep).any(axis=-1))[0]
-        if rows.size == 0:
-            continue
-        s = distance[rows, u, 0][:, None] * frac  # (R, K)
-        pts = geometry.point_at(path[rows, u, 0], cum[rows, u, 0], s)  # (R, K, 2)
-        clear = (np.linalg.norm(pts[:, :, None] - ends[rows, None, :u, 0], axis=-1)
-                 >= min_sep).all(axis=-1)  # (R, K)
-        k = np.where(clear.any(axis=-1), np.argmax(clear, axis=-1), samples)
-        distance[rows, u, 0] = s[np.arange(rows.size), k]
-        ends[rows, u, 0] = pts[np.arange(rows.size), k]
-        pushed[rows, u, 0] = True
-    return distance, pushed
-
-
-def _cut_path(path, cum, distance, end):
-    """The flown part of each polyline: vertices past the reach collapse onto the end."""
-    beyond = cum > distance[..., None] + 1e-6
-    out = np.where(beyond[..., None], end[..., None, :], path)
-    out[..., -1, :] = end
-    return out
 
 
 class World:
