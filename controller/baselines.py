@@ -1,38 +1,21 @@
 """Heuristic baselines and the per-slot oracle (SPEC §11).
 
 Every policy maps a `SlotContext` to a `Decision` (target candidate, ς) per
-world and UAV. `greedy` and `oracle` share one exact minimiser of the slot
+world and UAV (the `Policy` interface of `controller.decision`). `greedy` and `oracle` share one exact minimiser of the slot
 objective S22; they differ only in the channel they assume: the mean channel
 (no fading knowledge) for `greedy`, the realised draws for `oracle`.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import numpy as np
 
 from sitl.model import latency
-from sitl.model.view import WorldView
-from sitl.model.world import ChannelDraws, World, evaluate_slot
+from sitl.model.world import ChannelDraws, evaluate_slot
 
+from . import queues
+from .decision import SlotContext
 from .observation import Decision, candidate_mask
-
-
-@dataclass
-class SlotContext:
-    """What a policy may look at for one slot. `world` is privileged (oracle only)."""
-
-    view: WorldView
-    areas: np.ndarray
-    """(W, U) subareas from S24."""
-    obs: np.ndarray
-    """(W, U, N) S25 observations."""
-    mask: np.ndarray
-    """(W, U, K) valid GER slots."""
-    queue_wh: np.ndarray
-    """(W, U) energy queues Q_u(t_i)."""
-    world: World | None = None
 
 
 def local_policy(ctx: SlotContext) -> Decision:
@@ -123,7 +106,8 @@ def _cost_at(share, a, b, e_local, e_remote, e_fixed, queue, scn):
     """S22 per UAV at ς for the linear forms above: V·T_u + Q_u·y_u (energy in Wh)."""
     t = latency.completion_time(share * a, (1.0 - share) * b, scn.episode.latency_mode)
     e = share * e_local + (1.0 - share) * e_remote + e_fixed
-    return scn.episode.latency_weight * t + queue * (e - scn.energy_budget_wh)
+    y = queues.energy_deviation(e, scn.energy_budget_wh)
+    return queues.slot_cost(scn.episode.latency_weight, t, queue, y)
 
 
 def _best_offload(a, b, e_local, e_remote, e_fixed, queue, scn):

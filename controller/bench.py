@@ -2,7 +2,7 @@
 
 Absolute rates move with the machine's load; a ratio of two measurements
 taken back to back in one process moves much less, so the targets are ratios
-(plus the absolute environment rate the foundation issue names).
+(plus an absolute environment rate target on paper-fig9).
 """
 
 from __future__ import annotations
@@ -14,13 +14,14 @@ from collections.abc import Callable
 import numpy as np
 from scipy.optimize import linear_sum_assignment
 
+from sitl.model.offload import airship_users, served_by
 from sitl.model.scenario import load
-
 from sitl.model.world import ChannelDraws, SlotOutcome, evaluate_slot
 
 from .areas import area_costs, select_areas
+from .decision import ActorPolicy, decide
 from .env import RescueEnv
-from .observation import build_observation, decode_action
+from .learned import LearnedPolicy, make_learner
 
 
 def _rate(work: Callable[[], int], seconds: float, warm_up: bool = True) -> float:
@@ -65,15 +66,16 @@ def _episode_runner(env: RescueEnv, rng: np.random.Generator) -> Callable[[], in
 
 
 def _uav_loop_runner(env: RescueEnv, rng: np.random.Generator) -> Callable[[], int]:
-    """The issue's anchor: one world whose slot is stepped UAV by UAV.
+    """The per-UAV anchor: one world whose slot is stepped UAV by UAV.
 
     The same functions as the batched env (S24 once per slot, as it is a joint
-    assignment; S25, S26 and the slot physics per UAV; S20 and the commit once),
-    with n_g counted from all UAVs' decisions first. It skips the separation
-    push, so it does slightly less work than the batched step.
+    assignment; the decision path S25, S26 and the slot physics per UAV; S20 and
+    the commit once), with n_g counted from all UAVs' decisions first. It skips
+    the separation push, so it does slightly less work than the batched step.
     """
     world, scn = env.world, env.scenario
-    u, k = scn.uav.count, env.k_max
+    u = scn.uav.count
+    actor = ActorPolicy(lambda obs: rng.uniform(-1, 1, (1, 1, env.act_size)))
 
     def run() -> int:
         env.reset()
@@ -85,13 +87,11 @@ def _uav_loop_runner(env: RescueEnv, rng: np.random.Generator) -> Callable[[], i
             decisions = []
             for i in range(u):
                 one = slice(i, i + 1)
-                _, mask = build_observation(view.for_uavs(one), areas[:, one], env.queues.q[:, one])
-                decisions.append(decode_action(rng.uniform(-1, 1, (1, 1, env.act_size)), mask))
+                decisions.append(decide(view.for_uavs(one), env.queues.q[:, one], actor, areas=areas[:, one])[1])
             target = np.concatenate([d.target for d in decisions], axis=1)[..., None]
             share = np.concatenate([d.local_share for d in decisions], axis=1)[..., None]
-            ger = view.cell_gers[areas[..., None], np.minimum(target, k - 1)]
-            no_compute = view.ger_available_hz[0, np.maximum(ger, 0)] <= 0
-            n_g = (((target == k) | no_compute) & (share < 1)).sum(axis=1)
+            _, _, _, airship, _ = served_by(view, areas, target)
+            n_g = airship_users(airship, share < 1)
             chosen = draws.gather(target)
             parts = []
             for i in range(u):
@@ -171,22 +171,17 @@ def decision_latency(preset: str, seconds: float) -> dict:
     """
     import torch
 
-    from .train import make_learner
-
     scn = load(preset)
     env = RescueEnv(scn, 1, seed=0)
     learner = make_learner("hg-maddpg", scn, seed=0)
+    policy = LearnedPolicy(learner, {"algo": "hg-maddpg"})
     view, queues = env.view, env.queues.q
     cost = area_costs(view)
-    areas = select_areas(view)
-    obs, _ = build_observation(view, areas, queues)
-    obs_t = torch.from_numpy(obs.transpose(1, 0, 2).copy())
+    obs_t = torch.from_numpy(env.obs.transpose(1, 0, 2).copy())
     actor = learner.actor
 
     def full() -> int:
-        a = select_areas(view)
-        o, mask = build_observation(view, a, queues)
-        decode_action(learner.act(o, explore=False), mask)
+        decide(view, queues, policy)
         return 1
 
     def floor() -> int:
@@ -276,8 +271,6 @@ def training_rate(preset: str, seconds: float) -> dict:
 
     Both run with torch's current thread count (the bench leaves it as it finds it).
     """
-    from .train import make_learner
-
     scn = load(preset)
     learner = make_learner("hg-maddpg", scn, seed=0, overrides={"batch": 512, "diffusion_steps": 5})
     rng = np.random.default_rng(0)
@@ -300,7 +293,7 @@ def training_rate(preset: str, seconds: float) -> dict:
 
 
 def recording_overhead(quick: bool) -> dict:
-    """Share of a live run's wall time spent inside the recorder (issue 5: target ≤ 5 %).
+    """Share of a live run's wall time spent inside the recorder (target ≤ 5 %).
 
     A real `run --sitl` (tiny, greedy, speed-up 100) with a recorder that times every call
     made to it; the anchor is the same run's wall time.
@@ -312,8 +305,8 @@ def recording_overhead(quick: bool) -> dict:
     from mavlink_bridge.recorder import Recorder
     from sitl.model.scenario import load as load_scenario
 
-    from .baselines import make_policy
-    from .live import run_episode
+    from .registry import resolve_policy
+    from .runner import run_episode
 
     class TimedRecorder(Recorder):
         spent = 0.0
@@ -334,7 +327,8 @@ def recording_overhead(quick: bool) -> dict:
     scn = load_scenario("tiny")
     with tempfile.TemporaryDirectory(prefix="rescue-bench-") as tmp:
         t0, c0 = time.perf_counter(), time.process_time()
-        res = run_episode(scn, "tiny", lambda: make_policy("greedy"), "greedy", seed=0, slots=1 if quick else 2,
+        res = run_episode(scn, "tiny", lambda: resolve_policy("greedy", scn), "greedy", seed=0,
+                          slots=1 if quick else 2,
                           speedup=100.0, base_port=base, gcs=None, record=Path(tmp) / "bench.mcap", failures=[],
                           recorder_class=TimedRecorder, log=lambda m: None)
         wall, cpu = time.perf_counter() - t0, time.process_time() - c0

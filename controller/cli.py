@@ -21,7 +21,7 @@ from policies.checkpoint import CheckpointError
 from sitl.model.scenario import ScenarioError
 
 from .baselines import POLICIES
-from .learned import LEARNED, checkpoint_path
+from .registry import NAMES, PolicyNameError, check_policy
 
 app = typer.Typer(
     name="rescue-ctl",
@@ -77,7 +77,7 @@ def scenario_validate(path: Path = typer.Argument(..., help="Scenario TOML file.
 
 @app.command()
 def evaluate(
-    policy: str = typer.Option("greedy", help=f"One of {', '.join(POLICIES + LEARNED)}, or a checkpoint file."),
+    policy: str = typer.Option("greedy", help=f"One of {', '.join(NAMES)}, or a checkpoint file."),
     scenario: str = typer.Option("default", help="Preset name or TOML file."),
     episodes: int = typer.Option(100, help="Number of episodes."),
     seed: int = typer.Option(0, help="Seed: episode e uses stream (seed, e)."),
@@ -87,12 +87,7 @@ def evaluate(
     """Roll out a policy and report latency, completion, energy, queues and P3 cost with 95 % intervals."""
     from .evaluate import METRICS, evaluate as run
 
-    if policy not in POLICIES and policy not in LEARNED and not Path(policy).exists():
-        raise UsageProblem(f"policy '{policy}': not a policy name ({', '.join(POLICIES + LEARNED)}) "
-                           "nor a checkpoint file")
-    if policy in LEARNED and not checkpoint_path(policy).is_file():
-        raise UsageProblem(f"policy '{policy}': no shipped checkpoint at {checkpoint_path(policy)}; "
-                           f"train one with rescue-ctl train --algo {policy}")
+    check_policy(policy)
     _positive("--episodes", episodes)
     _positive("--batch", batch)
     scn = scenario_mod.load(scenario)
@@ -359,7 +354,7 @@ def run(
 
     from rich.live import Live
 
-    from .live import run_episode
+    from .runner import run_episode
 
     if sitl == (connect is not None):
         raise UsageProblem("run: give exactly one of --sitl or --connect udpin://HOST:PORT")
@@ -427,16 +422,10 @@ def run(
 
 
 def _policy_factory(policy: str, scn, seed: int):
-    from .baselines import make_policy
+    from .registry import resolve_policy
 
-    if policy in POLICIES:
-        return lambda: make_policy(policy, seed, 0)
-    if policy not in LEARNED and not checkpoint_path(policy).exists():
-        raise UsageProblem(f"--policy {policy!r}: not a policy name ({', '.join(POLICIES + LEARNED)}) "
-                           "nor a checkpoint file")
-    from .learned import load_policy
-
-    return lambda: load_policy(policy, scn, seed)
+    check_policy(policy, "--policy")
+    return lambda: resolve_policy(policy, scn, seed)
 
 
 def _print_run(res, json_out: bool) -> None:
@@ -578,7 +567,7 @@ def main(argv: list[str] | None = None) -> None:
     command = typer.main.get_command(app)
     try:
         code = command.main(args=argv, prog_name="rescue-ctl", standalone_mode=False)
-    except (ScenarioError, UsageProblem, CheckpointError) as exc:
+    except (ScenarioError, UsageProblem, CheckpointError, PolicyNameError) as exc:
         _fail(str(exc))
     except typer.Abort:
         print("rescue-ctl: interrupted", file=sys.stderr)

@@ -1,14 +1,15 @@
-"""The vectorised MDP of SPEC §9: the world driven by the controller's pipeline.
+"""The vectorised MDP of SPEC §9: the world driven by the controller's decision path.
 
-Per slot: area selection (S24) → observation (S25) → policy → decoding (S26) →
+Per slot: `decision.slot_context` (area selection S24, observation S25) →
+the policy → decoding (S26, inside a raw actor's policy or `step_action`) →
 the world executes the slot (§3–§6) → energy queues (S20) and rewards (S23).
-The same pipeline serves evaluation, training and (through `WorldView`) the
+The same path serves evaluation, training and (through `WorldView`) the
 live controller.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -16,9 +17,8 @@ from sitl.model.scenario import Scenario
 from sitl.model.world import SlotOutcome, World
 
 from . import queues as q
-from .areas import select_areas
-from .baselines import SlotContext
-from .observation import Decision, action_size, build_observation, decode_action, observation_size
+from .decision import Policy, SlotContext, decode, slot_context
+from .observation import Decision, action_size, observation_size
 
 
 @dataclass
@@ -58,18 +58,37 @@ class RescueEnv:
         self.queues.reset()
         return self._begin_slot()
 
-    def _begin_slot(self) -> tuple[np.ndarray, np.ndarray]:
-        self.view = self.world.view()
-        self.areas = select_areas(self.view)
-        self.obs, self.mask = build_observation(self.view, self.areas, self.queues.q)
+    def _begin_slot(self, areas: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """The context of the slot about to run (given areas: the final state's observations)."""
+        self.ctx = slot_context(self.world.view(), self.queues.q, areas=areas, world=self.world)
         return self.obs, self.mask
 
+    @property
+    def view(self):
+        return self.ctx.view
+
+    @property
+    def areas(self) -> np.ndarray:
+        return self.ctx.areas
+
+    @property
+    def obs(self) -> np.ndarray:
+        return self.ctx.obs
+
+    @property
+    def mask(self) -> np.ndarray:
+        return self.ctx.mask
+
     def context(self) -> SlotContext:
-        return SlotContext(self.view, self.areas, self.obs, self.mask, self.queues.q.copy(), self.world)
+        return replace(self.ctx, queue_wh=self.queues.q.copy())
+
+    def decide(self, policy: Policy) -> Decision:
+        """The policy's decision for the slot about to run."""
+        return policy(self.context())
 
     def step_action(self, action: np.ndarray) -> StepResult:
         """Step with raw actor outputs x₀ (W, U, K + 2), decoded by S26."""
-        return self.step(decode_action(action, self.mask))
+        return self.step(decode(action, self.mask))
 
     def step(self, decision: Decision) -> StepResult:
         scn = self.scenario
@@ -78,10 +97,6 @@ class RescueEnv:
         y = self.queues.update(outcome.energy_wh)
         v = scn.episode.latency_weight
         cost = q.slot_cost(v, outcome.latency, queue_before, y)
-        done = self.world.done
-        if done:
-            self.view = self.world.view()
-            self.obs, self.mask = build_observation(self.view, self.areas, self.queues.q)
-        else:
-            self._begin_slot()
-        return StepResult(self.obs, self.mask, -cost, cost, self.queues.q.copy(), outcome, done)
+        reward = q.reward(v, outcome.latency, queue_before, y)
+        self._begin_slot(self.areas if self.world.done else None)
+        return StepResult(self.obs, self.mask, reward, cost, self.queues.q.copy(), outcome, self.world.done)

@@ -1,4 +1,4 @@
-"""Policy evaluation over many episodes, with 95 % intervals (issue: `rescue-ctl evaluate`).
+"""Policy evaluation over many episodes, with 95 % intervals (`rescue-ctl evaluate`).
 
 Episode e of seed s runs in the world whose stream is SeedSequence(s, spawn_key=(e,)),
 so a result does not depend on how the episodes are batched.
@@ -14,9 +14,9 @@ from scipy import stats
 
 from sitl.model.scenario import Scenario
 
-from .baselines import POLICIES, SlotContext, make_policy
+from .decision import Policy
 from .env import RescueEnv
-from .observation import Decision
+from .registry import policy_factory
 
 METRICS = {
     "latency_s": "mean task latency over successful tasks (s)",
@@ -58,7 +58,7 @@ class EpisodeStats:
 
 def run_episodes(
     scenario: Scenario,
-    make_batch_policy: Callable[[int], Callable[[SlotContext], Decision]],
+    make_batch_policy: Callable[[int], Policy],
     episodes: int,
     seed: int,
     batch: int = 256,
@@ -81,7 +81,7 @@ def run_episodes(
         energy = np.zeros(w)
         cost = np.zeros(w)
         while True:
-            r = env.step(policy(env.context()))
+            r = env.step(env.decide(policy))
             o = r.outcome
             lat_sum += np.where(o.success, o.latency, 0.0).sum(axis=1)
             ok += o.success.sum(axis=1)
@@ -111,14 +111,8 @@ def evaluate(
     batch: int = 256, progress: Callable[[int], None] | None = None,
 ) -> dict:
     """The report of `rescue-ctl evaluate`: every metric with its 95 % interval."""
-    if policy_name in POLICIES:
-        make = lambda first: make_policy(policy_name, seed, first)  # noqa: E731
-    else:  # a learned policy: shipped name or checkpoint path, loaded once
-        from .learned import load_policy
-
-        learned = load_policy(policy_name, scenario, seed)
-        make = lambda first: learned  # noqa: E731
-    ep = run_episodes(scenario, make, episodes, seed, batch, progress)
+    # a heuristic per batch of worlds; a learned policy (name or checkpoint) loaded once
+    ep = run_episodes(scenario, policy_factory(policy_name, scenario, seed), episodes, seed, batch, progress)
     return {
         "policy": policy_name,
         "scenario": scenario.name,

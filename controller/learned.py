@@ -3,6 +3,9 @@
 `hg-maddpg`, `maddpg` and `mappo` name the shipped checkpoints in
 `policies/checkpoints/` (trained on `paper-fig9` by `rescue-ctl train`; the
 commands are in docs/results.md). Any other value is a checkpoint path.
+This is the inference side: it builds learners and loads their networks
+(`make_learner`, `load_learner_state`, which training imports too) without
+importing the training loop.
 """
 
 from __future__ import annotations
@@ -15,8 +18,8 @@ import policies
 from policies import checkpoint
 from sitl.model.scenario import Scenario
 
-from .baselines import SlotContext
-from .observation import Decision, decode_action, observation_size
+from .decision import SlotContext, decode
+from .observation import Decision, action_size, candidate_layout, observation_size
 
 LEARNED = ("hg-maddpg", "maddpg", "mappo")
 SHIPPED = Path(policies.__file__).resolve().parent / "checkpoints"
@@ -26,10 +29,34 @@ def checkpoint_path(name: str) -> Path:
     return SHIPPED / f"{name}.pt" if name in LEARNED else Path(name)
 
 
-def load_policy(name: str, scenario: Scenario, seed: int = 0):
-    """A policy callable (SlotContext → Decision) from a shipped name or a checkpoint file."""
-    from .train import load_learner_state, make_learner
+def make_learner(algo: str, scenario: Scenario, seed: int, overrides: dict | None = None):
+    """A fresh learner of `algo` sized for the scenario (U agents, S25 observations, S26 actions)."""
+    u, k = scenario.uav.count, scenario.k_max
+    overrides = dict(overrides or {})
+    if algo in ("hg-maddpg", "maddpg"):
+        from policies.maddpg import MADDPG, MADDPGConfig
 
+        overrides.setdefault("gamma", scenario.episode.discount)
+        overrides.setdefault("reward_scale", scenario.episode.latency_weight * scenario.tasks.deadline_s)
+        cfg = MADDPGConfig(algo=algo, **overrides)
+        return MADDPG(u, observation_size(k), action_size(k), cfg, seed, layout=candidate_layout())
+    if algo == "mappo":
+        from policies.mappo import MAPPO, MAPPOConfig
+
+        overrides.setdefault("gamma", scenario.episode.discount)
+        return MAPPO(u, observation_size(k), k, MAPPOConfig(**overrides), seed)
+    raise ValueError(f"algo {algo!r}")
+
+
+def load_learner_state(learner, state: dict) -> None:
+    if hasattr(learner, "load_state_dict_full"):
+        learner.load_state_dict_full(state)
+    else:
+        learner.load_state_dict(state)
+
+
+def load_policy(name: str, scenario: Scenario, seed: int = 0) -> "LearnedPolicy":
+    """A policy (SlotContext → Decision) from a shipped name or a checkpoint file."""
     path = checkpoint_path(name)
     meta, state = checkpoint.load(path)
     checkpoint.check_shape(meta, path, scenario.uav.count, observation_size(scenario.k_max),
@@ -49,7 +76,11 @@ def load_policy(name: str, scenario: Scenario, seed: int = 0):
 
 
 class LearnedPolicy:
-    """Deterministic execution: each UAV acts from its own observation (decentralised)."""
+    """Deterministic execution: each UAV acts from its own observation (decentralised).
+
+    The actors of HG-MADDPG and MADDPG emit raw x₀, decoded by S26; MAPPO's
+    categorical head gives the target and ς directly.
+    """
 
     def __init__(self, learner, meta: dict):
         self.learner, self.meta = learner, meta
@@ -59,4 +90,4 @@ class LearnedPolicy:
         if self.algo == "mappo":
             out = self.learner.act(ctx.obs, ctx.mask, deterministic=True)
             return Decision(np.asarray(out["target"]), np.asarray(out["share"]))
-        return decode_action(self.learner.act(ctx.obs, explore=False), ctx.mask)
+        return decode(self.learner.act(ctx.obs, explore=False), ctx.mask)

@@ -1,4 +1,4 @@
-"""The live controller: the decision pipeline of SPEC §7–§9 flown over MAVLink.
+"""The live controller: the decision path of SPEC §7–§9 flown over MAVLink.
 
 One `LiveController` talks to the SITL's systems (or any MAVLink systems that
 speak the `rescue` dialect) through the recording relay of `mavlink_bridge.relay`:
@@ -6,14 +6,13 @@ UAV i's link on 127.0.0.1:(base+i) is forwarded to MAVSDK on a private port,
 and every datagram in both directions goes to the MCAP recorder. Standard
 services go through MAVSDK (Action, MissionRaw); the `rescue` dialect (GER
 status, offload commands and results, energy queues) goes through a pymavlink
-link on the same socket — the choice issue 5 leaves open, documented in
-docs/mavlink.md.
+link on the same socket (the split is documented in docs/mavlink.md).
 
 Each slot the controller builds the same `WorldView` that training uses from
-telemetry (RESCUE_UAV_STATE, RESCUE_GER_STATUS, RESCUE_SUBAREA,
-RESCUE_OBSTACLE), selects areas with the Hungarian step (S24), runs the policy
-(S25–S26), plans each leg with `sitl.model`'s path planner and uploads it as a
-mission, and, when a UAV reaches its leg end, sends its offload command. The
+telemetry (`controller.telemetry`), makes the slot's decision with
+`controller.decision.decide` (S24 over the UAVs still answering, S25, the
+policy, S26), plans each leg with `sitl.model.legs.plan_legs` and uploads it as
+a mission, and, when a UAV reaches its leg end, sends its offload command. The
 energies of the offload results update the queues (S20). A UAV silent for
 `LOST_AFTER_S` of wall time is declared lost: the remaining slots are planned
 over the others with the same Hungarian step.
@@ -22,33 +21,29 @@ over the others with the same Hungarian step.
 from __future__ import annotations
 
 import asyncio
-import collections
 import math
 import socket
-import threading
 import time
-from dataclasses import dataclass, field
-from pathlib import Path
+from dataclasses import dataclass
 from typing import Callable, Optional
 
 import numpy as np
 
 from mavlink_bridge.dialect import rescue as mavlink
-from mavlink_bridge.relay import Link, Relay, RelayError
+from mavlink_bridge.relay import Relay
 from mavlink_bridge.contract import (AIRSHIP_PORT_OFFSET, AIRSHIP_SYSID, GATEWAY_PORT_OFFSET, GATEWAY_SYSID,
                                      digest64)
 from sitl.model import energy
 from sitl.model.geodesy import Geodesy
+from sitl.model.legs import plan_legs
 from sitl.model.scenario import Scenario
 from sitl.model.view import WorldView
-from sitl.model.world import ChannelDraws, evaluate_slot
 
 from . import queues as q
-from .areas import select_areas
-from .baselines import SlotContext
-from .observation import build_observation
+from .decision import decide
+from .telemetry import Telemetry
 
-LOST_AFTER_S = 1.5  # wall: a UAV silent this long is lost (issue 5: noticed within 3 s)
+LOST_AFTER_S = 1.5  # wall: a UAV silent this long is lost (well inside the 3 s it must be noticed in)
 RESEND_S = 1.0  # wall: an offload command without a result is sent again after this long
 MIN_WAIT_S = 10.0  # wall: no wait gives up sooner, however fast the SITL runs
 TARGET_NAMES = {mavlink.RESCUE_TARGET_LOCAL: "local", mavlink.RESCUE_TARGET_GER: "ger",
@@ -57,99 +52,6 @@ TARGET_NAMES = {mavlink.RESCUE_TARGET_LOCAL: "local", mavlink.RESCUE_TARGET_GER:
 
 class LiveError(RuntimeError):
     """The live run could not go on (a system never appeared, a slot timed out)."""
-
-
-# --------------------------------------------------------------------------- telemetry
-@dataclass
-class UavTelemetry:
-    lat: float = math.nan
-    lon: float = math.nan
-    rel_alt: float = math.nan
-    amsl: float = math.nan
-    xy: Optional[tuple] = None
-    state_slot: int = -1
-    battery_wh: float = math.nan
-    tx_power_w: float = math.nan
-    bandwidth_hz: float = math.nan
-    landed_state: int = 0
-    armed: bool = False
-    reached: int = -1
-    mission_complete: bool = False
-    positions: int = 0  # GLOBAL_POSITION_INT frames received
-    track: list = field(default_factory=list)
-
-
-class Telemetry:
-    """What the controller knows, updated by the relay thread from decoded messages."""
-
-    def __init__(self, scenario: Scenario, recorder):
-        self.scenario = scenario
-        self.recorder = recorder
-        self.lock = threading.Lock()
-        u = scenario.uav.count
-        self.uavs = [UavTelemetry() for _ in range(u)]
-        self.gers: dict[int, tuple] = {}
-        self.subareas: dict[int, tuple] = {}
-        self.obstacles: dict[int, tuple] = {}
-        self.slot_status = None
-        self.results: dict[int, object] = {}
-        self.sim_ms = 0  # the latest simulated time (time_boot_ms) any system reported
-        self.counts = collections.Counter()
-
-    def on_message(self, link: Link, m) -> None:
-        t = m.get_type()
-        self.counts[t] += 1
-        sysid = m.get_srcSystem()
-        with self.lock:
-            if t in ("GLOBAL_POSITION_INT", "RESCUE_SLOT_STATUS"):
-                self.sim_ms = max(self.sim_ms, m.time_boot_ms)
-            if 1 <= sysid <= len(self.uavs) and link.sysid == sysid:
-                self._uav(sysid - 1, t, m)
-            elif sysid == GATEWAY_SYSID:
-                if t == "RESCUE_GER_STATUS":
-                    self.gers[m.ger_id] = (m.slot, m.x, m.y, m.available_hz, m.peak_hz, m.subarea)
-                elif t == "RESCUE_SUBAREA":
-                    self.subareas[m.subarea] = (m.data_bits, m.intensity, m.visited)
-                elif t == "RESCUE_OBSTACLE":
-                    self.obstacles[m.obstacle_id] = (m.x, m.y, m.radius, m.height)
-                elif t == "RESCUE_SLOT_STATUS":
-                    self.slot_status = m
-        if t != "BAD_DATA":
-            self.recorder.json("/mavlink/decoded", {"link": link.name, "direction": "rx", "sysid": sysid,
-                                                    "compid": m.get_srcComponent(), "msg": t,
-                                                    "fields": _fields(m)})
-
-    def _uav(self, u: int, t: str, m) -> None:
-        s = self.uavs[u]
-        if t == "GLOBAL_POSITION_INT":
-            s.lat, s.lon, s.rel_alt, s.amsl = m.lat * 1e-7, m.lon * 1e-7, m.relative_alt * 1e-3, m.alt * 1e-3
-            s.positions += 1
-            self.recorder.location(f"uav{u}", s.lat, s.lon, m.alt * 1e-3)
-        elif t == "RESCUE_UAV_STATE":
-            s.xy, s.state_slot = (m.x, m.y), m.slot
-            s.battery_wh, s.tx_power_w, s.bandwidth_hz = m.battery_wh, m.tx_power_w, m.bandwidth_hz
-            z = s.rel_alt if math.isfinite(s.rel_alt) else 0.0
-            if not s.track or math.dist(s.track[-1][:2], s.xy) > 5.0:
-                s.track.append((m.x, m.y, z))
-            self.recorder.transforms({f"uav{u}": (m.x, m.y, z, 0.0, 0.0, 0.0, 1.0)})
-        elif t == "EXTENDED_SYS_STATE":
-            s.landed_state = m.landed_state
-        elif t == "HEARTBEAT":
-            s.armed = bool(m.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
-        elif t == "MISSION_ITEM_REACHED":
-            s.reached = max(s.reached, m.seq)
-        elif t == "MISSION_CURRENT":  # streamed: a lost MISSION_ITEM_REACHED still ends the leg
-            if m.mission_state == mavlink.MISSION_STATE_COMPLETE:
-                s.mission_complete = True
-        elif t == "RESCUE_OFFLOAD_RESULT":
-            self.results.setdefault(m.task_id, m)  # the first answer counts; repeats are copies
-
-
-def _fields(m) -> dict:
-    d = m.to_dict()
-    d.pop("mavpackettype", None)
-    return {k: (v if not isinstance(v, bytes) else v.hex()) if not isinstance(v, float) or math.isfinite(v)
-            else None for k, v in d.items()}
 
 
 # --------------------------------------------------------------------------- the run
@@ -194,8 +96,6 @@ class LiveController:
     def __init__(self, scenario: Scenario, policy, policy_name: str, *, seed: int, base_port: int,
                  recorder, slots: Optional[int] = None, on_status: Optional[Callable] = None,
                  log: Callable[[str], None] = print, signing_key: Optional[bytes] = None):
-        from sitl.model.world import cell_layout
-
         self.scn = scenario
         self.policy = policy
         self.policy_name = policy_name
@@ -214,7 +114,7 @@ class LiveController:
         self.uav_links = [self.relay.add(f"uav{i}", base_port + i, i + 1, mavsdk=True) for i in range(u)]
         self.gateway = self.relay.add("ger-gateway", base_port + GATEWAY_PORT_OFFSET, GATEWAY_SYSID)
         self.airship = self.relay.add("airship", base_port + AIRSHIP_PORT_OFFSET, AIRSHIP_SYSID)
-        self.grid, self.cell_gers, _ = cell_layout(scenario)  # scenario constants, no world drawn
+        self.grid, self.cell_gers = self.tel.grid, self.tel.cell_gers
         self.queues = q.EnergyQueues(1, u, scenario.energy_budget_wh)
         self.alive = np.ones(u, dtype=bool)
         self.lost: dict[str, dict] = {}
@@ -274,42 +174,6 @@ class LiveController:
         self.on_status(self.status_rows)
 
     # -- the world view from telemetry ---------------------------------------------------------
-    def _view_ready(self, slot: int) -> bool:
-        t = self.tel
-        with t.lock:
-            st = t.slot_status
-            if st is None or st.slot != slot or st.state != mavlink.RESCUE_SLOT_WAITING:
-                return False
-            if len(t.gers) < self.scn.ger.count or any(g[0] != slot for g in t.gers.values()):
-                return False
-            if len(t.subareas) < self.grid.count or len(t.obstacles) < self.scn.obstacles.count:
-                return False
-            return all(t.uavs[i].state_slot == slot for i in self._alive_idx())
-
-    def _view(self, slot: int) -> WorldView:
-        t, scn = self.tel, self.scn
-        with t.lock:
-            j, b, z = scn.ger.count, self.grid.count, scn.obstacles.count
-            gers = [t.gers[k] for k in range(j)]
-            subs = [t.subareas[k] for k in range(b)]
-            obst = np.array([t.obstacles[k] for k in range(z)], dtype=float).reshape(z, 4)
-            uavs = t.uavs
-            return WorldView(
-                scenario=scn, grid=self.grid, slot=slot,
-                uav_xy=np.array([[u.xy for u in uavs]], dtype=float),
-                battery_wh=np.array([[u.battery_wh for u in uavs]]),
-                visited=self.visited.copy(),
-                subarea_data_bits=np.array([[s[0] for s in subs]]),
-                subarea_intensity=np.array([[s[1] for s in subs]]),
-                ger_xy=np.array([[(g[1], g[2]) for g in gers]]).reshape(1, j, 2),
-                ger_available_hz=np.array([[g[3] for g in gers]]).reshape(1, j),
-                cell_gers=self.cell_gers,
-                uav_tx_power_w=np.array([[u.tx_power_w for u in uavs]]),
-                uav_bandwidth_hz=np.array([[u.bandwidth_hz for u in uavs]]),
-                obstacle_xy=obst[None, :, :2], obstacle_radius=obst[None, :, 2],
-                obstacle_height=obst[None, :, 3],
-            )
-
     def _scene(self, view: WorldView) -> None:
         lo, hi = self.grid.bounds()
         peak = {j: g[4] for j, g in self.tel.gers.items()}
@@ -414,22 +278,18 @@ class LiveController:
         from mavsdk.asyncio.plugins.mission_raw import MissionRawAsync
 
         scn = self.scn
-        await self._until(lambda: self._view_ready(slot), f"the view of slot {slot}")
+        await self._until(lambda: self.tel.ready(slot, self._alive_idx()), f"the view of slot {slot}")
         alive = self._alive_idx()
-        view = self._view(slot)
+        view = self.tel.view(slot, self.visited)
         self._scene(view)
-        # S24 over the UAVs still answering; the others keep a placeholder area
-        areas = np.zeros((1, scn.uav.count), dtype=np.int64)
-        areas[:, alive] = select_areas(view.for_uavs(alive))
-        for i in np.nonzero(~self.alive)[0]:
-            areas[0, i] = self.records[-1].areas[i] if self.records else 0
-        obs, mask = build_observation(view, areas, self.queues.q)
-        decision = self.policy(SlotContext(view, areas, obs, mask, self.queues.q.copy()))
+        # S24 over the UAVs still answering (the others keep their last area), S25, the policy, S26
+        last = np.array([self.records[-1].areas]) if self.records else None
+        ctx, decision = decide(view, self.queues.q, self.policy, alive=self.alive, placeholder=last)
+        areas = ctx.areas
         target, share = decision.target.astype(np.int64), np.clip(decision.local_share, 0.0, 1.0)
         # the legs, planned by the slot model's own geometry (S1, §3) over the live UAVs
-        sub = view.for_uavs(alive)
-        plan = evaluate_slot(sub, areas[:, alive], target[:, alive, None], share[:, alive, None],
-                             ChannelDraws.mean((1, len(alive), 1), scn), keep_separation=True).squeeze()
+        plan = plan_legs(view.for_uavs(alive), areas[:, alive], target[:, alive, None], share[:, alive, None],
+                         keep_separation=True)
         k_max = self.cell_gers.shape[1]
         names = ["local" if share[0, i] >= 1.0 else ("airship" if target[0, i] >= k_max else
                  f"ger{int(self.cell_gers[areas[0, i], target[0, i]])}") for i in range(scn.uav.count)]
@@ -441,7 +301,7 @@ class LiveController:
         # upload and start each leg
         legs = {}
         for n, i in enumerate(alive):
-            items = self._leg_items(plan.path[0, n], plan.speed[0, n])
+            items = self._leg_items(plan.path[0, n, 0], plan.speed[0, n, 0])
             self.tel.uavs[i].reached = -1
             mis = MissionRawAsync(systems[i])
             await _retry(lambda: mis.upload_mission(items), f"upload the leg of uav{i}")
@@ -595,116 +455,3 @@ def _free_udp_port() -> int:
     port = s.getsockname()[1]
     s.close()
     return port
-
-
-# --------------------------------------------------------------------------- the slot model, for comparison
-def slot_model_run(scenario: Scenario, policy, seed: int, slots: int) -> list[dict]:
-    """The same episode in the slot model (`evaluate`'s world 0 of `seed`): per-slot decisions and outcomes."""
-    from .env import RescueEnv
-
-    env = RescueEnv(scenario, 1, seed)
-    out = []
-    for slot in range(slots):
-        areas = env.areas[0].tolist()
-        d = policy(env.context())
-        r = env.step(d)
-        o = r.outcome
-        out.append({"slot": slot, "area": areas, "target": d.target[0].tolist(),
-                    "local_share": np.clip(d.local_share[0], 0, 1).tolist(), "latency_s": o.latency[0].tolist(),
-                    "energy_wh": o.energy_wh[0].tolist(), "queue_wh": r.queue_wh[0].tolist()})
-        if r.done:
-            break
-    return out
-
-
-# --------------------------------------------------------------------------- SITL + controller
-@dataclass
-class RunResult:
-    summary: Optional[LiveSummary]
-    record: str
-    sitl_stats: dict
-    model: list
-    error: Optional[str] = None
-    interrupted: bool = False
-
-
-def run_episode(scenario: Scenario, scenario_arg: str, make_policy: Callable, policy_name: str, *, seed: int,
-                slots: Optional[int], speedup: float, base_port: int, gcs: Optional[tuple], record,
-                failures: list[str], start_sitl: bool = True, live_port: Optional[int] = None,
-                signing_secret: Optional[str] = None, recorder_class=None,
-                on_status: Optional[Callable] = None, log: Callable[[str], None] = print) -> RunResult:
-    """Start the SITL (a child process) and the controller, fly, record; always close the recording.
-
-    `make_policy()` gives a fresh policy: one for the live run, one for the slot-model comparison.
-    """
-    import json
-    import os
-    import signal
-    import subprocess
-    import sys
-    import tempfile
-
-    from mavlink_bridge.recorder import Recorder
-
-    recorder = (recorder_class or Recorder)(record, live_port=live_port, metadata={
-        "scenario": scenario.name, "scenario_digest": scenario.digest(), "policy": policy_name,
-        "seed": str(seed), "speedup": f"{speedup:g}"})
-    stats_path = Path(tempfile.mkdtemp(prefix="rescue-sitl-")) / "stats.json"
-    proc = None
-    summary = None
-    error = None
-    interrupted = False
-    controller = None
-    try:
-        from mavlink_bridge.signing import signing_key
-
-        key = signing_key(signing_secret) if signing_secret else None
-        controller = LiveController(scenario, make_policy(), policy_name, seed=seed, base_port=base_port,
-                                    recorder=recorder, slots=slots, on_status=on_status, log=log,
-                                    signing_key=key)
-        if start_sitl:
-            cmd = [sys.executable, "-m", "controller.cli", "sitl", "--scenario", scenario_arg, "--seed", str(seed),
-                   "--speedup", f"{speedup:g}", "--base-port", str(base_port),
-                   "--gcs", f"{gcs[0]}:{gcs[1]}" if gcs else "none", "--stats", str(stats_path)]
-            for f in failures:
-                cmd += ["--fail", f]
-            if signing_secret:
-                cmd += ["--signing-key", signing_secret]
-            proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                                    env={**os.environ, "PYTHONUNBUFFERED": "1"})
-            recorder.log("info", f"SITL started (pid {proc.pid}): {' '.join(cmd[3:])}")
-        summary = asyncio.run(controller.run())
-    except KeyboardInterrupt:
-        interrupted = True
-        recorder.log("warning", "interrupted by the user")
-    except (LiveError, RelayError) as exc:
-        error = str(exc)
-        recorder.log("error", error)
-    finally:
-        if controller is not None:
-            controller.relay.forward_to_vehicles = False
-            time.sleep(0.3)  # frames in flight reach the SITL before it stops counting
-        sitl_err = ""
-        if proc is not None:
-            proc.send_signal(signal.SIGTERM)
-            try:
-                _, sitl_err = proc.communicate(timeout=10)
-            except subprocess.TimeoutExpired:
-                proc.kill()
-                _, sitl_err = proc.communicate()
-        if controller is not None:
-            controller.relay.drain()
-            controller.relay.stop()
-            frames = {l.name: {"rx": l.rx_frames, "tx": l.tx_frames} for l in controller.relay.links.values()}
-            if summary is None:  # failed or interrupted: keep what was flown
-                summary = LiveSummary(scenario.name, policy_name, seed, controller.records, controller.lost,
-                                      0.0, frames)
-            summary.frames = frames
-        if proc is not None and proc.returncode not in (0, -signal.SIGTERM) and error is None and not interrupted:
-            error = f"the SITL exited with code {proc.returncode}: {(sitl_err or '').strip()[-300:]}"
-        if summary is not None:
-            recorder.json("/controller/summary", summary.to_dict())
-        recorder.close()
-    stats = json.loads(stats_path.read_text()) if stats_path.exists() else {}
-    model = slot_model_run(scenario, make_policy(), seed, len(summary.slots)) if summary and summary.slots else []
-    return RunResult(summary, str(record), stats, model, error, interrupted)

@@ -26,6 +26,7 @@ from policies import checkpoint
 from sitl.model.scenario import Scenario
 
 from .env import RescueEnv
+from .learned import load_learner_state, make_learner
 from .observation import Decision
 
 ALGOS = ("hg-maddpg", "maddpg", "mappo")
@@ -71,26 +72,6 @@ def parse_overrides(algo: str, pairs: list[str]) -> dict:
         except (ValueError, KeyError):
             raise ValueError(f"--set {pair!r}: {key} takes a {kind}") from None
     return out
-
-
-def make_learner(algo: str, scenario: Scenario, seed: int, overrides: dict | None = None):
-    from .observation import action_size, candidate_layout, observation_size
-
-    u, k = scenario.uav.count, scenario.k_max
-    overrides = dict(overrides or {})
-    if algo in ("hg-maddpg", "maddpg"):
-        from policies.maddpg import MADDPG, MADDPGConfig
-
-        overrides.setdefault("gamma", scenario.episode.discount)
-        overrides.setdefault("reward_scale", scenario.episode.latency_weight * scenario.tasks.deadline_s)
-        cfg = MADDPGConfig(algo=algo, **overrides)
-        return MADDPG(u, observation_size(k), action_size(k), cfg, seed, layout=candidate_layout())
-    if algo == "mappo":
-        from policies.mappo import MAPPO, MAPPOConfig
-
-        overrides.setdefault("gamma", scenario.episode.discount)
-        return MAPPO(u, observation_size(k), k, MAPPOConfig(**overrides), seed)
-    raise ValueError(f"algo {algo!r}")
 
 
 def _episode_offpolicy(learner, env: RescueEnv) -> dict:
@@ -281,13 +262,6 @@ def learner_state(learner, full: bool) -> dict:
     if hasattr(learner, "state_dict_full"):
         return learner.state_dict_full(with_replay=full)
     return learner.state_dict()
-
-
-def load_learner_state(learner, state: dict) -> None:
-    if hasattr(learner, "load_state_dict_full"):
-        learner.load_state_dict_full(state)
-    else:
-        learner.load_state_dict(state)
 
 
 def _updates(learner) -> int:

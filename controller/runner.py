@@ -1,0 +1,133 @@
+"""`rescue-ctl run`: the SITL as a child process, the live controller against it, the recording.
+
+`run_episode` starts the SITL (`rescue-ctl sitl`, unless it runs elsewhere),
+flies the episode with a `LiveController`, stops the SITL and always closes
+the MCAP recording; `slot_model_run` runs the same episode in the slot model
+for comparison (evaluate's world 0 of the seed).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Callable, Optional
+
+import numpy as np
+
+from mavlink_bridge.relay import RelayError
+from sitl.model.scenario import Scenario
+
+from .live import LiveController, LiveError, LiveSummary
+
+
+def slot_model_run(scenario: Scenario, policy, seed: int, slots: int) -> list[dict]:
+    """The same episode in the slot model (`evaluate`'s world 0 of `seed`): per-slot decisions and outcomes."""
+    from .env import RescueEnv
+
+    env = RescueEnv(scenario, 1, seed)
+    out = []
+    for slot in range(slots):
+        areas = env.areas[0].tolist()
+        d = env.decide(policy)
+        r = env.step(d)
+        o = r.outcome
+        out.append({"slot": slot, "area": areas, "target": d.target[0].tolist(),
+                    "local_share": np.clip(d.local_share[0], 0, 1).tolist(), "latency_s": o.latency[0].tolist(),
+                    "energy_wh": o.energy_wh[0].tolist(), "queue_wh": r.queue_wh[0].tolist()})
+        if r.done:
+            break
+    return out
+
+
+@dataclass
+class RunResult:
+    summary: Optional[LiveSummary]
+    record: str
+    sitl_stats: dict
+    model: list
+    error: Optional[str] = None
+    interrupted: bool = False
+
+
+def run_episode(scenario: Scenario, scenario_arg: str, make_policy: Callable, policy_name: str, *, seed: int,
+                slots: Optional[int], speedup: float, base_port: int, gcs: Optional[tuple], record,
+                failures: list[str], start_sitl: bool = True, live_port: Optional[int] = None,
+                signing_secret: Optional[str] = None, recorder_class=None,
+                on_status: Optional[Callable] = None, log: Callable[[str], None] = print) -> RunResult:
+    """Start the SITL (a child process) and the controller, fly, record; always close the recording.
+
+    `make_policy()` gives a fresh policy: one for the live run, one for the slot-model comparison.
+    """
+    import json
+    import os
+    import signal
+    import subprocess
+    import sys
+    import tempfile
+
+    from mavlink_bridge.recorder import Recorder
+
+    recorder = (recorder_class or Recorder)(record, live_port=live_port, metadata={
+        "scenario": scenario.name, "scenario_digest": scenario.digest(), "policy": policy_name,
+        "seed": str(seed), "speedup": f"{speedup:g}"})
+    stats_path = Path(tempfile.mkdtemp(prefix="rescue-sitl-")) / "stats.json"
+    proc = None
+    summary = None
+    error = None
+    interrupted = False
+    controller = None
+    try:
+        from mavlink_bridge.signing import signing_key
+
+        key = signing_key(signing_secret) if signing_secret else None
+        controller = LiveController(scenario, make_policy(), policy_name, seed=seed, base_port=base_port,
+                                    recorder=recorder, slots=slots, on_status=on_status, log=log,
+                                    signing_key=key)
+        if start_sitl:
+            cmd = [sys.executable, "-m", "controller.cli", "sitl", "--scenario", scenario_arg, "--seed", str(seed),
+                   "--speedup", f"{speedup:g}", "--base-port", str(base_port),
+                   "--gcs", f"{gcs[0]}:{gcs[1]}" if gcs else "none", "--stats", str(stats_path)]
+            for f in failures:
+                cmd += ["--fail", f]
+            if signing_secret:
+                cmd += ["--signing-key", signing_secret]
+            proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                                    env={**os.environ, "PYTHONUNBUFFERED": "1"})
+            recorder.log("info", f"SITL started (pid {proc.pid}): {' '.join(cmd[3:])}")
+        summary = asyncio.run(controller.run())
+    except KeyboardInterrupt:
+        interrupted = True
+        recorder.log("warning", "interrupted by the user")
+    except (LiveError, RelayError) as exc:
+        error = str(exc)
+        recorder.log("error", error)
+    finally:
+        if controller is not None:
+            controller.relay.forward_to_vehicles = False
+            time.sleep(0.3)  # frames in flight reach the SITL before it stops counting
+        sitl_err = ""
+        if proc is not None:
+            proc.send_signal(signal.SIGTERM)
+            try:
+                _, sitl_err = proc.communicate(timeout=10)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                _, sitl_err = proc.communicate()
+        if controller is not None:
+            controller.relay.drain()
+            controller.relay.stop()
+            frames = {l.name: {"rx": l.rx_frames, "tx": l.tx_frames} for l in controller.relay.links.values()}
+            if summary is None:  # failed or interrupted: keep what was flown
+                summary = LiveSummary(scenario.name, policy_name, seed, controller.records, controller.lost,
+                                      0.0, frames)
+            summary.frames = frames
+        if proc is not None and proc.returncode not in (0, -signal.SIGTERM) and error is None and not interrupted:
+            error = f"the SITL exited with code {proc.returncode}: {(sitl_err or '').strip()[-300:]}"
+        if summary is not None:
+            recorder.json("/controller/summary", summary.to_dict())
+        recorder.close()
+    stats = json.loads(stats_path.read_text()) if stats_path.exists() else {}
+    model = slot_model_run(scenario, make_policy(), seed, len(summary.slots)) if summary and summary.slots else []
+    return RunResult(summary, str(record), stats, model, error, interrupted)

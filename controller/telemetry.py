@@ -1,0 +1,158 @@
+"""Telemetry → `WorldView`: what the live controller knows, from decoded MAVLink messages.
+
+The relay thread feeds every decoded message to `Telemetry.on_message`
+(RESCUE_UAV_STATE, RESCUE_GER_STATUS, RESCUE_SUBAREA, RESCUE_OBSTACLE,
+RESCUE_SLOT_STATUS, the standard position and mission messages, offload
+results). Once a slot's telemetry is complete (`ready`), `view` builds the
+same `WorldView` that training uses (one world, W = 1).
+"""
+
+from __future__ import annotations
+
+import collections
+import math
+import threading
+from dataclasses import dataclass, field
+from typing import Optional
+
+import numpy as np
+
+from mavlink_bridge.contract import GATEWAY_SYSID
+from mavlink_bridge.dialect import rescue as mavlink
+from mavlink_bridge.relay import Link
+from sitl.model.scenario import Scenario
+from sitl.model.view import WorldView
+from sitl.model.world import cell_layout
+
+
+@dataclass
+class UavTelemetry:
+    lat: float = math.nan
+    lon: float = math.nan
+    rel_alt: float = math.nan
+    amsl: float = math.nan
+    xy: Optional[tuple] = None
+    state_slot: int = -1
+    battery_wh: float = math.nan
+    tx_power_w: float = math.nan
+    bandwidth_hz: float = math.nan
+    landed_state: int = 0
+    armed: bool = False
+    reached: int = -1
+    mission_complete: bool = False
+    positions: int = 0  # GLOBAL_POSITION_INT frames received
+    track: list = field(default_factory=list)
+
+
+class Telemetry:
+    """What the controller knows, updated by the relay thread from decoded messages."""
+
+    def __init__(self, scenario: Scenario, recorder):
+        self.scenario = scenario
+        self.recorder = recorder
+        self.lock = threading.Lock()
+        self.grid, self.cell_gers, _ = cell_layout(scenario)  # scenario constants, no world drawn
+        u = scenario.uav.count
+        self.uavs = [UavTelemetry() for _ in range(u)]
+        self.gers: dict[int, tuple] = {}
+        self.subareas: dict[int, tuple] = {}
+        self.obstacles: dict[int, tuple] = {}
+        self.slot_status = None
+        self.results: dict[int, object] = {}
+        self.sim_ms = 0  # the latest simulated time (time_boot_ms) any system reported
+        self.counts = collections.Counter()
+
+    def on_message(self, link: Link, m) -> None:
+        t = m.get_type()
+        self.counts[t] += 1
+        sysid = m.get_srcSystem()
+        with self.lock:
+            if t in ("GLOBAL_POSITION_INT", "RESCUE_SLOT_STATUS"):
+                self.sim_ms = max(self.sim_ms, m.time_boot_ms)
+            if 1 <= sysid <= len(self.uavs) and link.sysid == sysid:
+                self._uav(sysid - 1, t, m)
+            elif sysid == GATEWAY_SYSID:
+                if t == "RESCUE_GER_STATUS":
+                    self.gers[m.ger_id] = (m.slot, m.x, m.y, m.available_hz, m.peak_hz, m.subarea)
+                elif t == "RESCUE_SUBAREA":
+                    self.subareas[m.subarea] = (m.data_bits, m.intensity, m.visited)
+                elif t == "RESCUE_OBSTACLE":
+                    self.obstacles[m.obstacle_id] = (m.x, m.y, m.radius, m.height)
+                elif t == "RESCUE_SLOT_STATUS":
+                    self.slot_status = m
+        if t != "BAD_DATA":
+            self.recorder.json("/mavlink/decoded", {"link": link.name, "direction": "rx", "sysid": sysid,
+                                                    "compid": m.get_srcComponent(), "msg": t,
+                                                    "fields": _fields(m)})
+
+    def _uav(self, u: int, t: str, m) -> None:
+        s = self.uavs[u]
+        if t == "GLOBAL_POSITION_INT":
+            s.lat, s.lon, s.rel_alt, s.amsl = m.lat * 1e-7, m.lon * 1e-7, m.relative_alt * 1e-3, m.alt * 1e-3
+            s.positions += 1
+            self.recorder.location(f"uav{u}", s.lat, s.lon, m.alt * 1e-3)
+        elif t == "RESCUE_UAV_STATE":
+            s.xy, s.state_slot = (m.x, m.y), m.slot
+            s.battery_wh, s.tx_power_w, s.bandwidth_hz = m.battery_wh, m.tx_power_w, m.bandwidth_hz
+            z = s.rel_alt if math.isfinite(s.rel_alt) else 0.0
+            if not s.track or math.dist(s.track[-1][:2], s.xy) > 5.0:
+                s.track.append((m.x, m.y, z))
+            self.recorder.transforms({f"uav{u}": (m.x, m.y, z, 0.0, 0.0, 0.0, 1.0)})
+        elif t == "EXTENDED_SYS_STATE":
+            s.landed_state = m.landed_state
+        elif t == "HEARTBEAT":
+            s.armed = bool(m.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
+        elif t == "MISSION_ITEM_REACHED":
+            s.reached = max(s.reached, m.seq)
+        elif t == "MISSION_CURRENT":  # streamed: a lost MISSION_ITEM_REACHED still ends the leg
+            if m.mission_state == mavlink.MISSION_STATE_COMPLETE:
+                s.mission_complete = True
+        elif t == "RESCUE_OFFLOAD_RESULT":
+            self.results.setdefault(m.task_id, m)  # the first answer counts; repeats are copies
+
+
+    def ready(self, slot: int, alive_idx) -> bool:
+        """Whether the telemetry of `slot` is complete: the gateway waits for commands, every GER,
+        subarea and solid reported, and every UAV in `alive_idx` at this slot."""
+        scn = self.scenario
+        with self.lock:
+            st = self.slot_status
+            if st is None or st.slot != slot or st.state != mavlink.RESCUE_SLOT_WAITING:
+                return False
+            if len(self.gers) < scn.ger.count or any(g[0] != slot for g in self.gers.values()):
+                return False
+            if len(self.subareas) < self.grid.count or len(self.obstacles) < scn.obstacles.count:
+                return False
+            return all(self.uavs[i].state_slot == slot for i in alive_idx)
+
+    def view(self, slot: int, visited: np.ndarray) -> WorldView:
+        """The `WorldView` of `slot` (W = 1); `visited` (1, B) is the controller's own record."""
+        scn = self.scenario
+        with self.lock:
+            j, b, z = scn.ger.count, self.grid.count, scn.obstacles.count
+            gers = [self.gers[k] for k in range(j)]
+            subs = [self.subareas[k] for k in range(b)]
+            obst = np.array([self.obstacles[k] for k in range(z)], dtype=float).reshape(z, 4)
+            uavs = self.uavs
+            return WorldView(
+                scenario=scn, grid=self.grid, slot=slot,
+                uav_xy=np.array([[u.xy for u in uavs]], dtype=float),
+                battery_wh=np.array([[u.battery_wh for u in uavs]]),
+                visited=visited.copy(),
+                subarea_data_bits=np.array([[s[0] for s in subs]]),
+                subarea_intensity=np.array([[s[1] for s in subs]]),
+                ger_xy=np.array([[(g[1], g[2]) for g in gers]]).reshape(1, j, 2),
+                ger_available_hz=np.array([[g[3] for g in gers]]).reshape(1, j),
+                cell_gers=self.cell_gers,
+                uav_tx_power_w=np.array([[u.tx_power_w for u in uavs]]),
+                uav_bandwidth_hz=np.array([[u.bandwidth_hz for u in uavs]]),
+                obstacle_xy=obst[None, :, :2], obstacle_radius=obst[None, :, 2],
+                obstacle_height=obst[None, :, 3],
+            )
+
+
+def _fields(m) -> dict:
+    d = m.to_dict()
+    d.pop("mavpackettype", None)
+    return {k: (v if not isinstance(v, bytes) else v.hex()) if not isinstance(v, float) or math.isfinite(v)
+            else None for k, v in d.items()}
