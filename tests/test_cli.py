@@ -87,7 +87,7 @@ def test_bad_flags_exit_2_with_one_line(args, fragment):
 
 
 def test_local_latency_matches_the_closed_form():
-    """Issue: local-only mean latency = E[D]·E[C]/f_u = 38.5 s within its 95 % interval."""
+    """Local-only mean latency = E[D]·E[C]/f_u = 38.5 s (closed form) within its 95 % interval."""
     result = cli("evaluate", "--policy", "local", "--scenario", "default",
                  "--episodes", "200", "--json")
     assert result.returncode == 0, result.stderr

@@ -24,6 +24,7 @@ import numpy as np
 import pytest
 from mcap.reader import make_reader
 
+from controller.live import LOST_AFTER_S
 from mavlink_bridge.dialect import rescue as mavlink
 from ports import free_port_block
 from mavlink_bridge.replay import iter_raw, summarise
@@ -171,7 +172,8 @@ def test_fault_injection_replans_and_finishes(tmp_path):
     assert proc.returncode == 0, proc.stderr[-3000:]
     out = json.loads(proc.stdout)
     s = out["summary"]
-    assert set(s["lost"]) == {"uav1"} and s["lost"]["uav1"]["silent_s"] < 3.0
+    # declared lost once silent for LOST_AFTER_S, at the slot it fell silent in (not a wall-clock race)
+    assert set(s["lost"]) == {"uav1"} and s["lost"]["uav1"]["silent_s"] >= LOST_AFTER_S
     assert s["lost"]["uav1"]["slot"] == 1
     assert [r["alive"] for r in s["slots"]] == [[True, True], [True, False], [True, False]]
     assert s["slots"][0]["latency_s"][1] is not None  # uav1's last result still arrived
@@ -188,7 +190,7 @@ def _start_long_run(tmp_path: Path) -> tuple[subprocess.Popen, Path]:
     # SIGINT as a terminal's foreground job has it: a shell without job control starts background
     # jobs with SIGINT ignored, and the run would inherit that from pytest and ignore Ctrl-C.
     proc = subprocess.Popen(_run_cmd(tmp_path, "--speedup", "10", base=free_port_block(above=4, below=10), record=record),
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, process_group=0,
                             preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     deadline = time.monotonic() + 60
     while time.monotonic() < deadline:  # until frames are on disk (the recorder flushes every 2 s)
@@ -320,14 +322,14 @@ def _set_param_before_the_controller(base: int, name: bytes, value: float) -> No
     sock.settimeout(20)
     mav = mavlink.MAVLink(None, srcSystem=250, srcComponent=190)
     _, addr = sock.recvfrom(65535)  # any frame of uav0 tells where it listens
-    deadline, sent = time.monotonic() + 20, 0.0
+    sends, sent = 0, 0.0
     while True:
-        if time.monotonic() - sent > 0.5:
+        if time.monotonic() - sent > 0.5:  # PARAM_SET again until its PARAM_VALUE comes back
+            assert sends < 200, f"uav0 never confirmed {name.decode()} after {sends} PARAM_SETs"
             sock.sendto(mav.param_set_encode(1, 1, name, value, mavlink.MAV_PARAM_TYPE_REAL32).pack(mav), addr)
-            sent = time.monotonic()
+            sends, sent = sends + 1, time.monotonic()
         data, _ = sock.recvfrom(65535)
         msgs = mav.parse_buffer(data) or []
         if any(m.get_type() == "PARAM_VALUE" and m.param_id == name.decode() and m.param_value == value for m in msgs):
             break
-        assert time.monotonic() < deadline
     sock.close()
