@@ -67,10 +67,11 @@ def select_live_areas(view: WorldView, alive: np.ndarray | None = None,
     """
     if alive is None or np.all(alive):
         return select_areas(view)
-    live = np.nonzero(alive)[0]
+    lost = ~np.asarray(alive, dtype=bool)
     areas = np.zeros(view.uav_xy.shape[:2], dtype=np.int64)
     if placeholder is not None:
-        areas[:, ~np.asarray(alive)] = np.asarray(placeholder)[:, ~np.asarray(alive)]
+        areas[:, lost] = np.asarray(placeholder)[:, lost]
+    live = np.nonzero(~lost)[0]
     areas[:, live] = select_areas(view.for_uavs(live))
     return areas
 

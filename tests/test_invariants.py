@@ -169,3 +169,71 @@ def test_a_stopped_uav_is_costed_on_its_shorter_leg():
     on_leg = geometry.segment_distance(kept.end_xy[0, 1, 0], np.array([25050.0, 36100.0]),
                                        np.array([25000.0, 12500.0]))
     assert on_leg < 1e-6  # stopped on its own leg, not pushed sideways
+
+
+def test_planned_legs_are_the_legs_the_slot_model_flies():
+    """`plan_legs` (the live controller's legs) gives the path and speed `evaluate_slot` executes."""
+    from sitl.model.legs import plan_legs
+    from sitl.model.world import ChannelDraws, evaluate_slot
+
+    scn = load("default")
+    env = RescueEnv(scn, 3, seed=2)
+    d = make_policy("random", 2)(env.context())
+    target, share = d.target[..., None], np.clip(d.local_share, 0, 1)[..., None]
+    legs = plan_legs(env.view, env.areas, target, share, keep_separation=True)
+    out = evaluate_slot(env.view, env.areas, target, share, ChannelDraws.mean(target.shape, scn),
+                        keep_separation=True)
+    assert (legs.path == out.path).all() and (legs.speed == out.speed).all()
+    assert (legs.pushed == out.separation_pushed).all()
+
+
+def test_segment_centres_of_one_leg_and_of_a_batch():
+    """S19: m = 4 segments of a 100 m leg (0,0) → (60,0) → (60,40) have centres at 12.5, 37.5,
+    62.5 and 87.5 m along it: (12.5, 0), (37.5, 0), (60, 2.5), (60, 27.5)."""
+    from sitl.model.legs import segment_centres
+
+    leg = np.array([[0.0, 0.0], [60.0, 0.0], [60.0, 40.0]])
+    want = np.array([[12.5, 0.0], [37.5, 0.0], [60.0, 2.5], [60.0, 27.5]])
+    np.testing.assert_allclose(segment_centres(leg, 100.0, 4), want)
+    batch = segment_centres(np.stack([leg, leg]), np.array([100.0, 50.0]), 4)
+    assert batch.shape == (2, 4, 2)
+    np.testing.assert_array_equal(batch[0], segment_centres(leg, 100.0, 4))
+    np.testing.assert_allclose(batch[1], [[6.25, 0.0], [18.75, 0.0], [31.25, 0.0], [43.75, 0.0]])
+
+
+def test_airship_rule_per_task_equals_the_batched_rule():
+    """§5: the airship serves its own tasks and those for a GER without compute; its bandwidth and
+    compute split over n_g, the served UAVs that offload. One task at a time gives the same."""
+    from sitl.model.offload import airship_fallback, airship_share, airship_users
+
+    to_ger = np.array([True, True, False, False])
+    f_ger = np.array([5e9, 0.0, 0.0, 0.0])
+    share = np.array([0.2, 0.5, 0.0, 1.0])  # the last runs on board: not an airship user
+    airship, fallback = airship_fallback(to_ger, f_ger)
+    assert airship.tolist() == [False, True, True, True] and fallback.tolist() == [False, True, False, False]
+    n_g = airship_users(airship, share < 1.0, uav_axis=0)
+    assert n_g == 2
+    assert airship_share(airship, n_g, 8e6, 1e6).tolist() == [1e6, 4e6, 4e6, 4e6]
+    for k in range(4):
+        a, f = airship_fallback(bool(to_ger[k]), float(f_ger[k]))
+        assert (bool(a), bool(f)) == (airship[k], fallback[k])
+        assert float(airship_share(bool(a), int(n_g), 8e6, 1e6)) == [1e6, 4e6, 4e6, 4e6][k]
+    assert airship_users(np.zeros(3, bool), np.ones(3, bool), uav_axis=0) == 1  # n_g ≥ 1
+
+
+def test_a_lost_uav_keeps_its_area_and_the_others_are_matched_without_it():
+    """The decision path with an alive mask: S24 over the live UAVs, a placeholder for the lost one."""
+    from controller.areas import select_areas
+    from controller.decision import decide
+
+    scn = load("default")
+    env = RescueEnv(scn, 1, seed=3)
+    alive = np.array([True, False, True])  # the default scenario flies 3 UAVs
+    placeholder = np.full((1, scn.uav.count), 7)
+    ctx, d = decide(env.view, env.queues.q, make_policy("greedy"), alive=alive, placeholder=placeholder)
+    live = np.nonzero(alive)[0]
+    assert (ctx.areas[0, ~alive] == 7).all()
+    assert (ctx.areas[:, live] == select_areas(env.view.for_uavs(live))).all()
+    assert d.target.shape == (1, scn.uav.count)
+    full, _ = decide(env.view, env.queues.q, make_policy("greedy"))
+    assert (full.areas == env.areas).all() and (full.obs == env.obs).all()
