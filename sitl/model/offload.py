@@ -48,7 +48,7 @@ def airship_users(airship, offloads, uav_axis: int = 1) -> np.ndarray:
     `uav_axis` is the UAV axis of the arrays: 1 for the slot model's (W, U, C),
     0 for a flat list of one slot's tasks.
     """
-    return np.maximum((np.asarray(airship) & np.asarray(offloads)).sum(axis=uav_axis), 1)
+    return np.maximum((np.asarray(airship, dtype=bool) & np.asarray(offloads, dtype=bool)).sum(axis=uav_axis), 1)
 
 
 def airship_share(airship, n_g, airship_total: float, own):
