@@ -278,7 +278,7 @@ def sitl_command(
 
     from mavlink_bridge.contract import AIRSHIP_PORT_OFFSET, AIRSHIP_SYSID, GATEWAY_PORT_OFFSET, GATEWAY_SYSID
     from sitl.model.world import uav_start_positions
-    from sitl.vehicle import Fleet
+    from sitl.fleet import Fleet
 
     if not speedup > 0:
         raise UsageProblem(f"--speedup = {speedup}: must be > 0")

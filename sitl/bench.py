@@ -1,4 +1,4 @@
-"""SITL performance figures for `rescue-ctl bench` (issue 4, item 9).
+"""SITL performance figures for `rescue-ctl bench`: real-time factor and MAVLink frames handled per vehicle.
 
 * **Real-time factor** at U = 10, J = 300: the `large` scenario's fleet with
   its GER gateway and airship, every system streaming its telemetry and one
@@ -10,7 +10,7 @@
   class of machine (full rigid-body models; ours is kinematic by design), so
   the ratio is against 2.3×.
 * **MAVLink frames handled per second per vehicle**: a vehicle's whole receive
-  path (`MavNode._on_datagram`: per-peer parser, statistics, dispatch and the
+  path (`MavNode.on_datagram`: per-peer parser, statistics, dispatch and the
   handler) on a stream of GCS heartbeats and parameter reads, against a bare
   pymavlink `parse_buffer` of the same datagrams, measured in the same run.
 """
@@ -26,14 +26,14 @@ import numpy as np
 
 from mavlink_bridge.dialect import rescue as mavlink
 
-CITED_RTF_ANCHOR = 2.3  # PyFlyt / gym-pybullet-drones, 10 drones (issue 4)
+CITED_RTF_ANCHOR = 2.3  # PyFlyt / gym-pybullet-drones, 10 drones
 
 
 def real_time_factor(seconds: float = 3.0, preset: str = "large") -> dict:
     from sitl.model import scenario as scenario_mod
     from sitl.model.world import uav_start_positions
 
-    from .vehicle import Fleet
+    from .fleet import Fleet
 
     scn = scenario_mod.load(preset)
     client = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
@@ -118,7 +118,8 @@ def _fly_everyone(fleet, client, scn) -> None:
 
 def frame_rate(seconds: float = 2.0) -> dict:
     """Frames per second through a vehicle's receive path vs a bare pymavlink parse."""
-    from .vehicle import SimClock, Vehicle
+    from .clock import SimClock
+    from .vehicle import Vehicle
 
     gcs = mavlink.MAVLink(None, 255, 190)
     frames = []
@@ -134,7 +135,7 @@ def frame_rate(seconds: float = 2.0) -> dict:
 
     def vehicle_pass() -> int:
         for f in frames:
-            v._on_datagram(f, addr)
+            v.on_datagram(f, addr)
         return len(frames)
 
     def bare_pass() -> int:

@@ -22,7 +22,7 @@ from ports import free_port_block
 from mavlink_bridge.contract import (MODE_LOITER, PX4_AUTO_MISSION, PX4_MAIN_AUTO, px4_custom_mode,
                                      px4_decode_custom_mode)
 from sitl.model.geodesy import DEFAULT_ORIGIN, Geodesy
-from sitl.vehicle import Fleet
+from sitl.fleet import Fleet
 
 SPEEDUP = 40.0
 LAT0, LON0, H0 = DEFAULT_ORIGIN

@@ -22,7 +22,8 @@ from sitl.model import channel, latency
 from sitl.model import scenario as scenario_mod
 from sitl.model.world import World, link_gain, uav_start_positions
 from mavlink_bridge.signing import signing_key
-from sitl.vehicle import FORCE_MAGIC, Fleet
+from sitl.fleet import Fleet
+from sitl.vehicle import FORCE_MAGIC
 
 SCN = scenario_mod.load("tiny")
 
@@ -158,7 +159,7 @@ def test_bad_offload_commands_are_rejected_at_once(sitl):
     res = _results(c, 4)
     assert set(res) == {1, 2, 3, 4}
     assert {r.result for r in res.values()} == {mavlink.RESCUE_RESULT_REJECTED}
-    assert fleet.mission.world.slot == 0 and not fleet.mission.tasks
+    assert fleet.rescue_world.world.slot == 0 and not fleet.rescue_world.tasks
 
 
 def _hover(fleet, c):
@@ -214,16 +215,16 @@ def test_offload_result_equals_the_slot_model_for_the_same_geometry(sitl):
         assert r.latency == pytest.approx(want, rel=1e-9)
         assert r.e_tran == pytest.approx(world.tx_power[0, u] * t_tran, rel=1e-9)
     deadline = time.monotonic() + 5
-    while fleet.mission.world.slot != 1:  # committed: slot 1 announced
+    while fleet.rescue_world.world.slot != 1:  # committed: slot 1 announced
         c.pump(0.1)
         assert time.monotonic() < deadline
-    used = fleet.mission.world.energy_used_wh[0]
+    used = fleet.rescue_world.world.energy_used_wh[0]
     assert (used > 0).all()
     # a repeated command (the controller re-sends when a result is lost) gets the same result, no new task
     _offload(c, 0, 11, area=2, share=0.25)
     again = _results(c, 1)
     assert again[11].result == res[11].result and again[11].latency == res[11].latency
-    assert fleet.mission.world.slot == 1 and not fleet.mission.tasks
+    assert fleet.rescue_world.world.slot == 1 and not fleet.rescue_world.tasks
     is_bat = lambda n, m: n == "uav0" and m.get_type() == "BATTERY_STATUS" and m.energy_consumed > 0  # noqa: E731
     got = c.pump(5.0, lambda g: any(is_bat(n, m) for n, m in g))
     bat = [m for n, m in got if is_bat(n, m)][-1]

@@ -1,10 +1,12 @@
-"""The MAVLink 2 system base of the SITL: one UDP socket, one I/O thread, streams.
+"""The link of every simulated MAVLink system: one UDP socket, peers, signing, one I/O thread, dispatch.
 
 Every simulated system (UAV, GER gateway, airship) is a `MavNode`: it binds a
-UDP socket, sends its streams to its configured targets (API link, GCS) and to
-every peer that sent it a valid frame in the last few seconds, and dispatches
-incoming messages by type to `HANDLERS`. Protocol I/O runs on wall-clock time
-in the node's own thread, so physics never stalls it (DESIGN.md, MAVLink
+UDP socket, sends to its configured targets (API link, GCS) and to every peer
+that sent it a valid frame in the last few seconds, and dispatches incoming
+messages by type to the handlers its services registered with `on()`. The
+services (streams, commands, missions, parameters) add themselves with
+`add_service()`; the I/O thread polls them. Protocol I/O runs on wall-clock
+time in the node's own thread, so physics never stalls it (DESIGN.md, MAVLink
 contract). Frames are built and parsed with the generated `rescue` dialect,
 which includes MAVLink's common set.
 """
@@ -25,35 +27,34 @@ from mavlink_bridge.signing import UNSIGNED_READ_ONLY, enable_signing
 
 log = logging.getLogger(__name__)
 
-COMP_ID = AUTOPILOT_COMPID  # 1
 PEER_TIMEOUT_S = 5.0  # wall: stop streaming to a peer silent this long
 MAX_PEERS = 32
 
 
 class MavNode:
-    """A MAVLink system on one UDP socket. Subclasses set `NAME`, `HANDLERS`,
-    `DEFAULT_STREAMS` (msg id → Hz) and `_make_builders()` (msg id → builder)."""
+    """A MAVLink system on one UDP socket. Subclasses set `NAME`; services register handlers
+    (`on`) and are polled by the I/O thread (`add_service`)."""
 
     NAME = "node"
-    HANDLERS: dict[str, Callable] = {}
-    DEFAULT_STREAMS: dict[int, float] = {}
 
     def __init__(self, sysid: int, *, clock, targets: list, bind_host: str = "0.0.0.0",
-                 local_port: int = 0, signing_key: Optional[bytes] = None):
+                 local_port: int = 0, signing_key: Optional[bytes] = None, compid: int = AUTOPILOT_COMPID):
         if not 1 <= sysid <= 254:
             raise ValueError(f"sysid must be in 1..254, got {sysid}")
         self.sysid = sysid
+        self.compid = compid
         self.clock = clock
         self.targets = [a for a in targets if a is not None]
         self._bind = (bind_host, local_port)
-        self._lock = threading.RLock()
+        self.lock = threading.RLock()
+        """Guards the system's state between its I/O thread and the physics thread."""
         self._stop = threading.Event()
         self._thread: Optional[threading.Thread] = None
         self.sock: Optional[socket.socket] = None
-        self._mav = mavlink.MAVLink(None, srcSystem=sysid, srcComponent=COMP_ID)
+        self.mav = mavlink.MAVLink(None, srcSystem=sysid, srcComponent=compid)
         self.signing_key = signing_key
         if signing_key is not None:  # everything we send is signed; unsigned commands are refused
-            enable_signing(self._mav, signing_key, sign_outgoing=True)
+            enable_signing(self.mav, signing_key, sign_outgoing=True)
         self.rx_rejected_unsigned = 0
         self._parsers: dict[tuple, mavlink.MAVLink] = {}
         # Link statistics: datagrams received, frames decoded, bytes that did not parse,
@@ -68,9 +69,17 @@ class MavNode:
         self._silence_pending = False
         self._peers: dict[tuple, float] = {}
         self._events: collections.deque = collections.deque()  # (msg, addr or None) from other threads
-        self._streams: dict[int, list] = {}  # msg id -> [interval_s, next_due]
-        for mid, hz in self.DEFAULT_STREAMS.items():
-            self._set_stream(mid, 1.0 / hz)
+        self.handlers: dict[str, Callable] = {}  # message type -> handler(msg, addr)
+        self._services: list = []
+
+    # ------------------------------------------------------------------ composition
+    def on(self, msg_type: str, handler: Callable) -> None:
+        """Dispatch incoming `msg_type` messages addressed to this system to handler(msg, addr)."""
+        self.handlers[msg_type] = handler
+
+    def add_service(self, service) -> None:
+        """Poll `service` from the I/O thread: `next_due()` (monotonic time or None), `poll(now)`."""
+        self._services.append(service)
 
     # ------------------------------------------------------------------ lifecycle
     def start(self) -> None:
@@ -102,7 +111,7 @@ class MavNode:
     def local_address(self) -> Optional[tuple]:
         return self.sock.getsockname() if self.sock is not None else None
 
-    def _time_boot_ms(self) -> int:
+    def time_boot_ms(self) -> int:
         return int(self.clock.time * 1000) & 0xFFFFFFFF
 
     def link_stats(self) -> dict:
@@ -112,15 +121,18 @@ class MavNode:
                 "tx_frames": {f"{a[0]}:{a[1]}": n for a, n in self.tx_frames.items()}}
 
     # ------------------------------------------------------------------ I/O thread
-    def _queue(self, msg, addr=None) -> None:
+    def queue(self, msg, addr=None) -> None:
         """From any thread: have the I/O thread send msg (to addr, or to all)."""
         self._events.append((msg, addr))
+
+    def _next_due(self, now: float) -> float:
+        dues = [d for d in (s.next_due() for s in self._services) if d is not None]
+        return min(dues, default=now + 0.05)
 
     def _io_loop(self) -> None:
         while not self._stop.is_set():
             now = time.monotonic()
-            due = min((s[1] for s in self._streams.values() if s[0] > 0), default=now + 0.05)
-            timeout = max(0.0, min(due - now, 0.02))
+            timeout = max(0.0, min(self._next_due(now) - now, 0.02))
             sock = self.sock
             if sock is None:
                 break
@@ -137,13 +149,13 @@ class MavNode:
                     except OSError:  # e.g. ICMP port unreachable surfaced on Linux
                         break
                     if not self.silent:
-                        self._on_datagram(data, addr)
+                        self.on_datagram(data, addr)
             try:
                 self._drain_events()
                 if self._silence_pending:  # what was queued before the fault still went out
                     self.silent, self._silence_pending = True, False
-                self._send_streams(time.monotonic())
-                self._tick(time.monotonic())
+                for service in self._services:
+                    service.poll(time.monotonic())
             except Exception:  # never let a bug kill the link
                 log.exception("%s%d: I/O step failed", self.NAME, self.sysid)
 
@@ -151,16 +163,19 @@ class MavNode:
         """Stop answering after the frames already queued have been sent (fault injection)."""
         self._silence_pending = True
 
-    def _tick(self, now: float) -> None:
-        """Per-iteration work of the I/O thread (timeouts); override."""
+    @property
+    def answering(self) -> bool:
+        """Neither silent nor about to be (fault injection)."""
+        return not (self.silent or self._silence_pending)
 
-    def _on_datagram(self, data: bytes, addr) -> None:
+    def on_datagram(self, data: bytes, addr) -> None:
+        """The whole receive path of one datagram: per-peer parser, statistics, dispatch."""
         self.rx_datagrams += 1
         parser = self._parsers.get(addr)
         if parser is None:
             if len(self._parsers) >= MAX_PEERS * 2:
                 self._parsers.pop(next(iter(self._parsers)))
-            parser = mavlink.MAVLink(None, srcSystem=self.sysid, srcComponent=COMP_ID)
+            parser = mavlink.MAVLink(None, srcSystem=self.sysid, srcComponent=self.compid)
             parser.robust_parsing = True
             if self.signing_key is not None:
                 enable_signing(parser, self.signing_key, sign_outgoing=False,
@@ -182,7 +197,7 @@ class MavNode:
                     continue
                 self.rx_messages += 1
                 self.rx_frames[addr] += 1
-                if msg.get_srcSystem() == self.sysid and msg.get_srcComponent() == COMP_ID:
+                if msg.get_srcSystem() == self.sysid and msg.get_srcComponent() == self.compid:
                     continue  # our own frame looped back
                 self._note_peer(addr)
                 self._handle(msg, addr)
@@ -195,7 +210,8 @@ class MavNode:
             self._peers.pop(oldest)
         self._peers[addr] = time.monotonic()
 
-    def _destinations(self) -> list:
+    def destinations(self) -> list:
+        """The configured targets and every peer heard from in the last PEER_TIMEOUT_S."""
         now = time.monotonic()
         out = list(self.targets)
         for a, t in list(self._peers.items()):
@@ -205,13 +221,13 @@ class MavNode:
                 out.append(a)
         return out
 
-    def _send(self, msg, addr=None) -> None:
+    def send(self, msg, addr=None) -> None:
         """Pack and send one message to addr, or to every destination."""
         sock = self.sock
         if sock is None or self.silent:
             return
-        buf = msg.pack(self._mav)
-        for a in [addr] if addr is not None else self._destinations():
+        buf = msg.pack(self.mav)
+        for a in [addr] if addr is not None else self.destinations():
             try:
                 sock.sendto(buf, a)
                 self.tx_frames[a] += 1
@@ -221,47 +237,7 @@ class MavNode:
     def _drain_events(self) -> None:
         while self._events:
             msg, addr = self._events.popleft()
-            self._send(msg, addr)
-
-    def _set_stream(self, msg_id: int, interval_s: float) -> None:
-        self._streams[msg_id] = [interval_s, time.monotonic()]
-
-    def _urgent_streams(self, now: float) -> None:
-        """Mark streams due at once after a state change; override."""
-
-    def _send_streams(self, now: float) -> None:
-        self._urgent_streams(now)
-        for mid, s in self._streams.items():
-            interval, due = s
-            if interval <= 0 or now < due:
-                continue
-            s[1] = due + interval if now - due < interval else now + interval
-            for msg in self._build_all(mid):
-                self._send(msg)
-
-    # ------------------------------------------------------------------ message builders
-    def _build(self, mid: int):
-        b = self._builders().get(mid)
-        if b is None:
-            return None
-        with self._lock:
-            return b()
-
-    def _build_all(self, mid: int) -> list:
-        """The messages a stream sends when due: one, or several for a list (a builder may return a list)."""
-        m = self._build(mid)
-        if m is None:
-            return []
-        return m if isinstance(m, list) else [m]
-
-    def _builders(self) -> dict[int, Callable]:
-        b = self.__dict__.get("_builder_table")
-        if b is None:
-            b = self._builder_table = self._make_builders()
-        return b
-
-    def _make_builders(self) -> dict[int, Callable]:
-        return {}
+            self.send(msg, addr)
 
     # ------------------------------------------------------------------ input dispatch
     def _handle(self, msg, addr) -> None:
@@ -270,13 +246,23 @@ class MavNode:
         tc = getattr(msg, "target_component", None)
         if t == "PING":
             if msg.target_system == 0 and msg.target_component == 0:
-                self._send(self._mav.ping_encode(msg.time_usec, msg.seq, msg.get_srcSystem(),
-                                                 msg.get_srcComponent()), addr)
+                self.send(self.mav.ping_encode(msg.time_usec, msg.seq, msg.get_srcSystem(),
+                                               msg.get_srcComponent()), addr)
             return
         if ts is not None and ts not in (0, self.sysid):
             return
-        if tc is not None and tc not in (0, COMP_ID):
+        if tc is not None and tc not in (0, self.compid):
             return
-        h = self.HANDLERS.get(t)
+        h = self.handlers.get(t)
         if h is not None:
-            h(self, msg, addr)
+            h(msg, addr)
+
+
+def answer_timesync(node: MavNode):
+    """A TIMESYNC handler for `node`: answers a request (tc1 = 0) with its monotonic clock."""
+
+    def handler(msg, addr) -> None:
+        if msg.tc1 == 0:
+            node.send(node.mav.timesync_encode(time.monotonic_ns(), msg.ts1), addr)
+
+    return handler

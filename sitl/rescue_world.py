@@ -1,8 +1,8 @@
-"""The SITL's rescue world: the GER gateway, the airship, and task execution.
+"""The SITL's rescue world: the slot-level world behind the SITL's systems, and task execution.
 
 `MissionWorld` owns one `sitl.model.World` (world 0 of the scenario's seed,
 the same world `rescue-ctl evaluate --seed S` runs as its episode 0). It adds
-two MAVLink systems beside the UAVs (DESIGN.md, MAVLink contract):
+two MAVLink systems beside the UAVs (`sitl.stations`; DESIGN.md, MAVLink contract):
 
 * the **GER gateway** (sysid 201, ``MAV_TYPE_GROUND_ROVER``) streams the whole
   GER network — RESCUE_GER_STATUS for every GER (J may exceed the 254 usable
@@ -11,7 +11,7 @@ two MAVLink systems beside the UAVs (DESIGN.md, MAVLink contract):
 * the **airship** (sysid 200, ``MAV_TYPE_AIRSHIP``) hovers at its station and
   streams its position.
 
-Each UAV accepts RESCUE_OFFLOAD_COMMAND for the current slot. When every UAV
+Each UAV's payload (`sitl.payload`) accepts RESCUE_OFFLOAD_COMMAND for the current slot. When every UAV
 still answering has sent its command (or `SLOT_GRACE_S` of wall time after the
 first), the slot's tasks start together, with the airship's bandwidth and
 compute shared among its users (S7, S13). Each task is executed with
@@ -36,132 +36,27 @@ slot's GER availability (S27). Energies also drive each UAV's BATTERY_STATUS.
 
 from __future__ import annotations
 
+import functools
 import logging
 import threading
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Optional
 
 import numpy as np
 
-from mavlink_bridge.contract import (AIRSHIP_PORT_OFFSET, AIRSHIP_SYSID, GATEWAY_PORT_OFFSET,  # noqa: F401
-                                      GATEWAY_SYSID, digest64)
+from mavlink_bridge.contract import AIRSHIP_PORT_OFFSET, AIRSHIP_SYSID, GATEWAY_PORT_OFFSET, GATEWAY_SYSID, digest64
 from mavlink_bridge.dialect import rescue as mavlink
 from sitl.model import channel, energy, geometry, latency
 from sitl.model.scenario import Scenario
 from sitl.model.world import ChannelDraws, World, link_gain
 
-from .node import MavNode
+from .stations import Airship, GerGateway
 
 log = logging.getLogger(__name__)
 
 SLOT_GRACE_S = 2.0  # wall: start a slot this long after its first command even if some UAV is silent
 LOCAL, GER, AIRSHIP = (mavlink.RESCUE_TARGET_LOCAL, mavlink.RESCUE_TARGET_GER, mavlink.RESCUE_TARGET_AIRSHIP)
-
-
-# --------------------------------------------------------------------------- stations
-class Station(MavNode):
-    """A non-flying system: heartbeat, health, position; REQUEST_MESSAGE and
-    SET_MESSAGE_INTERVAL over the command protocol, UNSUPPORTED for the rest."""
-
-    MAV_TYPE = mavlink.MAV_TYPE_GENERIC
-
-    def __init__(self, sysid: int, *, clock, world: "MissionWorld", targets: list, **kw):
-        super().__init__(sysid, clock=clock, targets=targets, **kw)
-        self.world = world
-        self.commands_received = 0
-        self.acks_sent = 0
-
-    def _heartbeat_msg(self):
-        return self._mav.heartbeat_encode(
-            self.MAV_TYPE, mavlink.MAV_AUTOPILOT_PX4,
-            mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | mavlink.MAV_MODE_FLAG_AUTO_ENABLED,
-            (4 << 16) | (3 << 24), mavlink.MAV_STATE_ACTIVE)  # PX4 AUTO.LOITER
-
-    def _sys_status_msg(self):
-        s = mavlink.MAV_SYS_STATUS_SENSOR_GPS | mavlink.MAV_SYS_STATUS_SENSOR_BATTERY
-        return self._mav.sys_status_encode(s, s, s, 100, 24000, 100, 100, 0, 0, 0, 0, 0, 0)
-
-    def _position_msg(self, xyz):
-        lat, lon, h = self.world.geodesy.to_geodetic(*xyz)
-        return self._mav.global_position_int_encode(
-            self._time_boot_ms(), int(round(lat * 1e7)), int(round(lon * 1e7)), int(round(h * 1000)),
-            int(round(xyz[2] * 1000)), 0, 0, 0, 0)
-
-    def _command(self, msg, addr, command: int, p0: float, p1: float) -> None:
-        self.commands_received += 1
-        result = mavlink.MAV_RESULT_UNSUPPORTED
-        after = []
-        if command == mavlink.MAV_CMD_REQUEST_MESSAGE:
-            after = self._build_all(int(p0)) if np.isfinite(p0) else []
-            result = mavlink.MAV_RESULT_ACCEPTED if after else mavlink.MAV_RESULT_DENIED
-        elif command == mavlink.MAV_CMD_SET_MESSAGE_INTERVAL:
-            mid = int(p0) if np.isfinite(p0) else -1
-            if mid in self._builders() and np.isfinite(p1):
-                hz = self.DEFAULT_STREAMS.get(mid)
-                self._set_stream(mid, 0.0 if p1 == -1 else (1.0 / hz if p1 == 0 and hz else max(p1 * 1e-6, 0.01)))
-                result = mavlink.MAV_RESULT_ACCEPTED
-            else:
-                result = mavlink.MAV_RESULT_DENIED
-        self._send(self._mav.command_ack_encode(command, result, 0, 0, msg.get_srcSystem(),
-                                                msg.get_srcComponent()), addr)
-        self.acks_sent += 1
-        for m in after:
-            self._send(m, addr)
-
-    def _h_command_long(self, msg, addr) -> None:
-        self._command(msg, addr, msg.command, msg.param1, msg.param2)
-
-    def _h_command_int(self, msg, addr) -> None:
-        self._command(msg, addr, msg.command, msg.param1, msg.param2)
-
-    HANDLERS = {"COMMAND_LONG": _h_command_long, "COMMAND_INT": _h_command_int}
-
-
-class Airship(Station):
-    NAME = "airship"
-    MAV_TYPE = mavlink.MAV_TYPE_AIRSHIP
-    DEFAULT_STREAMS = {mavlink.MAVLINK_MSG_ID_HEARTBEAT: 1.0, mavlink.MAVLINK_MSG_ID_SYS_STATUS: 0.5,
-                       mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: 1.0}
-
-    def _make_builders(self):
-        return {mavlink.MAVLINK_MSG_ID_HEARTBEAT: self._heartbeat_msg,
-                mavlink.MAVLINK_MSG_ID_SYS_STATUS: self._sys_status_msg,
-                mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT:
-                    lambda: self._position_msg(self.world.scenario.airship_xyz)}
-
-
-class GerGateway(Station):
-    """One system for the whole GER network (J may exceed the usable system ids)."""
-
-    NAME = "ger-gateway"
-    MAV_TYPE = mavlink.MAV_TYPE_GROUND_ROVER
-    DEFAULT_STREAMS = {mavlink.MAVLINK_MSG_ID_HEARTBEAT: 1.0, mavlink.MAVLINK_MSG_ID_SYS_STATUS: 0.5,
-                       mavlink.MAVLINK_MSG_ID_RESCUE_SLOT_STATUS: 2.0,
-                       mavlink.MAVLINK_MSG_ID_RESCUE_GER_STATUS: 0.5,
-                       mavlink.MAVLINK_MSG_ID_RESCUE_SUBAREA: 0.5,
-                       mavlink.MAVLINK_MSG_ID_RESCUE_OBSTACLE: 0.2}
-
-    def __init__(self, *a, **kw):
-        super().__init__(*a, **kw)
-        self._last_slot = None
-
-    def _make_builders(self):
-        w = self.world
-        return {mavlink.MAVLINK_MSG_ID_HEARTBEAT: self._heartbeat_msg,
-                mavlink.MAVLINK_MSG_ID_SYS_STATUS: self._sys_status_msg,
-                mavlink.MAVLINK_MSG_ID_RESCUE_SLOT_STATUS: lambda: w.slot_status_msg(self._mav, self._time_boot_ms()),
-                mavlink.MAVLINK_MSG_ID_RESCUE_GER_STATUS: lambda: w.ger_status_msgs(self._mav, self._time_boot_ms()),
-                mavlink.MAVLINK_MSG_ID_RESCUE_SUBAREA: lambda: w.subarea_msgs(self._mav),
-                mavlink.MAVLINK_MSG_ID_RESCUE_OBSTACLE: lambda: w.obstacle_msgs(self._mav)}
-
-    def _urgent_streams(self, now: float) -> None:
-        slot = self.world.world.slot
-        if slot != self._last_slot:  # a new slot: its availability and visits go out at once
-            self._last_slot = slot
-            for mid in (mavlink.MAVLINK_MSG_ID_RESCUE_SLOT_STATUS, mavlink.MAVLINK_MSG_ID_RESCUE_GER_STATUS,
-                        mavlink.MAVLINK_MSG_ID_RESCUE_SUBAREA):
-                self._streams[mid][1] = now
 
 
 # --------------------------------------------------------------------------- tasks
@@ -191,18 +86,6 @@ class Task:
     done: bool = False
 
 
-@dataclass
-class _Leg:
-    """The horizontal track a UAV flew since the previous slot ended."""
-
-    points: list = field(default_factory=list)
-
-    def add(self, xy) -> None:
-        p = (float(xy[0]), float(xy[1]))
-        if not self.points or p != self.points[-1]:
-            self.points.append(p)
-
-
 class MissionWorld:
     """The slot-level world behind the SITL's systems; stepped by the fleet's physics thread."""
 
@@ -216,11 +99,11 @@ class MissionWorld:
         self.world = World(scenario, 1, seed)
         self.failures = dict(failures or {})  # uav index -> slot at which it stops answering
         self.vehicles: list = []
+        self.payloads: list = []  # the vehicles' rescue payloads, index u
         self.lock = threading.RLock()
         self.tasks: dict[int, Task] = {}  # uav index -> this slot's task
         self._first_command_wall: Optional[float] = None
         self._running = False
-        self._legs: list[_Leg] = []
         self.results_sent = 0
         self._last_result: dict[int, tuple] = {}  # uav index -> (task_id, its result frame)
         self.airship = Airship(AIRSHIP_SYSID, clock=clock, world=self, bind_host=bind_host, signing_key=signing_key,
@@ -233,11 +116,13 @@ class MissionWorld:
         self.scene = BulletScene(self.world)  # pybullet DIRECT: the solids, GERs, airship and UAVs
 
     def attach(self, vehicles: list) -> None:
-        """Bind the fleet's UAVs (index u = sysid − 1) to this world."""
+        """Bind the fleet's UAVs (index u = sysid − 1) to this world: their payloads run its
+        tasks, its energies drive their batteries."""
         self.vehicles = vehicles
-        self._legs = [_Leg() for _ in vehicles]
-        for v in vehicles:
-            v.mission_world = self
+        self.payloads = [v.payload for v in vehicles]
+        for u, v in enumerate(vehicles):
+            v.payload.world = self
+            v.energy_used_wh = functools.partial(self.energy_used_wh, u)
         self._apply_failures()
 
     # -- streams ------------------------------------------------------------------------
@@ -285,29 +170,28 @@ class MissionWorld:
     def energy_used_wh(self, u: int) -> float:
         return float(self.world.energy_used_wh[0, u])
 
-    def uav_state_msg(self, vehicle):
-        u = vehicle.sysid - 1
+    def uav_state(self, u: int) -> tuple:
+        """RESCUE_UAV_STATE's fields but the position: slot, P_u, B_u, energy used and left (Wh)."""
         w = self.world
         used = self.energy_used_wh(u)
-        return vehicle._mav.rescue_uav_state_encode(
-            w.slot, float(vehicle.pos[0]), float(vehicle.pos[1]), float(w.tx_power[0, u]),
-            float(w.bandwidth[0, u]), used, max(self.scenario.uav.battery_wh - used, 0.0))
+        return (w.slot, float(w.tx_power[0, u]), float(w.bandwidth[0, u]), used,
+                max(self.scenario.uav.battery_wh - used, 0.0))
 
     def battery_fraction(self, u: int) -> float:
         cap = self.scenario.uav.battery_wh
         return max(0.0, 1.0 - self.energy_used_wh(u) / cap)
 
     # -- commands -----------------------------------------------------------------------
-    def offload(self, vehicle, msg, addr) -> None:
-        """RESCUE_OFFLOAD_COMMAND from the I/O thread of UAV `vehicle`."""
-        u = vehicle.sysid - 1
+    def offload(self, payload, msg, addr) -> None:
+        """RESCUE_OFFLOAD_COMMAND from the I/O thread of UAV `payload.uav`'s payload."""
+        u = payload.uav
         w = self.world
         k_max = w.k_max
         with self.lock:
             # a repeated command (the controller re-sends until it has a result): one task, one result
             last = self._last_result.get(u)
             if last is not None and last[0] == msg.task_id:
-                vehicle._send(last[1], addr)
+                payload.send(last[1], addr)
                 return
             if u in self.tasks and self.tasks[u].task_id == msg.task_id:
                 return
@@ -317,9 +201,7 @@ class MissionWorld:
             if ok and msg.candidate < k_max:
                 ok = w.cell_gers[msg.subarea, msg.candidate] >= 0
             if not ok:
-                vehicle._send(vehicle._mav.rescue_offload_result_encode(
-                    msg.task_id, msg.slot, mavlink.RESCUE_RESULT_REJECTED, LOCAL, -1, 0, msg.local_share,
-                    *([0.0] * 9)), addr)
+                payload.reject(msg, addr)
                 return
             self.tasks[u] = Task(u, msg.task_id, msg.slot, msg.subarea, msg.candidate,
                                  float(msg.local_share), addr)
@@ -330,10 +212,10 @@ class MissionWorld:
     def step(self, dt: float) -> None:
         """One physics step (sim seconds), after the vehicles moved."""
         with self.lock:
-            for u, v in enumerate(self.vehicles):
-                self._legs[u].add(v.pos)
+            for p in self.payloads:
+                p.sample()
             if not self._running and self.tasks:
-                answering = [u for u, v in enumerate(self.vehicles) if not (v.silent or v._silence_pending)]
+                answering = [u for u, v in enumerate(self.vehicles) if v.answering]
                 waited = time.monotonic() - (self._first_command_wall or time.monotonic())
                 if all(u in self.tasks for u in answering) or waited > SLOT_GRACE_S:
                     self._start_slot()  # at the end of this step: tasks run from the next one
@@ -372,7 +254,8 @@ class MissionWorld:
     def _leg_energy(self, u: int) -> tuple[float, float]:
         """E^prop (S18) and E^dete (S19) of the leg flown since the previous slot ended."""
         scn, w = self.scenario, self.world
-        pts = np.asarray(self._legs[u].points or [self.vehicles[u].pos[:2]], dtype=float)
+        p = self.payloads[u]
+        pts = np.asarray(p.track.points or [p.position()[:2]], dtype=float)
         if len(pts) == 1:
             pts = np.vstack([pts, pts])
         cum = geometry.path_lengths(pts)
@@ -388,8 +271,8 @@ class MissionWorld:
     def _rate(self, t: Task) -> float:
         """S3–S9 at the UAV's live position, with this slot's draws for its candidate."""
         scn, w = self.scenario, self.world
-        v = self.vehicles[t.uav]
-        tx = np.array([[[[v.pos[0], v.pos[1], max(v.pos[2], 0.0)]]]])
+        pos = self.payloads[t.uav].position()
+        tx = np.array([[[[pos[0], pos[1], max(pos[2], 0.0)]]]])
         if t.airship:
             rx = np.asarray(scn.airship_xyz, dtype=float)[None, None, None]
         else:
@@ -442,12 +325,12 @@ class MissionWorld:
         served = LOCAL if not offloads else (AIRSHIP if t.airship else GER)
         late = t.latency > scn.tasks.deadline_s
         rate = (1.0 - t.share) * data / t.t_tran if offloads and t.t_tran > 0 else 0.0
-        v = self.vehicles[t.uav]
-        msg = v._mav.rescue_offload_result_encode(
+        p = self.payloads[t.uav]
+        msg = p.mav.rescue_offload_result_encode(
             t.task_id, t.slot, mavlink.RESCUE_RESULT_LATE if late else mavlink.RESCUE_RESULT_OK, served,
             t.ger if served == GER else -1, int(t.fallback and offloads), t.share, rate,
             t.t_local, t.t_tran, t.t_comp, t.latency, e_tran, e_comp, t.e_prop, t.e_dete)
-        v._queue(msg, t.reply_to)
+        p.queue(msg, t.reply_to)
         self._last_result[t.uav] = (t.task_id, msg)
         self.results_sent += 1
 
@@ -459,14 +342,13 @@ class MissionWorld:
         for u, t in self.tasks.items():
             areas[0, u] = t.area
             energy_wh[0, u] = t.energy_j / energy.J_PER_WH
-        end_xy = np.array([[v.pos[0], v.pos[1]] for v in self.vehicles])[None]
+        end_xy = np.array([[pos[0], pos[1]] for pos in (p.position() for p in self.payloads)])[None]
         self.world.commit(areas, end_xy, energy_wh)
         # the scene's UAV bodies follow slot by slot (they never block a ray: only solids do)
-        self.scene.set_uav_positions(np.array([v.pos for v in self.vehicles]))
+        self.scene.set_uav_positions(np.array([p.position() for p in self.payloads]))
         for u, v in enumerate(self.vehicles):
-            v.battery = self.battery_fraction(u)
-            self._legs[u] = _Leg()
-            self._legs[u].add(v.pos)
+            v.flight.battery = self.battery_fraction(u)
+            self.payloads[u].new_leg()
         self.tasks = {}
         self._first_command_wall = None
         self._running = False
@@ -475,6 +357,6 @@ class MissionWorld:
     def _apply_failures(self) -> None:
         for u, slot in self.failures.items():
             v = self.vehicles[u] if 0 <= u < len(self.vehicles) else None
-            if v is not None and self.world.slot >= slot and not (v.silent or v._silence_pending):
+            if v is not None and self.world.slot >= slot and v.answering:
                 log.warning("uav%d: fault injected at slot %d: it stops answering", u, self.world.slot)
                 v.go_silent()

@@ -1,0 +1,71 @@
+"""The command protocol: COMMAND_LONG and COMMAND_INT, each answered by exactly one COMMAND_ACK.
+
+The ack goes to the sender (its system, component and UDP address); a command no
+service registered is UNSUPPORTED, one whose handler raises is FAILED. Handlers run
+under the system's lock and may append (message, to_sender) pairs to send after the ack.
+"""
+
+from __future__ import annotations
+
+import logging
+from typing import Callable
+
+from mavlink_bridge.dialect import rescue as mavlink
+
+log = logging.getLogger(__name__)
+
+POSITION_COMMANDS = {  # COMMAND_INT x/y are lat/lon*1e7 for these
+    mavlink.MAV_CMD_DO_REPOSITION,
+    mavlink.MAV_CMD_NAV_TAKEOFF,
+    mavlink.MAV_CMD_NAV_LAND,
+    mavlink.MAV_CMD_DO_SET_HOME,
+}
+
+Handler = Callable[[tuple, int, list], int]
+"""handler(params p1..p7, frame, reply) -> MAV_RESULT; p5/p6 are degrees for POSITION_COMMANDS."""
+
+
+class CommandServer:
+    """COMMAND_LONG / COMMAND_INT for one `MavNode`; `register(command, handler)` per command."""
+
+    def __init__(self, node):
+        self.node = node
+        self.handlers: dict[int, Handler] = {}
+        self.received = 0
+        self.acks_sent = 0
+        node.on("COMMAND_LONG", self._h_command_long)
+        node.on("COMMAND_INT", self._h_command_int)
+
+    def register(self, command: int, handler: Handler) -> None:
+        self.handlers[command] = handler
+
+    def _h_command_long(self, msg, addr) -> None:
+        self._run(msg, addr, msg.command,
+                  (msg.param1, msg.param2, msg.param3, msg.param4, msg.param5, msg.param6, msg.param7),
+                  mavlink.MAV_FRAME_GLOBAL)
+
+    def _h_command_int(self, msg, addr) -> None:
+        if msg.command in POSITION_COMMANDS:
+            p5 = msg.x * 1e-7 if msg.x != 0 else float("nan")
+            p6 = msg.y * 1e-7 if msg.y != 0 else float("nan")
+        else:
+            p5, p6 = float(msg.x), float(msg.y)
+        self._run(msg, addr, msg.command, (msg.param1, msg.param2, msg.param3, msg.param4, p5, p6, msg.z), msg.frame)
+
+    def _run(self, msg, addr, command: int, p: tuple, frame: int) -> None:
+        node = self.node
+        self.received += 1
+        reply: list = []
+        handler = self.handlers.get(command)
+        try:
+            with node.lock:
+                result = handler(p, frame, reply) if handler is not None else mavlink.MAV_RESULT_UNSUPPORTED
+        except Exception:
+            log.exception("%s%d: command %d failed", node.NAME, node.sysid, command)
+            result = mavlink.MAV_RESULT_FAILED
+            reply = []
+        node.send(node.mav.command_ack_encode(command, result, 0, 0, msg.get_srcSystem(), msg.get_srcComponent()),
+                  addr)
+        self.acks_sent += 1
+        for m, to_sender in reply:
+            node.send(m, addr if to_sender else None)

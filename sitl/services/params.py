@@ -1,0 +1,108 @@
+"""The parameter protocol: a small parameter server (PARAM_REQUEST_LIST / _READ, PARAM_SET).
+
+Values of integer type travel byte-wise in PARAM_VALUE.param_value, the float
+whose bits are the int32, as PX4 does (MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE).
+"""
+
+from __future__ import annotations
+
+import struct
+from typing import Optional
+
+from mavlink_bridge.dialect import rescue as mavlink
+
+from .frames import finite
+
+INT_TYPES = {
+    mavlink.MAV_PARAM_TYPE_UINT8,
+    mavlink.MAV_PARAM_TYPE_INT8,
+    mavlink.MAV_PARAM_TYPE_UINT16,
+    mavlink.MAV_PARAM_TYPE_INT16,
+    mavlink.MAV_PARAM_TYPE_UINT32,
+    mavlink.MAV_PARAM_TYPE_INT32,
+}
+
+
+class ParamServer:
+    """Named parameters of one `MavNode`, in a fixed order (the PARAM_VALUE index)."""
+
+    def __init__(self, node, defaults: dict[str, tuple[float, int]], overrides: Optional[dict[str, float]] = None):
+        """defaults: name -> (value, MAV_PARAM_TYPE); overrides: name -> value, new names REAL32."""
+        self.node = node
+        self.names = list(defaults)
+        self.values = {k: v for k, (v, _t) in defaults.items()}
+        self.types = {k: t for k, (_v, t) in defaults.items()}
+        for k, v in (overrides or {}).items():
+            if k not in self.values:
+                self.names.append(k)
+                self.types[k] = mavlink.MAV_PARAM_TYPE_REAL32
+            self.values[k] = v
+        node.on("PARAM_REQUEST_LIST", self._h_param_request_list)
+        node.on("PARAM_REQUEST_READ", self._h_param_request_read)
+        node.on("PARAM_SET", self._h_param_set)
+
+    def value(self, name: str) -> float:
+        return float(self.values[name])
+
+    def get(self, name: str, default=None):
+        """The stored value as set (an int for integer types)."""
+        return self.values.get(name, default)
+
+    def _param_value_msg(self, name: str):
+        t = self.types[name]
+        v = self.values[name]
+        wire = _int_to_float_bits(int(v)) if t in INT_TYPES else float(v)
+        return self.node.mav.param_value_encode(name.encode(), wire, t, len(self.names), self.names.index(name))
+
+    def _h_param_request_list(self, msg, addr) -> None:
+        with self.node.lock:
+            msgs = [self._param_value_msg(n) for n in self.names]
+        for m in msgs:
+            self.node.send(m, addr)
+
+    def _h_param_request_read(self, msg, addr) -> None:
+        with self.node.lock:
+            if msg.param_index >= 0:
+                if msg.param_index >= len(self.names):
+                    return
+                name = self.names[msg.param_index]
+            else:
+                name = _param_name(msg.param_id)
+                if name not in self.values:
+                    return
+            m = self._param_value_msg(name)
+        self.node.send(m, addr)
+
+    def _h_param_set(self, msg, addr) -> None:
+        name = _param_name(msg.param_id)
+        with self.node.lock:
+            if name not in self.values:
+                return
+            stored = self.types[name]
+            v = float(msg.param_value)
+            if stored in INT_TYPES:
+                v = _float_bits_to_int(v) if msg.param_type in INT_TYPES else int(round(v)) if finite(v) else None
+                if v is None:
+                    return
+            elif not finite(v):
+                return
+            self.values[name] = v
+            m = self._param_value_msg(name)
+        self.node.send(m, addr)  # the setter first, then everyone else listening
+        for a in self.node.destinations():
+            if a != addr:
+                self.node.send(m, a)
+
+
+def _param_name(pid) -> str:
+    if isinstance(pid, bytes):
+        pid = pid.decode("ascii", "replace")
+    return str(pid).split("\x00", 1)[0]
+
+
+def _int_to_float_bits(v: int) -> float:
+    return struct.unpack("<f", struct.pack("<i", int(v)))[0]
+
+
+def _float_bits_to_int(v: float) -> int:
+    return struct.unpack("<i", struct.pack("<f", v))[0]
