@@ -85,6 +85,7 @@ CAPABILITIES = (
 FLIGHT_SW_VERSION = (1 << 24) | (15 << 16) | (0 << 8) | 0xFF
 
 FORCE_MAGIC = 21196  # MAV_CMD_COMPONENT_ARM_DISARM param2: force
+
 # name -> (default, MAV_PARAM_TYPE); PX4 names. NAV_ACC_RAD defaults to 2 m here
 # (PX4: 10 m) so waypoints are met closely in the kinematic model.
 DEFAULT_PARAMS: dict[str, tuple[float, int]] = {
@@ -121,8 +122,6 @@ DEFAULT_STREAMS: dict[int, float] = {
     mavlink.MAVLINK_MSG_ID_MISSION_CURRENT: 1.0,
     mavlink.MAVLINK_MSG_ID_SYSTEM_TIME: 1.0,
 }
-
-
 
 
 class Vehicle(MavNode):

@@ -259,3 +259,62 @@ def test_signing_rejects_unsigned_and_wrongly_signed_commands(sitl):
     acks = [m for _, m in got if m.get_type() == "COMMAND_ACK"]
     assert [a.result for a in acks] == [mavlink.MAV_RESULT_ACCEPTED] and uav.armed
     assert uav.rx_rejected_unsigned == 2
+
+
+class _Sink:
+    """Stands in for a node's UDP socket: keeps what the node sends."""
+
+    def __init__(self):
+        self.sent: list = []
+
+    def sendto(self, data, addr) -> int:
+        self.sent.append(data)
+        return len(data)
+
+
+def test_every_system_kind_serves_streams_and_commands_with_the_same_rules():
+    """SET_MESSAGE_INTERVAL, REQUEST_MESSAGE and unknown commands on a UAV, the gateway and the
+    airship, through each node's whole receive path: one ACK per command, the same rules, each
+    kind's shortest interval."""
+    fleet = Fleet(SCN.uav.count, gcs=None, homes=[tuple(p) for p in uav_start_positions(SCN)],
+                  scenario=SCN, seed=3)
+    gcs = mavlink.MAVLink(None, 250, 190)
+    hb = mavlink.MAVLINK_MSG_ID_HEARTBEAT
+    try:
+        kinds = {"uav": (fleet.vehicles[0], 0.001), "airship": (fleet.rescue_world.airship, 0.01),
+                 "ger-gateway": (fleet.rescue_world.gateway, 0.01)}
+        for name, (node, shortest) in kinds.items():
+            assert node.NAME == name
+            node.sock = sink = _Sink()
+
+            def command(cmd, p1=0.0, p2=0.0):
+                sink.sent.clear()
+                node.on_datagram(gcs.command_long_encode(node.sysid, 1, cmd, 0, p1, p2, 0, 0, 0, 0, 0).pack(gcs),
+                                 ("127.0.0.1", 9))
+                parser = mavlink.MAVLink(None, 250, 190)
+                out = [m for data in sink.sent for m in parser.parse_buffer(data) or []]
+                acks = [m for m in out if m.get_type() == "COMMAND_ACK"]
+                assert len(acks) == 1 and acks[0].command == cmd, (name, out)
+                return acks[0].result, [m.get_type() for m in out]
+
+            interval = mavlink.MAV_CMD_SET_MESSAGE_INTERVAL
+            assert command(interval, hb, 200_000)[0] == mavlink.MAV_RESULT_ACCEPTED
+            assert node.telemetry.interval(hb) == pytest.approx(0.2)
+            assert command(interval, hb, 1)[0] == mavlink.MAV_RESULT_ACCEPTED
+            assert node.telemetry.interval(hb) == shortest
+            assert command(interval, hb, -1)[0] == mavlink.MAV_RESULT_ACCEPTED
+            assert node.telemetry.interval(hb) == 0.0
+            assert command(interval, hb, 0)[0] == mavlink.MAV_RESULT_ACCEPTED
+            assert node.telemetry.interval(hb) == pytest.approx(1.0)  # the default, 1 Hz
+            assert command(interval, hb, -5)[0] == mavlink.MAV_RESULT_DENIED
+            assert command(interval, hb, float("nan"))[0] == mavlink.MAV_RESULT_DENIED
+            assert command(interval, 999_999, 100_000)[0] == mavlink.MAV_RESULT_DENIED
+            assert node.telemetry.interval(hb) == pytest.approx(1.0)
+            assert command(mavlink.MAV_CMD_REQUEST_MESSAGE, hb) == (mavlink.MAV_RESULT_ACCEPTED,
+                                                                     ["COMMAND_ACK", "HEARTBEAT"])
+            assert command(mavlink.MAV_CMD_REQUEST_MESSAGE, 999_999)[0] == mavlink.MAV_RESULT_DENIED
+            assert command(mavlink.MAV_CMD_DO_SET_SERVO, 1, 1500)[0] == mavlink.MAV_RESULT_UNSUPPORTED
+            assert node.acks_sent == node.commands_received == 10
+            node.sock = None
+    finally:
+        fleet.rescue_world.scene.close()

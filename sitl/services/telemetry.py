@@ -48,6 +48,11 @@ class Telemetry:
         """Send `mid` every interval_s wall seconds from now (0: not at all)."""
         self._streams[mid] = [interval_s, time.monotonic()]
 
+    def interval(self, mid: int) -> float:
+        """Stream `mid`'s interval in wall seconds (0: not streamed)."""
+        s = self._streams.get(mid)
+        return s[0] if s is not None else 0.0
+
     def send_now(self, mid: int, now: float) -> None:
         """Make stream `mid` due at once."""
         self._streams[mid][1] = now
