@@ -318,3 +318,36 @@ def test_every_system_kind_serves_streams_and_commands_with_the_same_rules():
             node.sock = None
     finally:
         fleet.rescue_world.scene.close()
+
+
+def test_rescue_payload_runs_on_a_component_of_its_own():
+    """The payload needs a link, a stream table and the UAV's position only: on a bare node as
+    component 191 (as it would sit beside a real PX4) it answers offload commands addressed to it,
+    streams nothing without a rescue world, and records the track from the position."""
+    from sitl.clock import SimClock
+    from sitl.payload import RescuePayload
+    from sitl.services import MavNode, Telemetry
+
+    compid = mavlink.MAV_COMP_ID_ONBOARD_COMPUTER
+    node = MavNode(1, clock=SimClock(), targets=[], compid=compid)
+    telemetry = Telemetry(node, {})
+    pos = np.array([10.0, 20.0, 30.0])
+    payload = RescuePayload(node, telemetry, position=lambda: pos)
+    node.sock = sink = _Sink()
+    gcs = mavlink.MAVLink(None, 250, 190)
+    for target in (1, compid):  # the autopilot's component is not the payload's
+        node.on_datagram(gcs.rescue_offload_command_encode(1, target, 7, 0, 0, mavlink.RESCUE_TARGET_AIRSHIP,
+                                                           SCN.k_max, -1, 0.5).pack(gcs), ("127.0.0.1", 9))
+    parser = mavlink.MAVLink(None, 250, 190)
+    out = [m for data in sink.sent for m in parser.parse_buffer(data) or []]
+    assert [(m.get_type(), m.get_srcComponent(), m.task_id, m.result) for m in out] == [
+        ("RESCUE_OFFLOAD_RESULT", compid, 7, mavlink.RESCUE_RESULT_REJECTED)]
+    assert telemetry.interval(mavlink.MAVLINK_MSG_ID_RESCUE_UAV_STATE) == pytest.approx(0.5)
+    assert telemetry.build_all(mavlink.MAVLINK_MSG_ID_RESCUE_UAV_STATE) == []
+    payload.sample()
+    pos[0] = 11.0
+    payload.sample()
+    payload.sample()
+    assert payload.track.points == [(10.0, 20.0), (11.0, 20.0)]
+    payload.new_leg()
+    assert payload.track.points == [(11.0, 20.0)]
