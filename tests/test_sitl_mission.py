@@ -22,7 +22,8 @@ from sitl.model import channel, latency
 from sitl.model import scenario as scenario_mod
 from sitl.model.world import World, link_gain, uav_start_positions
 from mavlink_bridge.signing import signing_key
-from sitl.vehicle import FORCE_MAGIC, Fleet
+from sitl.fleet import Fleet
+from sitl.vehicle import FORCE_MAGIC
 
 SCN = scenario_mod.load("tiny")
 
@@ -158,7 +159,7 @@ def test_bad_offload_commands_are_rejected_at_once(sitl):
     res = _results(c, 4)
     assert set(res) == {1, 2, 3, 4}
     assert {r.result for r in res.values()} == {mavlink.RESCUE_RESULT_REJECTED}
-    assert fleet.mission.world.slot == 0 and not fleet.mission.tasks
+    assert fleet.rescue_world.world.slot == 0 and not fleet.rescue_world.tasks
 
 
 def _hover(fleet, c):
@@ -214,16 +215,16 @@ def test_offload_result_equals_the_slot_model_for_the_same_geometry(sitl):
         assert r.latency == pytest.approx(want, rel=1e-9)
         assert r.e_tran == pytest.approx(world.tx_power[0, u] * t_tran, rel=1e-9)
     deadline = time.monotonic() + 5
-    while fleet.mission.world.slot != 1:  # committed: slot 1 announced
+    while fleet.rescue_world.world.slot != 1:  # committed: slot 1 announced
         c.pump(0.1)
         assert time.monotonic() < deadline
-    used = fleet.mission.world.energy_used_wh[0]
+    used = fleet.rescue_world.world.energy_used_wh[0]
     assert (used > 0).all()
     # a repeated command (the controller re-sends when a result is lost) gets the same result, no new task
     _offload(c, 0, 11, area=2, share=0.25)
     again = _results(c, 1)
     assert again[11].result == res[11].result and again[11].latency == res[11].latency
-    assert fleet.mission.world.slot == 1 and not fleet.mission.tasks
+    assert fleet.rescue_world.world.slot == 1 and not fleet.rescue_world.tasks
     is_bat = lambda n, m: n == "uav0" and m.get_type() == "BATTERY_STATUS" and m.energy_consumed > 0  # noqa: E731
     got = c.pump(5.0, lambda g: any(is_bat(n, m) for n, m in g))
     bat = [m for n, m in got if is_bat(n, m)][-1]
@@ -258,3 +259,95 @@ def test_signing_rejects_unsigned_and_wrongly_signed_commands(sitl):
     acks = [m for _, m in got if m.get_type() == "COMMAND_ACK"]
     assert [a.result for a in acks] == [mavlink.MAV_RESULT_ACCEPTED] and uav.armed
     assert uav.rx_rejected_unsigned == 2
+
+
+class _Sink:
+    """Stands in for a node's UDP socket: keeps what the node sends."""
+
+    def __init__(self):
+        self.sent: list = []
+
+    def sendto(self, data, addr) -> int:
+        self.sent.append(data)
+        return len(data)
+
+
+def test_every_system_kind_serves_streams_and_commands_with_the_same_rules():
+    """SET_MESSAGE_INTERVAL, REQUEST_MESSAGE and unknown commands on a UAV, the gateway and the
+    airship, through each node's whole receive path: one ACK per command, the same rules, each
+    kind's shortest interval."""
+    fleet = Fleet(SCN.uav.count, gcs=None, homes=[tuple(p) for p in uav_start_positions(SCN)],
+                  scenario=SCN, seed=3)
+    gcs = mavlink.MAVLink(None, 250, 190)
+    hb = mavlink.MAVLINK_MSG_ID_HEARTBEAT
+    try:
+        kinds = {"uav": (fleet.vehicles[0], 0.001), "airship": (fleet.rescue_world.airship, 0.01),
+                 "ger-gateway": (fleet.rescue_world.gateway, 0.01)}
+        for name, (node, shortest) in kinds.items():
+            assert node.NAME == name
+            node.sock = sink = _Sink()
+
+            def command(cmd, p1=0.0, p2=0.0):
+                sink.sent.clear()
+                node.on_datagram(gcs.command_long_encode(node.sysid, 1, cmd, 0, p1, p2, 0, 0, 0, 0, 0).pack(gcs),
+                                 ("127.0.0.1", 9))
+                parser = mavlink.MAVLink(None, 250, 190)
+                out = [m for data in sink.sent for m in parser.parse_buffer(data) or []]
+                acks = [m for m in out if m.get_type() == "COMMAND_ACK"]
+                assert len(acks) == 1 and acks[0].command == cmd, (name, out)
+                return acks[0].result, [m.get_type() for m in out]
+
+            interval = mavlink.MAV_CMD_SET_MESSAGE_INTERVAL
+            assert command(interval, hb, 200_000)[0] == mavlink.MAV_RESULT_ACCEPTED
+            assert node.telemetry.interval(hb) == pytest.approx(0.2)
+            assert command(interval, hb, 1)[0] == mavlink.MAV_RESULT_ACCEPTED
+            assert node.telemetry.interval(hb) == shortest
+            assert command(interval, hb, -1)[0] == mavlink.MAV_RESULT_ACCEPTED
+            assert node.telemetry.interval(hb) == 0.0
+            assert command(interval, hb, 0)[0] == mavlink.MAV_RESULT_ACCEPTED
+            assert node.telemetry.interval(hb) == pytest.approx(1.0)  # the default, 1 Hz
+            assert command(interval, hb, -5)[0] == mavlink.MAV_RESULT_DENIED
+            assert command(interval, hb, float("nan"))[0] == mavlink.MAV_RESULT_DENIED
+            assert command(interval, 999_999, 100_000)[0] == mavlink.MAV_RESULT_DENIED
+            assert node.telemetry.interval(hb) == pytest.approx(1.0)
+            assert command(mavlink.MAV_CMD_REQUEST_MESSAGE, hb) == (mavlink.MAV_RESULT_ACCEPTED,
+                                                                     ["COMMAND_ACK", "HEARTBEAT"])
+            assert command(mavlink.MAV_CMD_REQUEST_MESSAGE, 999_999)[0] == mavlink.MAV_RESULT_DENIED
+            assert command(mavlink.MAV_CMD_DO_SET_SERVO, 1, 1500)[0] == mavlink.MAV_RESULT_UNSUPPORTED
+            assert node.acks_sent == node.commands_received == 10
+            node.sock = None
+    finally:
+        fleet.rescue_world.scene.close()
+
+
+def test_rescue_payload_runs_on_a_component_of_its_own():
+    """The payload needs a link, a stream table and the UAV's position only: on a bare node as
+    component 191 (as it would sit beside a real PX4) it answers offload commands addressed to it,
+    streams nothing without a rescue world, and records the track from the position."""
+    from sitl.clock import SimClock
+    from sitl.payload import RescuePayload
+    from sitl.services import MavNode, Telemetry
+
+    compid = mavlink.MAV_COMP_ID_ONBOARD_COMPUTER
+    node = MavNode(1, clock=SimClock(), targets=[], compid=compid)
+    telemetry = Telemetry(node, {})
+    pos = np.array([10.0, 20.0, 30.0])
+    payload = RescuePayload(node, telemetry, position=lambda: pos)
+    node.sock = sink = _Sink()
+    gcs = mavlink.MAVLink(None, 250, 190)
+    for target in (1, compid):  # the autopilot's component is not the payload's
+        node.on_datagram(gcs.rescue_offload_command_encode(1, target, 7, 0, 0, mavlink.RESCUE_TARGET_AIRSHIP,
+                                                           SCN.k_max, -1, 0.5).pack(gcs), ("127.0.0.1", 9))
+    parser = mavlink.MAVLink(None, 250, 190)
+    out = [m for data in sink.sent for m in parser.parse_buffer(data) or []]
+    assert [(m.get_type(), m.get_srcComponent(), m.task_id, m.result) for m in out] == [
+        ("RESCUE_OFFLOAD_RESULT", compid, 7, mavlink.RESCUE_RESULT_REJECTED)]
+    assert telemetry.interval(mavlink.MAVLINK_MSG_ID_RESCUE_UAV_STATE) == pytest.approx(0.5)
+    assert telemetry.build_all(mavlink.MAVLINK_MSG_ID_RESCUE_UAV_STATE) == []
+    payload.sample()
+    pos[0] = 11.0
+    payload.sample()
+    payload.sample()
+    assert payload.track.points == [(10.0, 20.0), (11.0, 20.0)]
+    payload.new_leg()
+    assert payload.track.points == [(11.0, 20.0)]
