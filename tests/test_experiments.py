@@ -12,7 +12,7 @@ from controller.baselines import make_policy
 from controller.env import RescueEnv
 from controller.evaluate import evaluate
 from controller.experiments import (
-    EVAL_SEED_OFFSET, EXPERIMENTS, LABELS, METHODS, PANELS, Budget, _reward_of, run_experiment,
+    EVAL_SEED_OFFSET, EXPERIMENTS, LABELS, METHODS, PANELS, Budget, reward_of, run_experiment,
 )
 from sitl.model.scenario import load
 
@@ -114,7 +114,7 @@ def test_reward_from_p3_cost_matches_episode_reward():
         if r.done:
             break
     report = evaluate(scn, "greedy", episodes, seed)
-    assert _reward_of(report["metrics"], scn)["mean"] == pytest.approx(ret.mean(), rel=1e-9)
+    assert reward_of(report["metrics"], scn)["mean"] == pytest.approx(ret.mean(), rel=1e-9)
 
 
 def test_unknown_experiment(tmp_path):
