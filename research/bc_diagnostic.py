@@ -5,11 +5,11 @@ greedy episodes of paper-fig9 (worlds 10**6…), checked on 200 held-out episode
 on 200 episodes of seed 1000. `--candidate-features` appends each candidate's mean-channel
 remote time and energy and the local time and energy (greedy's own inputs) to the observation.
 
-    .venv/bin/python scripts/bc_diagnostic.py [--candidate-features] [--episodes 1000] [--steps 4000]
+    .venv/bin/python research/bc_diagnostic.py [--candidate-features] [--episodes 1000] [--steps 4000]
 
 `--episodes` sets the greedy episodes cloned (5 slots each), `--steps` the Adam steps.
 """
-import sys
+import argparse
 import time
 
 import numpy as np
@@ -37,14 +37,13 @@ def cand_features(ctx):
     e_loc = ((out.e_comp + out.e_prop + out.e_dete)[..., on][..., :1]) / 3600 / eb
     f = np.concatenate([np.log1p(t_rem), e_off, np.log1p(t_loc), e_loc], -1)
     return f.astype(np.float32)
-WITH_FEATURES = "--candidate-features" in sys.argv
-
-
-def _arg(name: str, default: int) -> int:
-    return int(sys.argv[sys.argv.index(name) + 1]) if name in sys.argv else default
-
-
-EPISODES, STEPS = _arg("--episodes", 1000), _arg("--steps", 4000)
+_ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+_ap.add_argument("--candidate-features", action="store_true",
+                 help="append greedy's own per-candidate inputs to the observation")
+_ap.add_argument("--episodes", type=int, default=1000, help="greedy episodes cloned (5 slots each)")
+_ap.add_argument("--steps", type=int, default=4000, help="Adam steps")
+_args = _ap.parse_args()
+WITH_FEATURES, EPISODES, STEPS = _args.candidate_features, _args.episodes, _args.steps
 
 
 def aug(ctx):

@@ -6,13 +6,13 @@ local, and local's otherwise. This "critic-pick" policy is centralised (it needs
 observation), so it is a measurement of the critic, not a policy to ship. It prints its P3 cost
 on 200 episodes of seed 1000 of paper-fig9 and the share of decisions where greedy was picked.
 
-    .venv/bin/python scripts/critic_diagnostic.py [--corners] CHECKPOINT [CHECKPOINT ...]
+    .venv/bin/python research/critic_diagnostic.py [--corners] CHECKPOINT [CHECKPOINT ...]
 
 `--corners`: the critic chooses instead among all K_max + 2 corners of the action space (local,
 or a full offload to each valid GER slot or the airship), the other UAVs acting from their actors.
 """
+import argparse
 import json
-import sys
 
 import numpy as np
 import torch
@@ -87,7 +87,11 @@ def corner_pick(path: str) -> dict:
 
 
 if __name__ == "__main__":
-    args = sys.argv[1:]
-    pick = corner_pick if "--corners" in args else critic_pick
-    for arg in (a for a in args if a != "--corners"):
-        print(json.dumps(pick(arg)), flush=True)
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--corners", action="store_true",
+                    help="choose among all K_max + 2 corners of the action space instead")
+    ap.add_argument("checkpoints", nargs="+", metavar="CHECKPOINT", help="hg-maddpg or maddpg policy files")
+    args = ap.parse_args()
+    pick = corner_pick if args.corners else critic_pick
+    for path in args.checkpoints:
+        print(json.dumps(pick(path)), flush=True)

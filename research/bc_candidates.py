@@ -13,7 +13,7 @@ STEPS steps of 512 slots), evaluated on 200 episodes of seed 1000 (local 57.78, 
   `policies.nets.decision_cloning_loss` on the unclipped x₀ (cross-entropy on the target,
   squared error on the share) instead of S37.
 
-    .venv/bin/python scripts/bc_candidates.py MODE [EPISODES] [STEPS] [SEED] [--hidden H]
+    .venv/bin/python research/bc_candidates.py MODE [EPISODES] [STEPS] [SEED] [--hidden H]
         [--share pool|chosen|scored] [--predict epsilon|x0] [--local-margin M]
 
 SEED (default 0) seeds torch and the batches and moves the cloned worlds to 10**6 + SEED·10**5;

@@ -1,14 +1,14 @@
-"""Diagnostic (docs/learning.md, sixth session): which decisions of a policy miss deadlines?
+"""Diagnostic (docs/learning.md): which decisions of a policy miss deadlines?
 
 For every task that a policy fails on paper-fig9 (200 episodes of SEED), print the policy's
 target and ς beside greedy's decision for the same slot and state. Greedy is evaluated on the
 policy's own trajectory, so both read the same observation.
 
-    .venv/bin/python scripts/deadline_misses.py POLICY [SEED]
+    .venv/bin/python research/deadline_misses.py POLICY [SEED]
 
 POLICY: a policy name (hg-maddpg, maddpg, local, …) or a checkpoint file; SEED defaults to 1000.
 """
-import sys
+import argparse
 
 import numpy as np
 import torch
@@ -22,7 +22,11 @@ torch.set_num_threads(1)
 SCN = load("paper-fig9")
 
 if __name__ == "__main__":
-    name, seed = sys.argv[1], int(sys.argv[2]) if len(sys.argv) > 2 else 1000
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("policy", help="a policy name (hg-maddpg, maddpg, local, …) or a checkpoint file")
+    ap.add_argument("seed", nargs="?", type=int, default=1000, help="evaluation seed (default 1000)")
+    args = ap.parse_args()
+    name, seed = args.policy, args.seed
     policy = make_policy(name, seed) if name in POLICIES else load_policy(name, SCN)
     greedy = make_policy("greedy")
     env = RescueEnv(SCN, 200, seed)

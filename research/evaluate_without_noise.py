@@ -4,8 +4,9 @@
 but the last). This runs the same evaluation with `Diffusion.sample_without_noise` instead:
 200 episodes of seed 1000 on paper-fig9, one JSON line per checkpoint.
 
-    .venv/bin/python scripts/evaluate_without_noise.py CHECKPOINT [CHECKPOINT ...]
+    .venv/bin/python research/evaluate_without_noise.py CHECKPOINT [CHECKPOINT ...]
 """
+import argparse
 import json
 import sys
 
@@ -18,7 +19,9 @@ from sitl.model.scenario import load
 torch.set_num_threads(1)
 SCENARIO = load("paper-fig9")
 
-for path in sys.argv[1:]:
+ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+ap.add_argument("checkpoints", nargs="+", metavar="CHECKPOINT", help="hg-maddpg policy files")
+for path in ap.parse_args().checkpoints:
     policy = load_policy(path, SCENARIO)
     if policy.algo != "hg-maddpg":
         sys.exit(f"{path}: a {policy.algo} checkpoint; only hg-maddpg samples a chain")
