@@ -125,6 +125,8 @@ def evaluate(
 
 @app.command()
 def train(
+    ctx: typer.Context,
+    recipe: Optional[str] = typer.Option(None, help="Shipped recipe name or TOML file; given options and --set override it."),
     algo: str = typer.Option("hg-maddpg", help="hg-maddpg, maddpg or mappo."),
     scenario: str = typer.Option("paper-fig9", help="Preset name or TOML file."),
     episodes: int = typer.Option(300, help="Episodes in total (W run in parallel per iteration)."),
@@ -150,14 +152,16 @@ def train(
     """Train HG-MADDPG, MADDPG or MAPPO on the vectorised environment, with resumable checkpoints."""
     import torch
 
+    from .recipe import apply as apply_recipe
     from .train import ALGOS, config_class, parse_overrides, train as run
 
+    (algo, scenario, episodes, seed, worlds, demos, demo_episodes, demo_weight), base = apply_recipe(recipe, ctx)
     if algo not in ALGOS:
         raise UsageProblem(f"--algo '{algo}': use one of {', '.join(ALGOS)}")
     _positive("--episodes", episodes)
     _positive("--worlds", worlds)
     _positive("--threads", threads)
-    overrides: dict = {}
+    overrides: dict = base
     if batch:
         if algo == "mappo":
             raise UsageProblem("--batch applies to hg-maddpg and maddpg (MAPPO uses whole rollouts)")
