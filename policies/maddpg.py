@@ -23,80 +23,40 @@ from .replay import PrioritizedReplay
 
 @dataclass
 class MADDPGConfig:
+    """Settings of HG-MADDPG and MADDPG: the paper's (SPEC §9–§10) first, then what SPEC leaves
+    to us, then the research switches measured in docs/learning.md. Every research switch
+    defaults to off (the paper's learner); the shipped checkpoints turn several on
+    (`policies/recipes/shipped-*.toml`). Checkpoints store these fields by name."""
+
+    # -- the paper's settings (SPEC §9–§10, paper §VI-A) --
     algo: str = "hg-maddpg"
     """'hg-maddpg' (diffusion actor) or 'maddpg' (MLP actor, tanh output)."""
     lr_actor: float = 1e-4
     """Actor learning rate (paper §VI-A: 10⁻⁴)."""
     lr_critic: float = 1e-4
-    """Critic learning rate."""
+    """Critic learning rate (paper §VI-A: 10⁻⁴)."""
     batch: int = 512
     """Mini-batch size (SPEC §10 default; the paper's sweep finds 300 best)."""
     gamma: float = 0.9
-    """Discount γ_m (SPEC §9)."""
-    tau: float = 0.01
-    """Soft target update rate."""
+    """Discount γ_m (SPEC §9; `train` sets the scenario's)."""
     hidden: int = 256
     """Hidden units of the one hidden layer of actors and critics (SPEC §10)."""
     diffusion_steps: int = 5
     """T of the DDPM actor (SPEC §10 default 5)."""
-    critic_layers: int = 1
-    """Hidden layers of each critic (SPEC §10: one; more is a documented, measured option)."""
-    actor_net: str = "mlp"
-    """hg-maddpg's ε-network: 'mlp' (SPEC §10: one hidden layer of `hidden`) or 'candidates'
-    (ours, a deviation): `policies.nets.AgentCandidateNet`, one shared two-layer network per GER
-    slot and the airship with a max-pool between them, `candidate_hidden` units per candidate."""
-    candidate_hidden: int = 64
-    """Hidden units per candidate of the 'candidates' ε-network."""
-    candidate_share: str = "pool"
-    """Where the 'candidates' ε-network takes the share from: 'pool' (a max-pool over the
-    candidates), 'chosen' (the candidate x_t's scores point to) or 'scored' (the one its own
-    output scores point to); `Diffusion(share_from=…)`."""
-    diffusion_predict: str = "epsilon"
-    """What hg-maddpg's network outputs: 'epsilon' (SPEC §10) or 'x0' (ours: x̂₀, from which
-    ε_θ is formed; `Diffusion(predict=…)`)."""
-    critic_input: str = "x0"
-    """'x0': the critic sees the raw action vector (S26). 'decision' (ours, a deviation): it sees
-    the decision x₀ decodes to — the arg-max target one-hot, the share — and the actor's
-    gradient reaches its scores through a straight-through softmax (the Gumbel-softmax
-    estimator MADDPG uses for discrete actions, without the noise); see docs/learning.md."""
-    decision_temperature: float = 0.2
-    """Softmax temperature of the straight-through target gradient ('decision' only)."""
-    bc_weight: float = 0.0
-    """Weight of the S37 denoising loss on high-value replay actions (those with a positive
-    one-step advantage over the actor's action); hg-maddpg only; 0 turns it off."""
-    demo_weight: float = 0.0
-    """Weight of a behaviour-cloning loss on demonstration transitions (DDPG from
-    demonstrations): S37's denoising loss for the diffusion actor, squared error for the MLP
-    actor; 0 turns it off (ours, not the paper's; see docs/learning.md)."""
-    demo_loss: str = "denoise"
-    """The behaviour-cloning term: 'denoise' (S37's denoising loss for the diffusion actor,
-    squared error for the MLP actor) or 'decision' (ours): `policies.nets.decision_cloning_loss`
-    on the actor's own x₀ — through the whole denoising chain for the diffusion actor — read as
-    S26 decodes it (cross-entropy on the target where the demonstration offloads, squared error
-    on the share)."""
-    demo_local_margin: float = 0.0
-    """'decision' loss only: where the demonstration processes locally, push ς to at least
-    1 + this (`decision_cloning_loss(local_margin=…)`) instead of to exactly 1; 0: off."""
-    demo_q_filter: bool = True
-    """Clone a demonstration action only where the critic rates it above the actor's own action
-    for that agent (the Q-filter of Nair et al. 2018): bad demonstrations are not copied."""
-    demo_pretrain: int = 0
-    """Updates before the first environment step (the pre-training of DDPG from demonstrations,
-    Hester et al. 2018 / Nair et al. 2018; ours): the critic learns on the demonstrations'
-    replay while the actor learns the behaviour-cloning term alone, without the Q-filter, at
-    `demo_pretrain_lr`. Training then goes on at `lr_actor`. Needs demonstrations; 0: off."""
-    demo_pretrain_lr: float = 1e-3
-    """Actor learning rate of the `demo_pretrain` updates."""
     eps_start: float = 0.9
     """ε₀ of ε-greedy exploration (paper)."""
     eps_decay: float = 1e-4
     """Multiplicative decay of ε per stored world-slot transition (paper's rate)."""
+
+    # -- what SPEC leaves to us: replay, targets, exploration floor, update schedule --
     eps_min: float = 0.05
     """Floor of ε (ours)."""
+    tau: float = 0.01
+    """Soft target update rate."""
     buffer: int = 100_000
     """Replay capacity in joint transitions."""
     per_alpha: float = 0.6
-    """Priority exponent α."""
+    """Priority exponent α of the prioritised replay."""
     per_beta: float = 0.4
     """Initial importance-weight exponent β, annealed to 1 over `per_beta_steps` updates."""
     per_beta_steps: int = 20_000
@@ -108,10 +68,41 @@ class MADDPGConfig:
     warmup: int = 32
     """Joint transitions stored before the first update (batches draw with replacement)."""
     reward_scale: float = 150.0
-    """Rewards are divided by this for learning (default V·τ of the default scenario)."""
+    """Rewards are divided by this for learning (`train` sets V·τ of the scenario)."""
     reward_clip: float = 10.0
-    """Scaled rewards are clipped below at −reward_clip (a task that misses its deadline
-    by hours would otherwise dominate the critic); evaluation uses the true S22 cost."""
+    """Scaled rewards are clipped below at −reward_clip; evaluation uses the true S22 cost."""
+    critic_layers: int = 1
+    """Hidden layers of each critic (SPEC §10: one; more is a documented, measured option)."""
+
+    # -- research switches: networks (docs/learning.md) --
+    actor_net: str = "mlp"
+    """hg-maddpg's ε-network: 'mlp' (SPEC §10) or 'candidates' (`nets.AgentCandidateNet`, ours)."""
+    candidate_hidden: int = 64
+    """Hidden units per candidate (GER slot or airship) of the 'candidates' ε-network."""
+    candidate_share: str = "pool"
+    """Where 'candidates' takes the share from: 'pool', 'chosen' or 'scored' (`Diffusion(share_from=…)`)."""
+    diffusion_predict: str = "epsilon"
+    """What hg-maddpg's network outputs: 'epsilon' (SPEC §10) or 'x0' (ours; `Diffusion(predict=…)`)."""
+    critic_input: str = "x0"
+    """The critic sees the raw action 'x0' (S26) or the 'decision' it decodes to (ours, straight-through)."""
+    decision_temperature: float = 0.2
+    """Softmax temperature of the straight-through target gradient ('decision' critic only)."""
+
+    # -- research switches: cloning and demonstrations (docs/learning.md) --
+    bc_weight: float = 0.0
+    """Weight of S37's denoising loss on replay actions with a positive one-step advantage; 0: off."""
+    demo_weight: float = 0.0
+    """Weight of the behaviour-cloning loss on demonstrations (DDPG from demonstrations); 0: off."""
+    demo_loss: str = "denoise"
+    """Cloning loss: 'denoise' (S37, or squared error for MLP) or 'decision' (`nets.decision_cloning_loss`)."""
+    demo_local_margin: float = 0.0
+    """'decision' loss: push ς of local demonstrations to at least 1 + this, not to 1; 0: off."""
+    demo_q_filter: bool = True
+    """Clone a demonstration only where the critic rates it above the actor's action (Nair et al. 2018)."""
+    demo_pretrain: int = 0
+    """Updates on the demonstrations alone before the first environment step (needs demos); 0: off."""
+    demo_pretrain_lr: float = 1e-3
+    """Actor learning rate of the `demo_pretrain` updates."""
 
     def __post_init__(self) -> None:
         for name, allowed in (("algo", ("hg-maddpg", "maddpg")), ("actor_net", ("mlp", "candidates")),
