@@ -14,11 +14,11 @@ then `--set KEY=VALUE`.
 from __future__ import annotations
 
 import tomllib
-from dataclasses import dataclass, field, fields
+from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
 
-from .train import ALGOS, config_class
+from .train import ALGOS, config_class, config_fields
 
 RUN_KEYS = {"algo": str, "scenario": str, "episodes": int, "seed": int, "worlds": int,
             "demos": str, "demo_episodes": int}
@@ -84,9 +84,7 @@ def parse(data: dict, source: str) -> Recipe:
         if key in run and run[key] < 1:
             raise ValueError(f"{source}: {key} = {run[key]}: must be ≥ 1")
     algo = run["algo"]
-    cls = config_class(algo)
-    kinds = {f.name: f.type if isinstance(f.type, str) else f.type.__name__ for f in fields(cls)}
-    kinds.pop("algo", None)
+    kinds = config_fields(algo)
     settings = {}
     for key, value in learner.items():
         if key not in kinds:
@@ -95,7 +93,7 @@ def parse(data: dict, source: str) -> Recipe:
         settings[key] = _typed(value, {"int": int, "float": float, "bool": bool, "str": str}[kinds[key]],
                                f"{source}: learner.{key}")
     try:
-        cls(**({"algo": algo} if algo != "mappo" else {}), **settings)
+        config_class(algo)(**({"algo": algo} if algo != "mappo" else {}), **settings)
     except ValueError as exc:
         raise ValueError(f"{source}: {exc}") from None
     return Recipe(source, run, settings)

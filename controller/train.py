@@ -46,13 +46,19 @@ def config_class(algo: str):
     raise ValueError(f"algo {algo!r}")
 
 
-def parse_overrides(algo: str, pairs: list[str]) -> dict:
-    """`KEY=VALUE` strings → {field: value} of the learner's config, typed by its fields
-    (bool accepts true/false/1/0). Unknown keys and unparsable values raise ValueError."""
+def config_fields(algo: str) -> dict[str, str]:
+    """{setting: type name ('int', 'float', 'bool', 'str')} of a learner's config, less `algo`."""
     from dataclasses import fields
 
     known = {f.name: f.type if isinstance(f.type, str) else f.type.__name__ for f in fields(config_class(algo))}
     known.pop("algo", None)
+    return known
+
+
+def parse_overrides(algo: str, pairs: list[str]) -> dict:
+    """`KEY=VALUE` strings → {field: value} of the learner's config, typed by its fields
+    (bool accepts true/false/1/0). Unknown keys and unparsable values raise ValueError."""
+    known = config_fields(algo)
     out: dict = {}
     for pair in pairs:
         key, sep, text = pair.partition("=")
