@@ -244,14 +244,14 @@ def train(
 
 def _store_demos(learner, scenario: Scenario, name: str, episodes: int, worlds: int, seed: int) -> None:
     """Roll out heuristic `name`; its transitions go to the replay and the demonstration set."""
-    from .baselines import make_policy
     from .observation import encode_decision
+    from .registry import resolve_policy
 
     first = 10**6
     for start in range(0, episodes, worlds):
         w = min(worlds, episodes - start)
         env = RescueEnv(scenario, w, seed, first_world=first + start)
-        policy = make_policy(name, seed, first + start)
+        policy = resolve_policy(name, scenario, seed, first + start)
         while True:
             ctx = env.context()
             d = policy(ctx)

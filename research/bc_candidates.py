@@ -25,7 +25,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from controller.baselines import make_policy
+from controller.registry import resolve_policy
 from controller.env import RescueEnv
 from controller.evaluate import interval, run_episodes
 from controller.observation import (Decision, candidate_layout, candidate_mask, decode_action,
@@ -44,7 +44,7 @@ def collect(episodes: int, first: int):
     """Greedy's slots: observations (S, U, N), targets and shares (S, U), candidate masks."""
     obs, target, share, mask = [], [], [], []
     env = RescueEnv(SCN, episodes, 0, first_world=first)
-    greedy = make_policy("greedy")
+    greedy = resolve_policy("greedy", SCN)
     while True:
         ctx = env.context()
         d = greedy(ctx)

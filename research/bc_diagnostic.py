@@ -18,7 +18,7 @@ torch.set_num_threads(1)
 from sitl.model.scenario import load
 from sitl.model.world import ChannelDraws, evaluate_slot
 from controller.env import RescueEnv
-from controller.baselines import make_policy
+from controller.registry import resolve_policy
 from controller.observation import encode_decision, decode_action, candidate_mask
 from controller.evaluate import run_episodes, interval
 from policies.nets import AgentMLP
@@ -50,7 +50,7 @@ def aug(ctx):
     return np.concatenate([ctx.obs, cand_features(ctx)], -1) if WITH_FEATURES else ctx.obs
 def collect(n, first):
     O, A, M = [], [], []
-    env = RescueEnv(scn, n, 0, first_world=first); pol = make_policy("greedy")
+    env = RescueEnv(scn, n, 0, first_world=first); pol = resolve_policy("greedy", scn)
     while True:
         ctx = env.context(); d = pol(ctx)
         O.append(aug(ctx)); A.append(encode_decision(d, K)); M.append(ctx.mask)

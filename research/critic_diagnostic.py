@@ -17,9 +17,8 @@ import json
 import numpy as np
 import torch
 
-from controller.baselines import make_policy
 from controller.evaluate import interval, run_episodes
-from controller.learned import load_policy
+from controller.registry import resolve_policy
 from controller.observation import Decision, candidate_mask, decode_action, encode_decision
 from sitl.model.scenario import load
 
@@ -28,9 +27,9 @@ SCENARIO = load("paper-fig9")
 
 
 def critic_pick(path: str) -> dict:
-    learner = load_policy(path, SCENARIO).learner
+    learner = resolve_policy(path, SCENARIO).learner
     k, u = SCENARIO.k_max, learner.agents
-    greedy, local = make_policy("greedy"), make_policy("local")
+    greedy, local = resolve_policy("greedy", SCENARIO), resolve_policy("local", SCENARIO)
     eye = torch.eye(u)[:, None, :, None]  # (U, 1, U, 1): agent u's own entry
     picked = []
 
@@ -55,7 +54,7 @@ def critic_pick(path: str) -> dict:
 
 
 def corner_pick(path: str) -> dict:
-    learner = load_policy(path, SCENARIO).learner
+    learner = resolve_policy(path, SCENARIO).learner
     k, u = SCENARIO.k_max, learner.agents
     eye = torch.eye(u)[:, None, :, None]
     # row c ≤ K: a full offload to candidate c; row K + 1: local

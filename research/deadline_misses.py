@@ -13,9 +13,9 @@ import argparse
 import numpy as np
 import torch
 
-from controller.baselines import POLICIES, make_policy
+from controller.baselines import POLICIES
 from controller.env import RescueEnv
-from controller.learned import load_policy
+from controller.registry import resolve_policy
 from sitl.model.scenario import load
 
 torch.set_num_threads(1)
@@ -27,8 +27,9 @@ if __name__ == "__main__":
     ap.add_argument("seed", nargs="?", type=int, default=1000, help="evaluation seed (default 1000)")
     args = ap.parse_args()
     name, seed = args.policy, args.seed
-    policy = make_policy(name, seed) if name in POLICIES else load_policy(name, SCN)
-    greedy = make_policy("greedy")
+    # a learned policy loads with seed 0, as the figures of docs/learning.md were measured
+    policy = resolve_policy(name, SCN, seed if name in POLICIES else 0)
+    greedy = resolve_policy("greedy", SCN)
     env = RescueEnv(SCN, 200, seed)
     airship = SCN.k_max  # the candidate index of the airship
     misses = 0

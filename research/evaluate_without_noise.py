@@ -13,7 +13,7 @@ import sys
 import torch
 
 from controller.evaluate import interval, run_episodes
-from controller.learned import load_policy
+from controller.registry import resolve_policy
 from sitl.model.scenario import load
 
 torch.set_num_threads(1)
@@ -22,7 +22,7 @@ SCENARIO = load("paper-fig9")
 ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
 ap.add_argument("checkpoints", nargs="+", metavar="CHECKPOINT", help="hg-maddpg policy files")
 for path in ap.parse_args().checkpoints:
-    policy = load_policy(path, SCENARIO)
+    policy = resolve_policy(path, SCENARIO)
     if policy.algo != "hg-maddpg":
         sys.exit(f"{path}: a {policy.algo} checkpoint; only hg-maddpg samples a chain")
     policy.learner.policy = lambda actor, obs: actor.sample_without_noise(obs)

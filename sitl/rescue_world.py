@@ -47,7 +47,7 @@ import numpy as np
 
 from mavlink_bridge.contract import AIRSHIP_PORT_OFFSET, AIRSHIP_SYSID, GATEWAY_PORT_OFFSET, GATEWAY_SYSID, digest64
 from mavlink_bridge.dialect import rescue as mavlink
-from sitl.model import channel, energy, geometry, latency
+from sitl.model import channel, energy, geometry, latency, legs, offload
 from sitl.model.scenario import Scenario
 from sitl.model.world import ChannelDraws, World, link_gain
 
@@ -228,17 +228,19 @@ class MissionWorld:
         uav = scn.uav
         k_max = w.k_max
         now = self.clock.time
-        for t in self.tasks.values():
+        tasks = list(self.tasks.values())
+        f_ger = []  # f_j(t_i) of each task's GER, 0 for the airship
+        for t in tasks:
             if t.candidate < k_max:
                 t.ger = int(w.cell_gers[t.area, t.candidate])
-                t.fallback = w.ger_available_hz[0, t.ger] <= 0.0
-            t.airship = t.candidate >= k_max or t.fallback
-        users = sum(1 for t in self.tasks.values() if t.airship and t.share < 1.0)
-        n_g = max(users, 1)
-        for t in self.tasks.values():
+            f_ger.append(float(w.ger_available_hz[0, t.ger]) if t.candidate < k_max else 0.0)
+            airship, fallback = offload.airship_fallback(t.candidate < k_max, f_ger[-1])
+            t.airship, t.fallback = bool(airship), bool(fallback)
+        n_g = int(offload.airship_users([t.airship for t in tasks], [t.share < 1.0 for t in tasks], uav_axis=0))
+        for t, f in zip(tasks, f_ger):
             data = float(w.data_bits[0, t.area])
             intensity = float(w.intensity[0, t.area])
-            t.remote_hz = scn.airship.compute_hz / n_g if t.airship else float(w.ger_available_hz[0, t.ger])
+            t.remote_hz = float(offload.airship_share(t.airship, n_g, scn.airship.compute_hz, f))
             t.start = now
             t.t_local = float(latency.local_time(t.share, data, intensity, uav.compute_hz))
             t.bits_left = (1.0 - t.share) * data
@@ -258,12 +260,9 @@ class MissionWorld:
         pts = np.asarray(p.track.points or [p.position()[:2]], dtype=float)
         if len(pts) == 1:
             pts = np.vstack([pts, pts])
-        cum = geometry.path_lengths(pts)
-        distance = float(cum[-1])
+        distance = float(geometry.path_lengths(pts)[-1])
         speed = distance / scn.episode.slot_s
-        m = scn.uav.detection_segments
-        s = (np.arange(1, m + 1) - 0.5) / m * distance
-        centres = geometry.point_at(pts, cum, s)
+        centres = legs.segment_centres(pts, distance, scn.uav.detection_segments)
         e_dete = float(energy.detection_energy(scn.uav.detection_j_per_m, centres, w.obstacle_xy[0],
                                                scn.uav.sensing_radius_m))
         return float(energy.propulsion_energy(scn.uav.propulsion_coeff, speed)), e_dete
@@ -286,7 +285,7 @@ class MissionWorld:
         if scn.channel.los == "geometric":  # ray casts in the pybullet scene (§4 geometric LoS)
             los = self.scene.line_of_sight(tx.reshape(1, 3), np.broadcast_to(rx, tx.shape).reshape(1, 3))
         gain = link_gain(self._view, tx, rx, draws, always_los=np.array([[[t.airship]]]), los=los)
-        bw = scn.airship.bandwidth_hz / t.n_g if t.airship else float(w.bandwidth[0, t.uav])
+        bw = float(offload.airship_share(t.airship, t.n_g, scn.airship.bandwidth_hz, float(w.bandwidth[0, t.uav])))
         return float(channel.rate(bw, float(w.tx_power[0, t.uav]), gain[0, 0, 0],
                                   channel.dbm_to_w(scn.channel.noise_dbm)))
 

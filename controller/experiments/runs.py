@@ -25,12 +25,12 @@ from policies import checkpoint
 from sitl.model import scenario as scenario_mod
 from sitl.model.scenario import Scenario
 
+from ..baselines import POLICIES as HEURISTICS
 from ..evaluate import evaluate
+from ..learned import LEARNED
 from ..train import train
 
 EXPERIMENTS = ("fig5", "fig6", "fig7", "fig8", "fig9", "fig10")
-LEARNED = ("hg-maddpg", "maddpg", "mappo")
-HEURISTICS = ("local", "random", "nearest", "greedy", "oracle")
 METHODS = LEARNED + HEURISTICS
 LABELS = {"hg-maddpg": "HG-MADDPG", "maddpg": "MADDPG", "mappo": "MAPPO", "local": "local",
           "random": "random", "nearest": "nearest", "greedy": "greedy", "oracle": "oracle"}

@@ -9,27 +9,19 @@ import numpy as np
 from sitl.model import scenario as scenario_mod
 
 from .report import md_table, save_png, write_csv, write_md
-from .runs import HEURISTICS, Context
+from .runs import Context
 
 
 def fig10(ctx: Context, policy_name: str) -> list[Path]:
-    from ..baselines import make_policy
     from ..env import RescueEnv
-    from ..learned import LEARNED as SHIPPED_NAMES
-    from ..learned import load_policy
+    from ..registry import resolve_policy
 
     scn = scenario_mod.load("fig10")
     seed = 0
     ctx.log(f"fig10: trajectories of {scn.uav.count} UAVs over {scn.episode.slots} slots, "
             f"policy {policy_name}, world 0 of seed {seed}")
     env = RescueEnv(scn, 1, seed)
-    if policy_name in HEURISTICS:
-        policy = make_policy(policy_name, seed, 0)
-    elif policy_name in SHIPPED_NAMES or Path(policy_name).suffix == ".pt":
-        policy = load_policy(policy_name, scn, seed)
-    else:
-        raise ValueError(f"fig10 policy {policy_name!r}: a heuristic ({', '.join(HEURISTICS)}), "
-                         f"a shipped policy ({', '.join(SHIPPED_NAMES)}) or a checkpoint path")
+    policy = resolve_policy(policy_name, scn, seed, 0)
     world = env.world
     k_max = scn.k_max
     rows, paths_xy = [], []
