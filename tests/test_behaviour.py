@@ -29,9 +29,6 @@ GOLDEN = Path(__file__).parent / "golden"
 POLICIES = ("local", "random", "nearest", "greedy", "oracle", "hg-maddpg", "maddpg", "mappo")
 SCENARIOS = ("paper-fig9", "default")
 
-pytestmark = pytest.mark.slow
-
-
 @pytest.mark.parametrize("scenario", SCENARIOS)
 @pytest.mark.parametrize("policy", POLICIES)
 def test_evaluate_matches_the_stored_report_bit_for_bit(scenario, policy):
@@ -44,6 +41,7 @@ DECISION_KEYS = ("slot", "areas", "target", "target_name", "local_share", "alive
 OUTCOME_KEYS = ("latency_s", "energy_wh", "queue_wh")
 
 
+@pytest.mark.slow
 @pytest.mark.interop
 def test_live_run_makes_the_stored_decisions(tmp_path):
     expected = json.loads((GOLDEN / "run-greedy-seed1.json").read_text())

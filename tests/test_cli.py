@@ -41,6 +41,7 @@ def _one_line_error(result: subprocess.CompletedProcess) -> str:
         ("not toml = = 1\n", ["not valid TOML"]),
     ],
 )
+@pytest.mark.slow
 def test_validate_rejects_bad_files(tmp_path: Path, body: str, expect: list[str]):
     path = tmp_path / "bad.toml"
     path.write_text(body)
@@ -61,6 +62,7 @@ def test_validate_accepts_a_good_file(tmp_path: Path):
     assert result.stdout.splitlines() == [f"{path}: ok (mine, digest {result.stdout.split()[-1]}"]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", PRESETS)
 def test_show_prints_every_preset_resolved(name: str):
     result = cli("scenario", "show", name)
@@ -81,6 +83,7 @@ def test_show_prints_every_preset_resolved(name: str):
         (["scenario", "show", "missing-preset"], "not a preset"),
     ],
 )
+@pytest.mark.slow
 def test_bad_flags_exit_2_with_one_line(args, fragment):
     line = _one_line_error(cli(*args))
     assert fragment in line, line
@@ -120,6 +123,7 @@ def test_evaluate_does_not_depend_on_batching(policy):
     assert a["metrics"] == b["metrics"]
 
 
+@pytest.mark.slow
 def test_evaluate_table_output():
     result = cli("evaluate", "--policy", "nearest", "--scenario", "tiny", "--episodes", "8")
     assert result.returncode == 0, result.stderr
@@ -127,6 +131,7 @@ def test_evaluate_table_output():
     assert "95 % interval" in result.stdout
 
 
+@pytest.mark.slow
 def test_bench_quick_prints_ratios():
     result = cli("bench", "--quick", "--json")
     assert result.returncode == 0, result.stderr
@@ -141,6 +146,7 @@ def test_bench_quick_prints_ratios():
         assert f["ratio"] > 0 and f["value"] > 0 and f["anchor"] > 0
 
 
+@pytest.mark.slow
 def test_experiment_fig10_writes_its_files(tmp_path: Path):
     result = cli("experiment", "fig10", "--out", str(tmp_path))
     assert result.returncode == 0, result.stderr

@@ -38,6 +38,7 @@ def fig9(tmp_path_factory):
     return out, run_experiment("fig9", out, quick=True, seeds=1, budget=TINY, log=lambda s: None)
 
 
+@pytest.mark.slow
 def test_fig9_files(fig9):
     out, paths = fig9
     _check_files(paths, out, "fig9")
@@ -127,6 +128,7 @@ def test_unknown_experiment(tmp_path):
     ("fig5", TINY), ("fig6", TINY), ("fig8", TINY),
     ("fig7", Budget(train_episodes=32, eval_episodes=8, worlds=16, checkpoints=2, quick=True)),
 ])
+@pytest.mark.slow
 def test_training_figures_write_their_files(fig, budget, tmp_path):
     paths = run_experiment(fig, tmp_path, quick=True, seeds=1, budget=budget, log=lambda s: None)
     _check_files(paths, tmp_path, fig)

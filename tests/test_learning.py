@@ -335,6 +335,7 @@ def test_train_writes_a_loadable_checkpoint_and_resumes_exactly(tmp_path: Path):
 DECISION_CLONING = {"demo_loss": "decision", "lr_actor": 1e-3, "demo_q_filter": False}
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("algo, extra", [
     ("hg-maddpg", {}), ("maddpg", {}), ("maddpg", DECISION_CLONING),
     ("hg-maddpg", {**DECISION_CLONING, "actor_net": "candidates", "candidate_share": "chosen",
@@ -403,6 +404,7 @@ def test_demo_pretrain_clones_before_the_first_step(tmp_path: Path):
         assert torch.equal(p, q)
 
 
+@pytest.mark.slow
 def test_bad_checkpoints_are_clear_errors(tmp_path: Path):
     bad = tmp_path / "bad.pt"
     bad.write_bytes(b"\x80\x04 not a checkpoint")
@@ -420,6 +422,7 @@ def test_bad_checkpoints_are_clear_errors(tmp_path: Path):
     assert r.returncode == 2 and "trained for agents = 2" in r.stderr
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("algo", ["hg-maddpg", "maddpg", "mappo"])
 def test_cli_train_tiny_20_episodes(tmp_path: Path, algo: str):
     out = tmp_path / algo
@@ -437,6 +440,7 @@ def test_cli_train_tiny_20_episodes(tmp_path: Path, algo: str):
     assert r.returncode == 0, r.stderr
 
 
+@pytest.mark.slow
 def test_cli_train_bad_input(tmp_path: Path):
     r = cli("train", "--algo", "dqn", "--out", str(tmp_path))
     assert r.returncode == 2 and "--algo 'dqn'" in r.stderr
@@ -484,6 +488,7 @@ def test_shipped_checkpoints_beat_random(algo: str):
     assert learned < rand
 
 
+@pytest.mark.slow
 def test_shipped_checkpoint_on_another_shape_is_exit_2():
     r = cli("evaluate", "--policy", "hg-maddpg", "--scenario", "large", "--episodes", "2")
     assert r.returncode == 2 and "trained for agents = 3" in r.stderr

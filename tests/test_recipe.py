@@ -65,6 +65,7 @@ BAD = [
 ]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name, body, expect", BAD, ids=[b[0] for b in BAD])
 def test_bad_recipe_is_one_line_exit_2(tmp_path, name, body, expect):
     path = tmp_path / name
@@ -78,6 +79,7 @@ def test_bad_recipe_is_one_line_exit_2(tmp_path, name, body, expect):
     assert not (tmp_path / "out").exists()
 
 
+@pytest.mark.slow
 def test_unknown_shipped_name_and_mismatched_algo():
     res = cli("train", "--recipe", "shipped-nope", timeout=60)
     assert res.returncode == 2 and "shipped-hg-maddpg, shipped-maddpg" in res.stderr

@@ -29,6 +29,8 @@ from mavlink_bridge.dialect import rescue as mavlink
 from ports import free_port_block
 from mavlink_bridge.replay import iter_raw, summarise
 
+pytestmark = [pytest.mark.slow, pytest.mark.interop]
+
 REQUIRED_TOPICS = {"/mavlink/raw", "/mavlink/decoded", "/uav0/fix", "/uav1/fix", "/scene", "/tf",
                    "/controller/decisions", "/controller/queues", "/controller/latency", "/events"}
 

@@ -24,6 +24,8 @@ from mavlink_bridge.contract import (MODE_LOITER, PX4_AUTO_MISSION, PX4_MAIN_AUT
 from sitl.model.geodesy import DEFAULT_ORIGIN, Geodesy
 from sitl.fleet import Fleet
 
+pytestmark = pytest.mark.interop
+
 SPEEDUP = 40.0
 LAT0, LON0, H0 = DEFAULT_ORIGIN
 
@@ -170,6 +172,7 @@ async def _mavsdk_flight(fleet: Fleet, port: int) -> None:
         assert uav.acks_sent == uav.commands_received
 
 
+@pytest.mark.slow
 def test_mavsdk_discover_telemetry_mission_flight(make_fleet):
     fleet, port = make_fleet(1)
     t0 = time.monotonic()
@@ -274,6 +277,7 @@ def test_pymavlink_params_list_and_set(client_for):
     assert c.recv({"PARAM_VALUE"}, timeout=0.3, pred=lambda m: m.param_id == "NO_SUCH_PARAM") is None
 
 
+@pytest.mark.slow
 def test_pymavlink_heartbeat_commands_and_bad_input(client_for):
     fleet, c, hb = client_for(2, index=1)
     uav = fleet.vehicles[1]
@@ -440,11 +444,13 @@ async def _mavsdk_mission_plugin_goto_rtl(fleet: Fleet, port: int) -> None:
         assert await tel.in_air() is False
 
 
+@pytest.mark.slow
 def test_mavsdk_mission_plugin_goto_and_rtl(make_fleet):
     fleet, port = make_fleet(1)
     asyncio.run(asyncio.wait_for(_mavsdk_mission_plugin_goto_rtl(fleet, port), 45))
 
 
+@pytest.mark.slow
 def test_rescue_ctl_sitl_subprocess_serves_every_uav_and_stops_on_sigterm():
     """`rescue-ctl sitl` as a user runs it: every UAV heartbeats to its API port, MAVSDK
     discovers UAV 0 at its scenario start position, SIGTERM stops it cleanly."""
@@ -506,6 +512,7 @@ def test_rescue_ctl_sitl_subprocess_serves_every_uav_and_stops_on_sigterm():
     assert "Traceback" not in err
 
 
+@pytest.mark.slow
 def test_fuzz_100k_mutated_frames_then_mission_upload(client_for):
     """≥ 100 000 mutated MAVLink frames (bit flips, truncation, bad CRC, wrong target, random
     bytes, floods of valid commands) never stop the vehicle: it still accepts a mission."""

@@ -25,6 +25,8 @@ from mavlink_bridge.signing import signing_key
 from sitl.fleet import Fleet
 from sitl.vehicle import FORCE_MAGIC
 
+pytestmark = pytest.mark.interop
+
 SCN = scenario_mod.load("tiny")
 
 
