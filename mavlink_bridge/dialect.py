@@ -1,15 +1,15 @@
 """The `rescue` MAVLink 2 dialect, generated from the XML in this package.
 
 `message_definitions/rescue.xml` holds our messages (ids 52100–52199) and
-includes `common.xml`; `common.xml`, `standard.xml` and `minimal.xml` are the
-upstream MAVLink definitions shipped in the pymavlink 2.4.50 source release
-(https://github.com/ArduPilot/pymavlink), kept here unmodified so that the
-generated module matches the installed pymavlink's `common` message for message.
+includes `common.xml`. The upstream definitions it builds on (`common.xml`,
+`standard.xml`, `minimal.xml`) are the ones the installed pymavlink ships, so the
+generated module matches pymavlink's own `common` message for message.
 
 On first import the dialect is generated with pymavlink's mavgen into
 `mavlink_bridge/_generated/` (or, where the package is read-only, a user cache
-directory); it is regenerated whenever an XML file changes (a digest of the
-definitions is kept beside the module). Generated code is never edited by hand.
+directory); it is regenerated whenever a definition changes, ours or pymavlink's
+(a digest of the definitions is kept beside the module). Generated code is never
+edited by hand.
 
     from mavlink_bridge.dialect import rescue
     mav = rescue.MAVLink(None, srcSystem=255, srcComponent=190)
@@ -22,19 +22,31 @@ import hashlib
 import importlib.util
 import io
 import os
+import shutil
 import tempfile
 from pathlib import Path
 
 DEFINITIONS = Path(__file__).resolve().parent / "message_definitions"
 XML = DEFINITIONS / "rescue.xml"
-_FILES = ("rescue.xml", "common.xml", "standard.xml", "minimal.xml")
+UPSTREAM = ("common.xml", "standard.xml", "minimal.xml")
+
+
+def _upstream_dir() -> Path:
+    """Where the installed pymavlink keeps the MAVLink 2 definitions it was generated from."""
+    import pymavlink
+
+    return Path(pymavlink.__file__).resolve().parent / "dialects" / "v20"
+
+
+def _definition_files() -> list[Path]:
+    return [XML] + [_upstream_dir() / name for name in UPSTREAM]
 
 
 def definitions_digest() -> str:
     h = hashlib.sha256()
-    for name in _FILES:
-        h.update(name.encode())
-        h.update((DEFINITIONS / name).read_bytes())
+    for path in _definition_files():
+        h.update(path.name.encode())
+        h.update(path.read_bytes())
     return h.hexdigest()[:16]
 
 
@@ -52,8 +64,12 @@ def generate(out: Path) -> Path:
     tmp = out / f".rescue-{os.getpid()}.py"
     opts = mavgen.Opts(str(tmp), wire_protocol=mavgen.mavparse.PROTOCOL_2_0, language="Python3",
                        validate=False)
-    with contextlib.redirect_stdout(io.StringIO()):
-        ok = mavgen.mavgen(opts, [str(XML)])
+    # mavgen resolves <include> beside the including file: lay ours and pymavlink's side by side
+    with tempfile.TemporaryDirectory(prefix="rescue-xml-") as xml_dir:
+        for path in _definition_files():
+            shutil.copyfile(path, Path(xml_dir) / path.name)
+        with contextlib.redirect_stdout(io.StringIO()):
+            ok = mavgen.mavgen(opts, [str(Path(xml_dir) / XML.name)])
     if not ok or not tmp.exists():
         raise RuntimeError(f"mavgen failed on {XML}")
     os.replace(tmp, target)  # atomic: a concurrent importer sees the old or the new module
