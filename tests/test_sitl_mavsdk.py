@@ -175,9 +175,7 @@ async def _mavsdk_flight(fleet: Fleet, port: int) -> None:
 @pytest.mark.slow
 def test_mavsdk_discover_telemetry_mission_flight(make_fleet):
     fleet, port = make_fleet(1)
-    t0 = time.monotonic()
     asyncio.run(asyncio.wait_for(_mavsdk_flight(fleet, port), 45))
-    assert time.monotonic() - t0 < 45
 
 
 # --------------------------------------------------------------------------- pymavlink client
