@@ -10,6 +10,8 @@ from __future__ import annotations
 
 import ast
 import re
+import subprocess
+import sys
 from pathlib import Path
 
 import pytest
@@ -90,6 +92,21 @@ def test_live_controller_does_not_run_the_slot_model():
     names |= {n.attr for n in ast.walk(tree) if isinstance(n, ast.Attribute)}
     names |= {a.name for n in ast.walk(tree) if isinstance(n, ast.ImportFrom) for a in n.names}
     assert "evaluate_slot" not in names
+
+
+def test_inference_does_not_import_the_training_code():
+    """Loading and running a shipped policy, evaluation and the live controller need no training loop."""
+    code = ("import sys\n"
+            "from controller.registry import resolve_policy\n"
+            "from controller.evaluate import evaluate\n"
+            "from controller.runner import run_episode\n"
+            "from sitl.model.scenario import load\n"
+            "resolve_policy('hg-maddpg', load('paper-fig9'))\n"
+            "print(sorted(m for m in sys.modules if m.startswith(('controller.train', 'controller.recipe',"
+            " 'controller.experiments'))))\n")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT, timeout=120)
+    assert out.returncode == 0, out.stderr[-2000:]
+    assert out.stdout.strip() == "[]"
 
 
 def test_no_product_file_over_the_limit():
