@@ -21,6 +21,8 @@ from policies.checkpoint import CheckpointError
 from sitl.model.scenario import ScenarioError
 
 from .baselines import POLICIES
+from .cli_checks import PORT, SEED, UsageProblem, finite, finite_positive
+from .cli_checks import failures as _failures, host_port as _host_port, positive as _positive
 from .registry import NAMES, PolicyNameError, check_policy
 
 app = typer.Typer(
@@ -37,16 +39,6 @@ app.add_typer(scenario_app, name="scenario")
 # so long paths never split a line that scripts and tests grep for.
 err = Console(stderr=True, soft_wrap=True)
 out = Console(soft_wrap=True)
-
-
-class UsageProblem(ValueError):
-    """A user's mistake on the command line (exit 2)."""
-
-
-def _positive(name: str, value: int) -> int:
-    if value < 1:
-        raise UsageProblem(f"{name} = {value}: must be ≥ 1")
-    return value
 
 
 # -- scenario -------------------------------------------------------------------
@@ -80,7 +72,7 @@ def evaluate(
     policy: str = typer.Option("greedy", help=f"One of {', '.join(NAMES)}, or a checkpoint file."),
     scenario: str = typer.Option("default", help="Preset name or TOML file."),
     episodes: int = typer.Option(100, help="Number of episodes."),
-    seed: int = typer.Option(0, help="Seed: episode e uses stream (seed, e)."),
+    seed: int = typer.Option(0, help="Seed: episode e uses stream (seed, e).", **SEED),
     batch: int = typer.Option(256, help="Worlds stepped together."),
     json_out: bool = typer.Option(False, "--json", help="Print the report as JSON."),
 ) -> None:
@@ -125,20 +117,20 @@ def train(
     algo: str = typer.Option("hg-maddpg", help="hg-maddpg, maddpg or mappo."),
     scenario: str = typer.Option("paper-fig9", help="Preset name or TOML file."),
     episodes: int = typer.Option(300, help="Episodes in total (W run in parallel per iteration)."),
-    seed: int = typer.Option(0, help="Seeds numpy, torch and the worlds."),
+    seed: int = typer.Option(0, help="Seeds numpy, torch and the worlds.", **SEED),
     out: Path = typer.Option(Path("runs/train"), help="Directory for checkpoint.pt, policy.pt, scalars.csv."),
     resume: bool = typer.Option(False, "--resume", help="Continue from out/checkpoint.pt."),
     worlds: int = typer.Option(16, help="Worlds stepped together (episodes per iteration)."),
     batch: int = typer.Option(0, help="Mini-batch size (0: the algorithm's default)."),
-    lr: float = typer.Option(0.0, help="Learning rate for actor and critic (0: default)."),
+    lr: float = typer.Option(0.0, help="Learning rate for actor and critic (0: default).", callback=finite),
     diffusion_steps: int = typer.Option(0, help="T of the diffusion actor (0: default 5)."),
     threads: int = typer.Option(1, help="torch CPU threads (1 is fastest on a busy 2-core machine)."),
     bc_weight: float = typer.Option(-1.0, help="hg-maddpg: weight of the S37 denoising loss on "
-                                    "high-value replay actions (−1: default)."),
+                                    "high-value replay actions (−1: default).", callback=finite),
     demos: Optional[str] = typer.Option(None, help="hg-maddpg/maddpg: a heuristic (e.g. greedy) whose episodes "
                                         "seed the replay and a behaviour-cloning term (DDPG from demonstrations)."),
     demo_episodes: int = typer.Option(200, help="Episodes of --demos to record."),
-    demo_weight: float = typer.Option(1.0, help="Weight of the behaviour-cloning term on --demos."),
+    demo_weight: float = typer.Option(1.0, help="Weight of the behaviour-cloning term on --demos.", callback=finite),
     critic_layers: int = typer.Option(0, help="hg-maddpg/maddpg: hidden layers per critic (0: SPEC's one)."),
     set_: list[str] = typer.Option([], "--set", help="KEY=VALUE: any setting of the learner's config "
                                    "(policies/maddpg.py MADDPGConfig, policies/mappo.py MAPPOConfig); repeatable, "
@@ -147,6 +139,7 @@ def train(
     """Train HG-MADDPG, MADDPG or MAPPO on the vectorised environment, with resumable checkpoints."""
     import torch
 
+    from .cli_checks import train_out
     from .recipe import apply as apply_recipe
     from .train import ALGOS, config_class, parse_overrides, train as run
 
@@ -194,8 +187,7 @@ def train(
         raise UsageProblem(str(e)) from None
     if overrides.get("demo_pretrain") and demos is None:
         raise UsageProblem("--set demo_pretrain: pre-training clones demonstrations; add --demos (e.g. greedy)")
-    if resume and not (out / "checkpoint.pt").is_file():
-        raise UsageProblem(f"--resume: no checkpoint at {out / 'checkpoint.pt'}")
+    train_out(out, resume)
     torch.set_num_threads(threads)
     scn = scenario_mod.load(scenario)
     with Progress(TextColumn(f"{algo} on {scn.name}"), BarColumn(), MofNCompleteColumn(),
@@ -223,31 +215,6 @@ def train(
 # -- sitl -------------------------------------------------------------------------
 
 
-def _host_port(flag: str, value: str) -> tuple[str, int] | None:
-    if value.lower() == "none":
-        return None
-    host, _, port = value.rpartition(":")
-    if not host or not port.isdigit() or not 1 <= int(port) <= 65535:
-        raise UsageProblem(f"{flag} = {value!r}: expected HOST:PORT (e.g. 127.0.0.1:14550) or none")
-    return host, int(port)
-
-
-def _failures(specs: list[str], uav_count: int) -> dict[int, int]:
-    """--fail uavN@slotK (N 0-based, as the status table names UAVs) → {N: K}."""
-    import re
-
-    out = {}
-    for spec in specs:
-        m = re.fullmatch(r"uav(\d+)@slot(\d+)", spec.strip())
-        if not m:
-            raise UsageProblem(f"--fail = {spec!r}: expected uavN@slotK, e.g. uav1@slot2")
-        u, k = int(m.group(1)), int(m.group(2))
-        if u >= uav_count:
-            raise UsageProblem(f"--fail = {spec!r}: the scenario has uav0…uav{uav_count - 1}")
-        out[u] = k
-    return out
-
-
 def _signing(secret: Optional[str]) -> Optional[bytes]:
     from mavlink_bridge.signing import signing_key
 
@@ -261,10 +228,10 @@ def _signing(secret: Optional[str]) -> Optional[bytes]:
 @app.command("sitl")
 def sitl_command(
     scenario: str = typer.Option("default", help="Preset name or TOML file."),
-    speedup: float = typer.Option(1.0, help="Simulated seconds per wall-clock second."),
+    speedup: float = typer.Option(1.0, help="Simulated seconds per wall-clock second.", callback=finite_positive),
     base_port: int = typer.Option(14540, help="UAV i sends its API link to 127.0.0.1:(base+i)."),
     gcs: str = typer.Option("127.0.0.1:14550", help="Ground-station address (HOST:PORT), or none."),
-    seed: int = typer.Option(0, help="Seed of the world (map, tasks, channel): episode 0 of evaluate --seed."),
+    seed: int = typer.Option(0, help="Seed of the world (map, tasks, channel): episode 0 of evaluate --seed.", **SEED),
     fail: list[str] = typer.Option([], help="Fault injection: uavN@slotK stops UAV N answering at slot K."),
     stats: Optional[Path] = typer.Option(None, help="Write per-system link statistics (JSON) here on exit."),
     signing_key: Optional[str] = typer.Option(None, help="MAVLink 2 signing: a passphrase (SHA-256, as MAVProxy "
@@ -279,14 +246,14 @@ def sitl_command(
     from sitl.model.world import uav_start_positions
     from sitl.fleet import Fleet
 
-    if not speedup > 0:
-        raise UsageProblem(f"--speedup = {speedup}: must be > 0")
+    from .cli_checks import base_port_room, new_file
+
     if not 1.0 <= physics_hz <= 1000.0:
         raise UsageProblem(f"--physics-hz = {physics_hz}: must be in 1…1000")
     scn = scenario_mod.load(scenario)
-    if not 1034 <= base_port <= 65535 - scn.uav.count:
-        raise UsageProblem(f"--base-port = {base_port}: must leave room for {scn.uav.count} ports above it "
-                           "and 10 below it, in 1024…65535")
+    base_port_room(base_port, scn.uav.count)
+    if stats is not None:
+        new_file("--stats", stats)
     gcs_addr = _host_port("--gcs", gcs)
     failures = _failures(fail, scn.uav.count)
     z = scn.zone
@@ -340,15 +307,15 @@ def run(
     scenario: str = typer.Option("default", help="Preset name or TOML file."),
     policy: str = typer.Option("hg-maddpg", help="A policy name `evaluate` accepts, or a checkpoint path."),
     slots: int = typer.Option(0, help="Fly only the first N slots (0: the whole episode)."),
-    speedup: float = typer.Option(1.0, help="SITL simulated seconds per wall second."),
+    speedup: float = typer.Option(1.0, help="SITL simulated seconds per wall second.", callback=finite_positive),
     record: Optional[Path] = typer.Option(None, help="MCAP file (default logs/run-YYYYmmdd-HHMMSS.mcap)."),
     gcs: str = typer.Option("127.0.0.1:14550", help="Ground-station address the SITL also streams to, or none."),
-    seed: int = typer.Option(0, help="World seed: the live episode is evaluate's episode 0 of this seed."),
+    seed: int = typer.Option(0, help="World seed: the live episode is evaluate's episode 0 of this seed.", **SEED),
     base_port: int = typer.Option(14540, help="UAV i's API link port is base+i (PX4 convention)."),
     fail: list[str] = typer.Option([], help="Fault injection: uavN@slotK stops UAV N answering at slot K."),
     live: bool = typer.Option(False, "--live", help="Also serve the recording's channels over the Foxglove "
                               "WebSocket protocol."),
-    live_port: int = typer.Option(8765, help="Port of the --live Foxglove WebSocket server."),
+    live_port: int = typer.Option(8765, help="Port of the --live Foxglove WebSocket server.", **PORT),
     json_out: bool = typer.Option(False, "--json", help="Print the summary as JSON."),
     signing_key: Optional[str] = typer.Option(None, help="MAVLink 2 signing on the controller↔vehicle links "
                                               "(passphrase or 64 hex digits); passed to the SITL."),
@@ -358,12 +325,11 @@ def run(
 
     from rich.live import Live
 
+    from .cli_checks import base_port_room, connect_port, new_file
     from .runner import run_episode
 
     if sitl == (connect is not None):
         raise UsageProblem("run: give exactly one of --sitl or --connect udpin://HOST:PORT")
-    if not speedup > 0:
-        raise UsageProblem(f"--speedup = {speedup}: must be > 0")
     if slots < 0:
         raise UsageProblem(f"--slots = {slots}: must be ≥ 0")
     if policy == "oracle":
@@ -371,13 +337,8 @@ def run(
                            "controller cannot see; use it with evaluate")
     scn = scenario_mod.load(scenario)
     if connect is not None:
-        host, _, port = connect.removeprefix("udpin://").rpartition(":")
-        if not connect.startswith("udpin://") or not port.isdigit():
-            raise UsageProblem(f"--connect = {connect!r}: expected udpin://HOST:PORT, e.g. udpin://0.0.0.0:14540")
-        base_port = int(port)
-    if not 1034 <= base_port <= 65535 - scn.uav.count:
-        raise UsageProblem(f"--base-port = {base_port}: must leave room for {scn.uav.count} ports above it "
-                           "and 10 below it, in 1024…65535")
+        base_port = connect_port(connect)
+    base_port_room(base_port, scn.uav.count)
     gcs_addr = _host_port("--gcs", gcs)
     _failures(fail, scn.uav.count)
     if fail and not sitl:
@@ -385,12 +346,8 @@ def run(
     _signing(signing_key)
     make = _policy_factory(policy, scn, seed)
     make()  # a bad checkpoint fails here, before anything starts
-    if record is None:
-        Path("logs").mkdir(exist_ok=True)
-        record = Path("logs") / _time.strftime("run-%Y%m%d-%H%M%S.mcap")
-    elif record.exists():
-        raise UsageProblem(f"--record = {record}: already exists; recordings are never overwritten")
-    record.parent.mkdir(parents=True, exist_ok=True)
+    record = new_file("--record", record or Path("logs") / _time.strftime("run-%Y%m%d-%H%M%S.mcap"),
+                      "recordings")
 
     use_live = err.is_terminal and not json_out
     display = Live(console=err, refresh_per_second=4, transient=False) if use_live else None
@@ -496,12 +453,15 @@ def replay(
         lat = s["mean_latency_s"]
         out.print(f"decisions: {s['decisions']} slots; mean latency "
                   + ("—" if lat is None else f"{lat:.3f} s"), markup=False, highlight=False)
+    sent = ""
     if target is not None:
         n = resend(file, target[0], target[1], speed=speed, direction=direction)
-        err.print(f"replay: sent {n} {direction} frames to {target[0]}:{target[1]}", markup=False, highlight=False)
-    if not s["complete"]:
+        sent = f"sent {n} {direction} frames to {target[0]}:{target[1]}"
+    if not s["complete"]:  # one line: what was wrong, and what was done up to there
         raise UsageProblem(f"replay: {file}: {s['error'] or 'the recording is incomplete'} "
-                           "(summarised up to there)")
+                           f"(summarised{' and ' + sent if sent else ''} up to there)")
+    if sent:
+        err.print(f"replay: {sent}", markup=False, highlight=False)
 
 
 # -- experiment -------------------------------------------------------------------
@@ -511,10 +471,12 @@ def replay(
 def experiment(
     fig: str = typer.Argument(..., help="fig5 … fig10, or all."),
     quick: bool = typer.Option(False, "--quick", help="A small version that finishes in minutes."),
+    overwrite: bool = typer.Option(False, "--overwrite", help="Replace figN.* already in --out (its run cache is reused)."),
     seeds: int = typer.Option(0, help="Seeds per point (0: 3, or 2 with --quick)."),
     out: Path = typer.Option(Path("runs/experiments"), help="Directory for the PNG, CSV and table."),
 ) -> None:
     """Regenerate a figure of the paper (SPEC §12) with our baselines and oracle beside it."""
+    from .cli_checks import experiment_out
     from .experiments import EXPERIMENTS, run_experiment
 
     figs = EXPERIMENTS if fig == "all" else (fig,)
@@ -523,6 +485,7 @@ def experiment(
     if seeds < 0:
         raise UsageProblem(f"--seeds = {seeds}: must be ≥ 1")
     n = seeds or (2 if quick else 3)
+    experiment_out(out, figs, overwrite)
     for f in figs:
         paths = run_experiment(f, out, quick=quick, seeds=n,
                                log=lambda m: print(m, file=sys.stderr))

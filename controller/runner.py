@@ -41,6 +41,24 @@ def slot_model_run(scenario: Scenario, policy, seed: int, slots: int) -> list[di
     return out
 
 
+class _SitlExited(Exception):
+    """The SITL child ended before the episode did."""
+
+
+async def _unless_sitl_exits(flight, proc) -> LiveSummary:
+    """Await the controller's run; if the SITL child exits first, cancel it at once (rather
+    than waiting out the controller's discovery time-out) so that the child's own error is the
+    one reported."""
+    task = asyncio.ensure_future(flight)
+    while proc is not None and not task.done():
+        await asyncio.wait({task}, timeout=0.25)
+        if not task.done() and proc.poll() is not None:
+            task.cancel()
+            await asyncio.gather(task, return_exceptions=True)
+            raise _SitlExited
+    return await task
+
+
 @dataclass
 class RunResult:
     summary: Optional[LiveSummary]
@@ -96,7 +114,9 @@ def run_episode(scenario: Scenario, scenario_arg: str, make_policy: Callable, po
             proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                                     env={**os.environ, "PYTHONUNBUFFERED": "1"})
             recorder.log("info", f"SITL started (pid {proc.pid}): {' '.join(cmd[3:])}")
-        summary = asyncio.run(controller.run())
+        summary = asyncio.run(_unless_sitl_exits(controller.run(), proc))
+    except _SitlExited:  # the SITL's exit code and last error line become the run's error below
+        error = "" if proc.returncode not in (0, -signal.SIGTERM) else "the SITL stopped before the episode ended"
     except KeyboardInterrupt:
         interrupted = True
         recorder.log("warning", "interrupted by the user")
@@ -123,8 +143,11 @@ def run_episode(scenario: Scenario, scenario_arg: str, make_policy: Callable, po
                 summary = LiveSummary(scenario.name, policy_name, seed, controller.records, controller.lost,
                                       0.0, frames)
             summary.frames = frames
-        if proc is not None and proc.returncode not in (0, -signal.SIGTERM) and error is None and not interrupted:
-            error = f"the SITL exited with code {proc.returncode}: {(sitl_err or '').strip()[-300:]}"
+        if proc is not None and proc.returncode not in (0, -signal.SIGTERM) and not interrupted:
+            last = next((ln for ln in reversed((sitl_err or "").splitlines()) if ln.strip()), "")
+            sitl_error = f"the SITL exited with code {proc.returncode}: {last.strip()[-300:]}"
+            error = f"{sitl_error} ({error})" if error else sitl_error
+            recorder.log("error", sitl_error)
         if summary is not None:
             recorder.json("/controller/summary", summary.to_dict())
         recorder.close()

@@ -186,7 +186,7 @@ def train(
     out.mkdir(parents=True, exist_ok=True)
     csv_path = out / "scalars.csv"
     if resume:
-        meta, state = checkpoint.load(out / "checkpoint.pt")
+        meta, state = checkpoint.load(out / "checkpoint.pt", full=True)
         from .observation import observation_size
 
         checkpoint.check_shape(meta, out / "checkpoint.pt", scenario.uav.count,
@@ -197,11 +197,15 @@ def train(
         if meta.get("worlds") != worlds:
             raise checkpoint.CheckpointError(
                 f"checkpoint '{out / 'checkpoint.pt'}': trained with {meta.get('worlds')} worlds, not {worlds}")
-        load_learner_state(learner, state["learner"])
-        for rng, st in zip(env.world._rngs, state["world_rngs"]):
-            rng.bit_generator.state = st
-        torch.set_rng_state(state["torch_rng"])
-        episodes_done = int(meta["episodes"])
+        try:
+            load_learner_state(learner, state["learner"])
+            for rng, st in zip(env.world._rngs, state["world_rngs"], strict=True):
+                rng.bit_generator.state = st
+            torch.set_rng_state(state["torch_rng"])
+            episodes_done = int(meta["episodes"])
+        except (KeyError, RuntimeError, TypeError, ValueError) as exc:
+            raise checkpoint.CheckpointError(
+                f"checkpoint '{out / 'checkpoint.pt'}': does not load ({type(exc).__name__})") from None
     else:
         with csv_path.open("w", newline="") as f:
             csv.writer(f).writerow(SCALARS)

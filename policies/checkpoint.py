@@ -15,6 +15,8 @@ from pathlib import Path
 import torch
 
 FORMAT = "rescue-ctl/checkpoint/1"
+FULL_KEYS = ("world_rngs", "torch_rng")
+"""What a checkpoint to resume training holds besides the learner (`controller/train.py` · `_save`)."""
 
 
 class CheckpointError(ValueError):
@@ -44,8 +46,9 @@ def save(path: str | Path, meta: dict, state: dict) -> None:
     os.replace(tmp, path)
 
 
-def load(path: str | Path) -> tuple[dict, dict]:
-    """(meta, state) of a checkpoint file."""
+def load(path: str | Path, full: bool = False) -> tuple[dict, dict]:
+    """(meta, state) of a checkpoint file. The state must hold a learner with its settings, and
+    with `full` (to resume training) the RNG states of `controller/train.py` as well."""
     path = Path(path)
     if not path.is_file():
         raise CheckpointError(f"checkpoint '{path}': no such file")
@@ -55,7 +58,17 @@ def load(path: str | Path) -> tuple[dict, dict]:
         raise CheckpointError(f"checkpoint '{path}': unreadable ({type(exc).__name__})") from None
     if not isinstance(blob, dict) or blob.get("format") != FORMAT:
         raise CheckpointError(f"checkpoint '{path}': not a rescue-ctl checkpoint")
-    return blob["meta"], blob["state"]
+    meta, state = blob.get("meta"), blob.get("state")
+    if not isinstance(meta, dict) or not isinstance(state, dict):
+        raise CheckpointError(f"checkpoint '{path}': damaged (its meta and state are not tables)")
+    learner = state.get("learner")
+    if not isinstance(learner, dict) or not isinstance(learner.get("config"), dict):
+        raise CheckpointError(f"checkpoint '{path}': holds no learner state with its settings (empty or partial)")
+    missing = [k for k in FULL_KEYS if k not in state] if full else []
+    if missing:
+        raise CheckpointError(f"checkpoint '{path}': holds no {', '.join(missing)}; "
+                              "it is a policy file, not a checkpoint to resume")
+    return meta, state
 
 
 def check_shape(meta: dict, path: str | Path, agents: int, obs_dim: int, k_max: int) -> None:

@@ -16,6 +16,7 @@ import numpy as np
 import torch
 from torch import nn
 
+from . import settings
 from .diffusion import Diffusion
 from .nets import AgentMLP, decision_cloning_loss, frozen, soft_update, valid_candidates
 from .replay import PrioritizedReplay
@@ -110,11 +111,13 @@ class MADDPGConfig:
                               ("critic_input", ("x0", "decision")), ("demo_loss", ("denoise", "decision"))):
             if getattr(self, name) not in allowed:
                 raise ValueError(f"{name} {getattr(self, name)!r}: expected " + " or ".join(map(repr, allowed)))
-        for name in ("demo_pretrain", "demo_local_margin", "demo_weight"):
-            if getattr(self, name) < 0:
-                raise ValueError(f"{name} = {getattr(self, name)}: must be ≥ 0")
-        if not self.demo_pretrain_lr > 0:
-            raise ValueError(f"demo_pretrain_lr = {self.demo_pretrain_lr}: must be > 0")
+        settings.check(self, positive=("lr_actor", "lr_critic", "batch", "hidden", "diffusion_steps", "tau",
+                                       "buffer", "per_beta_steps", "grad_clip", "updates_per_step",
+                                       "reward_scale", "reward_clip", "critic_layers", "candidate_hidden",
+                                       "decision_temperature", "demo_pretrain_lr"),
+                       nonneg=("warmup", "per_alpha", "bc_weight", "demo_weight", "demo_local_margin",
+                               "demo_pretrain"),
+                       unit=("gamma", "eps_start", "eps_decay", "eps_min", "per_beta"))
         if self.algo != "hg-maddpg":
             for name, default in (("actor_net", "mlp"), ("candidate_share", "pool"), ("diffusion_predict", "epsilon")):
                 if getattr(self, name) != default:

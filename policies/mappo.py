@@ -22,6 +22,7 @@ import torch.nn.functional as F
 from torch import nn
 from torch.distributions import Beta, Categorical
 
+from . import settings
 from .nets import AgentMLP
 
 # Logit given to invalid GER slots: finite, so the categorical's entropy and
@@ -71,6 +72,12 @@ class MAPPOConfig:
     """Standardise advantages per agent over the rollout before the update."""
     share_policy: bool = False
     """One actor and one critic for all agents (inputs get a one-hot agent id) instead of one per agent."""
+
+    def __post_init__(self) -> None:
+        settings.check(self, positive=("actor_lr", "critic_lr", "adam_eps", "ppo_epochs", "minibatches", "clip",
+                                       "huber_delta", "max_grad_norm", "hidden", "layers"),
+                       nonneg=("entropy_coef", "value_coef"), unit=("gamma", "gae_lambda"),
+                       open_unit=("value_norm_beta",))
 
 
 # -- the pieces, one equation each ------------------------------------------------------

@@ -69,20 +69,22 @@ NonNeg = Annotated[float, Strict(), Field(ge=0)]
 
 
 class _Section(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True)
+    # allow_inf_nan=False: NaN and ±inf are refused in every float, arrays included, so a
+    # scenario that validates has finite geometry, rates and sizes everywhere.
+    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
 
 
 class Zone(_Section):
-    width_m: Pos = 50_000.0
-    """East extent of the rescue zone (local ENU x)."""
-    height_m: Pos = 50_000.0
-    """North extent of the rescue zone (local ENU y)."""
+    width_m: Annotated[float, Strict(), Field(gt=0, le=1_000_000)] = 50_000.0
+    """East extent of the rescue zone (local ENU x), at most 1000 km."""
+    height_m: Annotated[float, Strict(), Field(gt=0, le=1_000_000)] = 50_000.0
+    """North extent of the rescue zone (local ENU y), at most 1000 km."""
     origin_lat: Annotated[float, Strict(), Field(ge=-90, le=90)] = 25.2736
     """Geodetic latitude of the zone's south-west corner (for MAVLink)."""
     origin_lon: Annotated[float, Strict(), Field(ge=-180, le=180)] = 110.2900
     """Geodetic longitude of the south-west corner."""
-    origin_alt_m: Float = 150.0
-    """Altitude AMSL of the south-west corner."""
+    origin_alt_m: Annotated[float, Strict(), Field(ge=-500, le=9000)] = 150.0
+    """Altitude AMSL of the south-west corner (−500 … 9000 m: the Dead Sea to Everest)."""
 
 
 class Episode(_Section):
@@ -136,8 +138,9 @@ class Uav(_Section):
 
 
 class Ger(_Section):
-    count: Annotated[int, Strict(), Field(ge=1, le=10_000)] = 75
-    """J: number of ground-embedded robots."""
+    count: Annotated[int, Strict(), Field(ge=1, le=1000)] = 75
+    """J: number of ground-embedded robots (the paper's range is 75…300; the SITL's gateway
+    reports every one each cycle, so thousands would starve its heartbeat)."""
     height_m: NonNeg = 0.5
     """GER antenna height."""
     compute_hz: NonNegRange = (0.0, 10e12)
@@ -160,12 +163,12 @@ class Airship(_Section):
 
 
 class Subareas(_Section):
-    count: Annotated[int, Strict(), Field(ge=1, le=10_000)] = 15
+    count: Annotated[int, Strict(), Field(ge=1, le=1000)] = 15
     """B: grid cells of the partition (15 → 5×3, 50 → 10×5)."""
 
 
 class Obstacles(_Section):
-    count: Annotated[int, Strict(), Field(ge=0, le=10_000)] = 40
+    count: Annotated[int, Strict(), Field(ge=0, le=1000)] = 40
     """Z: risk-source solids (vertical cylinders, ours)."""
     radius_m: PosRange = (30.0, 150.0)
     """Footprint radius."""

@@ -1,0 +1,170 @@
+"""Checks of the command line's values where they enter (DESIGN.md: command-line contract).
+
+Every check raises `UsageProblem` (or typer's `BadParameter` from an option callback), which
+the CLI turns into one line on stderr and exit code 2, before anything is started or written.
+Paths are checked by doing what the command would do first (creating the output folder), so
+that a folder the system refuses (`/proc/nope`) is refused here, not in a traceback later.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import re
+import socket
+from pathlib import Path
+
+import typer
+
+
+class UsageProblem(ValueError):
+    """A user's mistake on the command line (exit 2)."""
+
+
+def positive(name: str, value: int) -> int:
+    if value < 1:
+        raise UsageProblem(f"{name} = {value}: must be ≥ 1")
+    return value
+
+
+# -- option callbacks: typer calls them while parsing, so they run before the command --------
+
+
+def finite(value: float) -> float:
+    """A float option that must be a finite number (NaN and inf are refused)."""
+    if value is not None and not math.isfinite(value):
+        raise typer.BadParameter(f"{value}: must be a finite number")
+    return value
+
+
+def finite_positive(value: float) -> float:
+    """A float option that must be finite and > 0 (a rate, a speed-up)."""
+    if value is not None and not (math.isfinite(value) and value > 0):
+        raise typer.BadParameter(f"{value}: must be a finite number > 0")
+    return value
+
+
+SEED = {"min": 0}
+"""typer.Option settings of a seed: numpy's SeedSequence takes non-negative integers only."""
+PORT = {"min": 1, "max": 65535}
+"""typer.Option settings of a UDP/TCP port."""
+
+
+# -- addresses ----------------------------------------------------------------------------
+
+
+def host_port(flag: str, value: str) -> tuple[str, int] | None:
+    """HOST:PORT (or none) with a host that resolves to an IPv4 address."""
+    if value.lower() == "none":
+        return None
+    host, _, port = value.rpartition(":")
+    if not host or not port.isdigit() or not 1 <= int(port) <= 65535:
+        raise UsageProblem(f"{flag} = {value!r}: expected HOST:PORT (e.g. 127.0.0.1:14550) or none")
+    try:
+        socket.getaddrinfo(host, int(port), socket.AF_INET, socket.SOCK_DGRAM)
+    except (socket.gaierror, UnicodeError):
+        raise UsageProblem(f"{flag} = {value!r}: host {host!r} is not an IPv4 address or a known name") from None
+    return host, int(port)
+
+
+LOOPBACK = ("127.0.0.1", "localhost")
+
+
+def connect_port(value: str) -> int:
+    """The PORT of `run --connect udpin://HOST:PORT`. The controller's links listen on
+    127.0.0.1 (mavlink_bridge/relay.py), so HOST must name that address: any other host would
+    be silently ignored."""
+    m = re.fullmatch(r"udpin://([^:]+):(\d+)", value)
+    if m is None:
+        raise UsageProblem(f"--connect = {value!r}: expected udpin://HOST:PORT, e.g. udpin://127.0.0.1:14540")
+    if m.group(1) not in LOOPBACK:
+        raise UsageProblem(f"--connect = {value!r}: the controller listens on 127.0.0.1 only; "
+                           f"use udpin://127.0.0.1:{m.group(2)}")
+    return int(m.group(2))
+
+
+def base_port_room(base_port: int, uavs: int) -> int:
+    """UAV i at base+i, the GER gateway at base−10, the airship at base−9 (mavlink_bridge/contract.py)."""
+    if not 1034 <= base_port <= 65535 - uavs:
+        raise UsageProblem(f"--base-port = {base_port}: must leave room for {uavs} ports above it "
+                           "and 10 below it, in 1024…65535")
+    return base_port
+
+
+def failures(specs: list[str], uav_count: int) -> dict[int, int]:
+    """--fail uavN@slotK (N 0-based, as the status table names UAVs) → {N: K}."""
+    out = {}
+    for spec in specs:
+        m = re.fullmatch(r"uav(\d+)@slot(\d+)", spec.strip())
+        if not m:
+            raise UsageProblem(f"--fail = {spec!r}: expected uavN@slotK, e.g. uav1@slot2")
+        u, k = int(m.group(1)), int(m.group(2))
+        if u >= uav_count:
+            raise UsageProblem(f"--fail = {spec!r}: the scenario has uav0…uav{uav_count - 1}")
+        out[u] = k
+    return out
+
+
+# -- files and folders ----------------------------------------------------------------------
+
+
+def _reason(exc: OSError) -> str:
+    return exc.strerror or type(exc).__name__
+
+
+def out_dir(flag: str, path: Path) -> Path:
+    """`path` as an output folder: created (with its parents) if missing, and writable."""
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+    except FileExistsError:
+        raise UsageProblem(f"{flag} = {path}: exists and is not a folder") from None
+    except OSError as exc:
+        raise UsageProblem(f"{flag} = {path}: cannot create the folder ({_reason(exc)})") from None
+    if not os.access(path, os.W_OK | os.X_OK):
+        raise UsageProblem(f"{flag} = {path}: the folder is not writable")
+    return path
+
+
+def new_file(flag: str, path: Path, what: str = "files") -> Path:
+    """`path` as a file to create: it must not exist, and its folder must be creatable."""
+    if path.exists() or path.is_symlink():
+        raise UsageProblem(f"{flag} = {path}: already exists; {what} are never overwritten, give a new name")
+    try:
+        out_dir(flag, path.parent)
+    except UsageProblem as exc:  # name the file the user gave, not only its folder
+        raise UsageProblem(str(exc).replace(f"{flag} = {path.parent}:", f"{flag} = {path}: its folder", 1)) from None
+    return path
+
+
+TRAIN_OUTPUTS = ("checkpoint.pt", "policy.pt", "policy-pretrained.pt", "scalars.csv")
+"""What `train` writes into --out."""
+
+
+def train_out(out: Path, resume: bool) -> Path:
+    """--out of `train`: a new or empty folder, or one holding a run to continue with --resume."""
+    out_dir("--out", out)
+    if resume:
+        if not (out / "checkpoint.pt").is_file():
+            raise UsageProblem(f"--resume: no checkpoint at {out / 'checkpoint.pt'}")
+        return out
+    held = [name for name in TRAIN_OUTPUTS if (out / name).exists()]
+    if held:
+        raise UsageProblem(f"--out = {out}: already holds {', '.join(held)}; add --resume to continue "
+                           "that run, or give a new --out")
+    return out
+
+
+FIGURE_SUFFIXES = (".png", ".csv", ".md")
+"""What `experiment` writes per figure: figN.png, figN.csv, figN.md."""
+
+
+def experiment_out(out: Path, figs, overwrite: bool) -> Path:
+    """--out of `experiment`: its figure files are replaced only with --overwrite (the cache of
+    training runs under out/runs/ is reused either way: that is what it is for)."""
+    out_dir("--out", out)
+    held = [f"{fig}{suffix}" for fig in figs for suffix in FIGURE_SUFFIXES if (out / f"{fig}{suffix}").exists()]
+    if held and not overwrite:
+        shown = ", ".join(held[:3]) + (f" and {len(held) - 3} more" if len(held) > 3 else "")
+        raise UsageProblem(f"--out = {out}: already holds {shown}; add --overwrite to replace them, "
+                           "or give a new --out")
+    return out
