@@ -112,16 +112,18 @@ def _reason(exc: OSError) -> str:
     return exc.strerror or type(exc).__name__
 
 
-def out_dir(flag: str, path: Path) -> Path:
-    """`path` as an output folder: created (with its parents) if missing, and writable."""
+def out_dir(flag: str, path: Path, given: Path | None = None) -> Path:
+    """`path` as an output folder: created (with its parents) if missing, and writable.
+    `given`: the file the user named, when `path` is its folder."""
+    where = f"{flag} = {path}: " if given is None else f"{flag} = {given}: its folder {path} "
     try:
         path.mkdir(parents=True, exist_ok=True)
     except FileExistsError:
-        raise UsageProblem(f"{flag} = {path}: exists and is not a folder") from None
+        raise UsageProblem(where + "exists and is not a folder") from None
     except OSError as exc:
-        raise UsageProblem(f"{flag} = {path}: cannot create the folder ({_reason(exc)})") from None
+        raise UsageProblem(where + f"cannot be created ({_reason(exc)})") from None
     if not os.access(path, os.W_OK | os.X_OK):
-        raise UsageProblem(f"{flag} = {path}: the folder is not writable")
+        raise UsageProblem(where + "is not writable")
     return path
 
 
@@ -129,10 +131,7 @@ def new_file(flag: str, path: Path, what: str = "files") -> Path:
     """`path` as a file to create: it must not exist, and its folder must be creatable."""
     if path.exists() or path.is_symlink():
         raise UsageProblem(f"{flag} = {path}: already exists; {what} are never overwritten, give a new name")
-    try:
-        out_dir(flag, path.parent)
-    except UsageProblem as exc:  # name the file the user gave, not only its folder
-        raise UsageProblem(str(exc).replace(f"{flag} = {path.parent}:", f"{flag} = {path}: its folder", 1)) from None
+    out_dir(flag, path.parent, given=path)
     return path
 
 
