@@ -141,11 +141,11 @@ TRAIN_OUTPUTS = ("checkpoint.pt", "policy.pt", "policy-pretrained.pt", "scalars.
 
 def train_out(out: Path, resume: bool) -> Path:
     """--out of `train`: a new or empty folder, or one holding a run to continue with --resume."""
-    out_dir("--out", out)
     if resume:
         if not (out / "checkpoint.pt").is_file():
             raise UsageProblem(f"--resume: no checkpoint at {out / 'checkpoint.pt'}")
         return out
+    out_dir("--out", out)
     held = [name for name in TRAIN_OUTPUTS if (out / name).exists()]
     if held:
         raise UsageProblem(f"--out = {out}: already holds {', '.join(held)}; add --resume to continue "

@@ -185,7 +185,7 @@ def test_scenario_validate_refuses_non_finite_and_out_of_range(tmp_path, body, f
     assert line.startswith(f"rescue-ctl: {path}: ") and fragment in line, line
 
 
-def test_every_preset_is_still_valid(capsys):
+def test_every_preset_is_still_valid():
     from sitl.model.scenario import PRESETS, load
 
     for name in PRESETS:
