@@ -282,8 +282,11 @@ def sitl_command(
             print("  connect MAVSDK with udpin://0.0.0.0:" + str(base_port) + "; Ctrl-C to stop", flush=True)
             fleet.serve_forever()
     finally:
-        if stats is not None:
-            stats.write_text(json.dumps({n.NAME + str(n.sysid): n.link_stats() for n in fleet.nodes}, indent=1))
+        if stats is not None:  # checked at the start; the folder may still vanish during the run
+            try:
+                stats.write_text(json.dumps({n.NAME + str(n.sysid): n.link_stats() for n in fleet.nodes}, indent=1))
+            except OSError as exc:
+                print(f"sitl: --stats {stats}: not written ({exc.strerror})", file=sys.stderr, flush=True)
     print("sitl: stopped", flush=True)
 
 
@@ -303,7 +306,7 @@ def _status_table(rows: list[dict]) -> Table:
 def run(
     sitl: bool = typer.Option(False, "--sitl", help="Start the SITL as a child process and fly against it."),
     connect: Optional[str] = typer.Option(None, help="Controller only: udpin://HOST:PORT where UAV 0's "
-                                          "API link arrives (UAV i at PORT+i, GER gateway PORT−10, airship PORT−9)."),
+                                          "API link arrives (UAV i at PORT+i, GER gateway PORT−10, airship PORT−9); HOST: 127.0.0.1."),
     scenario: str = typer.Option("default", help="Preset name or TOML file."),
     policy: str = typer.Option("hg-maddpg", help="A policy name `evaluate` accepts, or a checkpoint path."),
     slots: int = typer.Option(0, help="Fly only the first N slots (0: the whole episode)."),

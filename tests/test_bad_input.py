@@ -210,3 +210,28 @@ def test_a_sitl_child_that_exits_ends_the_flight_at_once():
         asyncio.run(_unless_sitl_exits(flight(), child))
     assert child.returncode == 2
     assert time.monotonic() - t0 < 60  # far from the flight's 120 s; bounded loosely for a busy machine
+
+
+@pytest.mark.slow
+@pytest.mark.interop
+def test_run_reports_the_sitl_childs_own_error(tmp_path):
+    """A SITL child that refuses its command line (here a scenario path it cannot read, while the
+    parent holds the resolved scenario) ends the run with the child's one line, not with MAVSDK's
+    discovery time-out, and the recording is closed with that error in it."""
+    from mcap.reader import make_reader
+
+    from controller.registry import resolve_policy
+    from controller.runner import run_episode
+    from sitl.model.scenario import load
+    from ports import free_port_block
+
+    scn = load("tiny")
+    record = tmp_path / "run.mcap"
+    res = run_episode(scn, str(tmp_path / "gone.toml"), lambda: resolve_policy("greedy", scn, 0), "greedy",
+                      seed=0, slots=1, speedup=1.0, base_port=free_port_block(above=scn.uav.count, below=10),
+                      gcs=None, record=record, failures=[], log=lambda m: None)
+    assert res.error.startswith("the SITL exited with code 2: rescue-ctl: scenario "), res.error
+    assert "gone.toml': no such file" in res.error and "MAVSDK found" not in res.error
+    with open(record, "rb") as f:
+        events = [m.data for _, _, m in make_reader(f).iter_messages(topics=["/events"])]
+    assert any(b"the SITL exited with code 2" in e for e in events)
