@@ -23,7 +23,7 @@ from typing import Callable, Optional
 
 from mavlink_bridge.dialect import rescue as mavlink
 from mavlink_bridge.contract import AUTOPILOT_COMPID
-from mavlink_bridge.signing import UNSIGNED_READ_ONLY, enable_signing
+from mavlink_bridge.signing import UNSIGNED_READ_ONLY, SignedStreams, enable_signing, parse_datagram, verifying_parser
 
 log = logging.getLogger(__name__)
 
@@ -56,7 +56,11 @@ class MavNode:
         if signing_key is not None:  # everything we send is signed; unsigned commands are refused
             enable_signing(self.mav, signing_key, sign_outgoing=True)
         self.rx_rejected_unsigned = 0
-        self._parsers: dict[tuple, mavlink.MAVLink] = {}
+        # One parser for every source, started clean per datagram, and one replay table per
+        # (link id, system, component): a captured signed frame is refused from any new address.
+        self.streams = SignedStreams()
+        self._parser = verifying_parser(signing_key, self.streams, srcSystem=sysid, srcComponent=compid,
+                                        allow_unsigned=UNSIGNED_READ_ONLY)
         # Link statistics: datagrams received, frames decoded, bytes that did not parse,
         # and frames per peer address in each direction (for recording checks).
         self.rx_datagrams = 0
@@ -171,22 +175,7 @@ class MavNode:
     def on_datagram(self, data: bytes, addr) -> None:
         """The whole receive path of one datagram: per-peer parser, statistics, dispatch."""
         self.rx_datagrams += 1
-        parser = self._parsers.get(addr)
-        if parser is None:
-            if len(self._parsers) >= MAX_PEERS * 2:
-                self._parsers.pop(next(iter(self._parsers)))
-            parser = mavlink.MAVLink(None, srcSystem=self.sysid, srcComponent=self.compid)
-            parser.robust_parsing = True
-            if self.signing_key is not None:
-                enable_signing(parser, self.signing_key, sign_outgoing=False,
-                               allow_unsigned=lambda _mav, msg_id: msg_id in UNSIGNED_READ_ONLY)
-            self._parsers[addr] = parser
-        try:
-            msgs = parser.parse_buffer(data) or []
-        except Exception:
-            self._parsers.pop(addr, None)  # start clean on the next datagram
-            self.rx_bad += 1
-            return
+        msgs = parse_datagram(self._parser, data)
         for msg in msgs:
             try:
                 if msg.get_type() == "BAD_DATA":
