@@ -24,7 +24,7 @@ import asyncio
 import math
 import socket
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Callable, Optional
 
 import numpy as np
@@ -78,6 +78,8 @@ class LiveSummary:
     lost: dict
     wall_s: float
     frames: dict
+    rejected: dict = field(default_factory=dict)
+    """Frames dropped per link and reason (untrusted, or offload results for no task sent)."""
 
     @property
     def mean_latency_s(self) -> float:
@@ -87,7 +89,8 @@ class LiveSummary:
     def to_dict(self) -> dict:
         return {"scenario": self.scenario, "policy": self.policy, "seed": self.seed,
                 "slots": [vars(s) for s in self.slots], "lost": self.lost,
-                "mean_latency_s": self.mean_latency_s, "wall_s": self.wall_s, "frames": self.frames}
+                "mean_latency_s": self.mean_latency_s, "wall_s": self.wall_s, "frames": self.frames,
+                "rejected": self.rejected}
 
 
 class LiveController:
@@ -110,6 +113,7 @@ class LiveController:
         self.geodesy = Geodesy(z.origin_lat, z.origin_lon, z.origin_alt_m)
         self.tel = Telemetry(scenario, recorder)
         self.relay = Relay(recorder, self.tel.on_message, signing_key)
+        self.tel.on_reject = self.relay.reject
         u = scenario.uav.count
         self.uav_links = [self.relay.add(f"uav{i}", base_port + i, i + 1, mavsdk=True) for i in range(u)]
         self.gateway = self.relay.add("ger-gateway", base_port + GATEWAY_PORT_OFFSET, GATEWAY_SYSID)
@@ -214,7 +218,7 @@ class LiveController:
             except Exception:
                 pass
         return LiveSummary(self.scn.name, self.policy_name, self.seed, self.records, self.lost,
-                           time.monotonic() - t0, {})
+                           time.monotonic() - t0, {}, self.relay.rejected)
 
     async def _discover(self, sdk) -> dict:
         want = {i + 1 for i in range(self.scn.uav.count)}
@@ -373,6 +377,7 @@ class LiveController:
         link = self.uav_links[i]
         msg = link.encoder.rescue_offload_command_encode(i + 1, 1, self._task_id, slot, int(area), kind,
                                                          int(target), ger, float(share))
+        self.tel.expect(self._task_id, i, slot)
         self.relay.send(link, msg)
         return self._task_id, msg
 

@@ -5,6 +5,10 @@ The relay thread feeds every decoded message to `Telemetry.on_message`
 RESCUE_SLOT_STATUS, the standard position and mission messages, offload
 results). Once a slot's telemetry is complete (`ready`), `view` builds the
 same `WorldView` that training uses (one world, W = 1).
+
+An offload result counts only if it answers a command the controller sent (`expect`): the same
+task id, from that UAV's autopilot, for that slot, with a finite non-negative latency and
+energies; any other is dropped and counted (`on_reject`).
 """
 
 from __future__ import annotations
@@ -17,7 +21,7 @@ from typing import Optional
 
 import numpy as np
 
-from mavlink_bridge.contract import GATEWAY_SYSID
+from mavlink_bridge.contract import AUTOPILOT_COMPID, GATEWAY_SYSID
 from mavlink_bridge.dialect import rescue as mavlink
 from mavlink_bridge.relay import Link
 from sitl.model.scenario import Scenario
@@ -59,6 +63,8 @@ class Telemetry:
         self.obstacles: dict[int, tuple] = {}
         self.slot_status = None
         self.results: dict[int, object] = {}
+        self.expected: dict[int, tuple] = {}  # task id -> (UAV index, slot) of the command sent
+        self.on_reject = lambda link, reason: None
         self.sim_ms = 0  # the latest simulated time (time_boot_ms) any system reported
         self.counts = collections.Counter()
 
@@ -70,7 +76,10 @@ class Telemetry:
             if t in ("GLOBAL_POSITION_INT", "RESCUE_SLOT_STATUS"):
                 self.sim_ms = max(self.sim_ms, m.time_boot_ms)
             if 1 <= sysid <= len(self.uavs) and link.sysid == sysid:
-                self._uav(sysid - 1, t, m)
+                if t == "RESCUE_OFFLOAD_RESULT":
+                    self._result(link, sysid - 1, m)
+                else:
+                    self._uav(sysid - 1, t, m)
             elif sysid == GATEWAY_SYSID:
                 if t == "RESCUE_GER_STATUS":
                     self.gers[m.ger_id] = (m.slot, m.x, m.y, m.available_hz, m.peak_hz, m.subarea)
@@ -107,9 +116,19 @@ class Telemetry:
         elif t == "MISSION_CURRENT":  # streamed: a lost MISSION_ITEM_REACHED still ends the leg
             if m.mission_state == mavlink.MISSION_STATE_COMPLETE:
                 s.mission_complete = True
-        elif t == "RESCUE_OFFLOAD_RESULT":
-            self.results.setdefault(m.task_id, m)  # the first answer counts; repeats are copies
 
+    def expect(self, task_id: int, uav: int, slot: int) -> None:
+        """The controller sent task `task_id` to UAV index `uav` in `slot`: its result may come in."""
+        with self.lock:
+            self.expected[task_id] = (uav, slot)
+
+    def _result(self, link: Link, u: int, m) -> None:
+        if self.expected.get(m.task_id) != (u, m.slot) or m.get_srcComponent() != AUTOPILOT_COMPID:
+            self.on_reject(link, "offload result for no task sent")
+        elif not all(math.isfinite(v) and v >= 0.0 for v in (m.latency, m.e_tran, m.e_comp, m.e_prop, m.e_dete)):
+            self.on_reject(link, "implausible offload result")
+        else:
+            self.results.setdefault(m.task_id, m)  # the first answer counts; repeats are copies
 
     def ready(self, slot: int, alive_idx) -> bool:
         """Whether the telemetry of `slot` is complete: the gateway waits for commands, every GER,

@@ -9,20 +9,30 @@ The relay owns the sockets the systems send to, so every byte of every link is r
 raw (DESIGN.md, recording contract); it decodes what it receives with the `rescue` dialect
 and hands each message to a callback. With a signing key it signs the controller's frames and
 re-signs MAVSDK's on their way out.
+
+What the controller acts on (the callback and MAVSDK) is only what the relay trusts: frames from
+the link's system, from the link's peer, and, with a signing key, signed with it and new (replay
+protection per link id, system and component). The peer is the address of the first such frame;
+with a key, a signed frame from a new address moves the peer (an event in the recording), without
+one the peer stays. Everything else is still recorded raw, then dropped and counted per link and
+reason (`rejected`), with a rate-limited warning in the recording's /events.
 """
 
 from __future__ import annotations
 
+import collections
 import select
 import socket
 import threading
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Callable, Optional
 
 from .contract import CONTROLLER_COMPID, CONTROLLER_SYSID
 from .dialect import rescue as mavlink
-from .signing import enable_signing
+from .signing import SignedStreams, enable_signing, parse_datagram, verifying_parser
+
+WARN_EVERY_S = 5.0  # wall: at most one warning per link and reason this often
 
 
 class RelayError(RuntimeError):
@@ -34,7 +44,7 @@ class Link:
     name: str
     sock: socket.socket
     sysid: int
-    peer: Optional[tuple] = None  # the system's address, learned from its first datagram
+    peer: Optional[tuple] = None  # the system's address, fixed by its first trusted frame
     mavsdk: Optional[socket.socket] = None  # our socket facing MAVSDK, for UAV links
     mavsdk_addr: Optional[tuple] = None
     mavsdk_port: int = 0
@@ -43,6 +53,8 @@ class Link:
     tx_frames: int = 0
     parser: object = None
     encoder: object = None
+    rejected: collections.Counter = field(default_factory=collections.Counter)  # reason -> frames
+    peer_changes: int = 0
 
 
 class Relay:
@@ -61,6 +73,10 @@ class Relay:
         self._thread: Optional[threading.Thread] = None
         self.forward_to_vehicles = True
         self._send_lock = threading.Lock()
+        self.streams = SignedStreams()  # replay protection over every link
+        self._warned: dict[tuple, float] = {}
+        self.rejected: dict[str, collections.Counter] = {}
+        """Frames dropped per link name and reason; the relay keeps counting until it stops."""
 
     def add(self, name: str, port: int, sysid: int, *, mavsdk: bool = False, host: str = "127.0.0.1") -> Link:
         s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
@@ -72,8 +88,8 @@ class Relay:
             raise RelayError(f"cannot listen on udp {host}:{port} for {name} ({exc.strerror}); "
                             "is another controller or ground station using it?") from None
         s.setblocking(False)
-        parser = mavlink.MAVLink(None, CONTROLLER_SYSID, CONTROLLER_COMPID)
-        parser.robust_parsing = True
+        parser = verifying_parser(self.signing_key, self.streams, srcSystem=CONTROLLER_SYSID,
+                                  srcComponent=CONTROLLER_COMPID)
         link = Link(name, s, sysid, parser=parser,
                     encoder=mavlink.MAVLink(None, CONTROLLER_SYSID, CONTROLLER_COMPID))
         if self.signing_key is not None:
@@ -87,6 +103,7 @@ class Relay:
             link.mavsdk = m
             self._by_sock[m] = (link, "mavsdk")
         self.links[name] = link
+        self.rejected[name] = link.rejected
         return link
 
     def start(self) -> None:
@@ -163,28 +180,62 @@ class Relay:
                     except (BlockingIOError, InterruptedError, OSError):
                         break
                     if side == "mavsdk":  # MAVSDK → the system
+                        if addr != ("127.0.0.1", link.mavsdk_port):
+                            continue  # only MAVSDK itself: we would sign anything else's frames
                         link.mavsdk_addr = addr
                         if self.forward_to_vehicles and link.peer is not None:
                             for out in self._signed(data):
                                 self._to_system(link, out)
                         continue
-                    link.peer = addr
-                    link.last_rx = time.monotonic()
-                    self.recorder.raw(link.name, "rx", data)
-                    if link.mavsdk is not None and link.mavsdk_port:
-                        try:
-                            link.mavsdk.sendto(data, ("127.0.0.1", link.mavsdk_port))
-                        except OSError:
-                            pass
-                    try:
-                        msgs = link.parser.parse_buffer(data) or []
-                    except Exception:
-                        msgs = []
-                    for m in msgs:
-                        if m.get_type() == "BAD_DATA":
-                            continue
-                        link.rx_frames += 1
-                        self.on_message(link, m)
+                    self._from_system(link, data, addr)
+
+    def reject(self, link: Link, reason: str, n: int = 1) -> None:
+        """Count `n` frames of `link` dropped for `reason`; warn in the recording at most every WARN_EVERY_S."""
+        link.rejected[reason] += n
+        now = time.monotonic()
+        key = (link.name, reason)
+        if now - self._warned.get(key, -WARN_EVERY_S) >= WARN_EVERY_S:
+            self._warned[key] = now
+            self.recorder.log("warning", f"{link.name}: dropped {link.rejected[reason]} frame(s) so far: {reason}",
+                              name="relay")
+
+    def _from_system(self, link: Link, data: bytes, addr) -> None:
+        """One datagram on a system's socket: record it raw, keep the frames we trust (see the module
+        docstring), hand those to MAVSDK and to the callback."""
+        link.last_rx = time.monotonic()
+        self.recorder.raw(link.name, "rx", data)
+        trusted = []
+        for m in parse_datagram(link.parser, data):
+            if m.get_type() == "BAD_DATA":
+                reason = getattr(m, "reason", "")
+                self.reject(link, "unsigned or badly signed" if "signature" in reason else "malformed")
+                continue
+            if m.get_srcSystem() != link.sysid:
+                self.reject(link, "not from the link's system")
+                continue
+            if link.peer is None:
+                link.peer = addr
+                self.recorder.log("info", f"{link.name}: peer {addr[0]}:{addr[1]}", name="relay")
+            elif addr != link.peer:
+                if self.signing_key is None:  # anyone can claim a system id: the first peer stays
+                    self.reject(link, "not from the link's peer")
+                    continue
+                link.peer_changes += 1
+                self.recorder.log("warning", f"{link.name}: peer moved from {link.peer[0]}:{link.peer[1]} to "
+                                  f"{addr[0]}:{addr[1]} (signed frame)", name="relay")
+                link.peer = addr
+            trusted.append(m)
+        if not trusted:
+            return
+        if link.mavsdk is not None and link.mavsdk_port:
+            try:
+                link.mavsdk.sendto(b"".join(bytes(m.get_msgbuf()) for m in trusted),
+                                   ("127.0.0.1", link.mavsdk_port))
+            except OSError:
+                pass
+        for m in trusted:
+            link.rx_frames += 1
+            self.on_message(link, m)
 
 
 def _frame_count(data: bytes) -> int:

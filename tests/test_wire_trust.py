@@ -1,0 +1,237 @@
+"""What the links trust, probed as another process on the same host would: malformed datagrams,
+replayed signed commands, forged offload results during a signed live run.
+
+Real sockets and processes throughout (the SITL's `Fleet` in process, the controller's `Relay`
+with a real recorder, `rescue-ctl run --sitl` as a subprocess).
+"""
+
+from __future__ import annotations
+
+import json
+import socket
+import subprocess
+import sys
+import threading
+import time
+
+import numpy as np
+import pytest
+from mcap.reader import make_reader
+
+from ports import free_port_block
+from mavlink_bridge.dialect import rescue as mavlink
+from mavlink_bridge.recorder import Recorder
+from mavlink_bridge.relay import Relay
+from mavlink_bridge.signing import enable_signing, signing_key
+from sitl.fleet import Fleet
+
+pytestmark = pytest.mark.interop
+
+# a MAVLink 2 header claiming a 255-byte payload, in a 30-byte datagram
+TRUNCATED = bytes([0xFD, 0xFF, 0, 0, 0, 0xFF, 0xBE, 0, 0, 0]) + bytes(20)
+
+
+class Peer:
+    """A bare pymavlink endpoint on its own UDP socket (a ground station, or an attacker)."""
+
+    def __init__(self, sysid: int = 255, compid: int = 190, key: bytes | None = None):
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.bind(("127.0.0.1", 0))
+        self.sock.settimeout(0.05)
+        self.mav = mavlink.MAVLink(None, srcSystem=sysid, srcComponent=compid)
+        self.mav.robust_parsing = True
+        if key is not None:
+            enable_signing(self.mav, key, sign_outgoing=True)
+
+    def pack(self, msg) -> bytes:
+        return msg.pack(self.mav)
+
+    def sendto(self, data: bytes, addr) -> None:
+        self.sock.sendto(data, addr)
+
+    def recv(self, types, timeout: float, pred=lambda m: True):
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            try:
+                data, _ = self.sock.recvfrom(65535)
+            except socket.timeout:
+                continue
+            for m in self.mav.parse_buffer(data) or []:
+                if m.get_type() in types and pred(m):
+                    return m
+        return None
+
+    def close(self) -> None:
+        self.sock.close()
+
+
+@pytest.fixture
+def fleet_of():
+    made = []
+
+    def make(**kw):
+        base = free_port_block(1)
+        f = Fleet(1, base_port=base, speedup=40.0, gcs=None, **kw)
+        made.append(f)
+        f.start()
+        return f, ("127.0.0.1", base)  # the UAV binds its API port; it answers whoever sends
+
+    yield make
+    for f in made:
+        f.stop()
+
+
+def _uav_addr(fleet) -> tuple:
+    return fleet.vehicles[0].local_address
+
+
+# --------------------------------------------------------------------------- one datagram, one parse
+def test_sitl_answers_a_ping_right_after_a_truncated_datagram(fleet_of):
+    fleet, _ = fleet_of()
+    uav = _uav_addr(fleet)
+    p = Peer()
+    try:
+        answered = 0
+        for seq in range(10):
+            p.sendto(TRUNCATED, uav)
+            p.sendto(p.pack(p.mav.ping_encode(seq, seq, 0, 0)), uav)
+            if p.recv({"PING"}, 1.0, lambda m, s=seq: m.seq == s and m.target_system == 255) is not None:
+                answered += 1
+        assert answered == 10
+        assert fleet.vehicles[0].rx_bad == 0  # a datagram cut short is no frame at all: nothing else lost
+    finally:
+        p.close()
+
+
+def test_relay_decodes_a_frame_right_after_a_truncated_datagram(tmp_path):
+    got = []
+    rec = Recorder(tmp_path / "r.mcap")
+    relay = Relay(rec, lambda link, m: got.append(m))
+    port = free_port_block(1, host="127.0.0.1")
+    relay.add("uav0", port, 1)
+    relay.start()
+    p = Peer(sysid=1, compid=1)
+    try:
+        for seq in range(10):
+            p.sendto(TRUNCATED, ("127.0.0.1", port))
+            p.sendto(p.pack(p.mav.ping_encode(seq, seq, 0, 0)), ("127.0.0.1", port))
+        deadline = time.monotonic() + 5
+        while len(got) < 10 and time.monotonic() < deadline:
+            time.sleep(0.02)
+        assert sorted(m.seq for m in got if m.get_type() == "PING") == list(range(10))
+        assert relay.links["uav0"].rejected["malformed"] == 0
+    finally:
+        p.close()
+        relay.stop()
+        rec.close()
+
+
+# --------------------------------------------------------------------------- replay
+def test_sitl_refuses_a_captured_signed_arm_resent_from_a_new_port(fleet_of):
+    key = signing_key("wire trust")
+    fleet, _ = fleet_of(signing_key=key)
+    uav = _uav_addr(fleet)
+    v = fleet.vehicles[0]
+    gcs, attacker = Peer(key=key), Peer()
+    try:
+        arm = gcs.pack(gcs.mav.command_long_encode(1, 1, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0,
+                                                   1, 0, 0, 0, 0, 0, 0))
+        gcs.sendto(arm, uav)
+        ack = gcs.recv({"COMMAND_ACK"}, 2.0, lambda m: m.command == mavlink.MAV_CMD_COMPONENT_ARM_DISARM)
+        assert ack is not None and ack.result == mavlink.MAV_RESULT_ACCEPTED
+        refused = v.rx_rejected_unsigned
+        attacker.sendto(arm, uav)  # the same bytes from a new source port
+        assert attacker.recv({"COMMAND_ACK"}, 1.0) is None
+        assert v.rx_rejected_unsigned == refused + 1
+        assert v.streams.replayed >= 1
+        gcs.sendto(arm, uav)  # and from the original port, too
+        assert gcs.recv({"COMMAND_ACK"}, 1.0) is None
+        # a fresh signed frame from the new port is a new frame: accepted
+        fresh = Peer(key=key)
+        fresh.sendto(fresh.pack(fresh.mav.command_long_encode(1, 1, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0,
+                                                               0, 0, 0, 0, 0, 0, 0)), uav)
+        assert fresh.recv({"COMMAND_ACK"}, 2.0) is not None
+        fresh.close()
+    finally:
+        gcs.close()
+        attacker.close()
+
+
+def test_a_forged_signature_does_not_move_a_stream_timestamp(fleet_of):
+    key = signing_key("wire trust")
+    fleet, _ = fleet_of(signing_key=key)
+    uav = _uav_addr(fleet)
+    gcs, forger = Peer(key=key), Peer(key=b"\x01" * 32)
+    try:
+        forger.mav.signing.timestamp += 10 ** 12  # far in the future, wrong key
+        forger.sendto(forger.pack(forger.mav.command_long_encode(1, 1, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0,
+                                                                 1, 0, 0, 0, 0, 0, 0)), uav)
+        assert forger.recv({"COMMAND_ACK"}, 0.5) is None
+        gcs.sendto(gcs.pack(gcs.mav.command_long_encode(1, 1, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0,
+                                                        1, 0, 0, 0, 0, 0, 0)), uav)
+        assert gcs.recv({"COMMAND_ACK"}, 2.0) is not None
+    finally:
+        gcs.close()
+        forger.close()
+
+
+# --------------------------------------------------------------------------- forged results, signed run
+def _flood_results(ports: list[int], stop: threading.Event, sent: list) -> None:
+    """Unsigned RESCUE_OFFLOAD_RESULTs claiming to be each UAV's autopilot: every task a success
+    in 0.123 s for 0 Wh."""
+    peers = [Peer(sysid=u + 1, compid=1) for u in range(len(ports))]
+    try:
+        while not stop.is_set():
+            for u, port in enumerate(ports):
+                p = peers[u]
+                for task in range(1, 6):
+                    for slot in range(2):
+                        data = p.pack(p.mav.rescue_offload_result_encode(
+                            task, slot, mavlink.RESCUE_RESULT_OK, mavlink.RESCUE_TARGET_LOCAL, -1, 0, 1.0,
+                            0.0, 0.123, 0.0, 0.0, 0.123, 0.0, 0.0, 0.0, 0.0))
+                        try:
+                            p.sendto(data, ("127.0.0.1", port))
+                            sent[0] += 1
+                        except OSError:
+                            pass
+            time.sleep(0.01)
+    finally:
+        for p in peers:
+            p.close()
+
+
+@pytest.mark.slow
+def test_forged_unsigned_results_change_no_figure_of_a_signed_run(tmp_path):
+    base = free_port_block(above=4, below=10)
+    record = tmp_path / "run.mcap"
+    stop, sent = threading.Event(), [0]
+    flood = threading.Thread(target=_flood_results, args=([base, base + 1], stop, sent), daemon=True)
+    flood.start()
+    try:
+        proc = subprocess.run(
+            [sys.executable, "-m", "controller.cli", "run", "--sitl", "--scenario", "tiny", "--policy", "greedy",
+             "--base-port", str(base), "--gcs", "none", "--record", str(record), "--slots", "2",
+             "--speedup", "100", "--signing-key", "wire trust", "--json"],
+            capture_output=True, text=True, timeout=240)
+    finally:
+        stop.set()
+        flood.join(5)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert sent[0] > 1000
+    out = json.loads(proc.stdout)
+    s = out["summary"]
+    for live, model in zip(s["slots"], out["slot_model"], strict=True):
+        assert live["areas"] == model["area"] and live["target"] == model["target"]
+        np.testing.assert_allclose(live["latency_s"], model["latency_s"], rtol=5e-3)
+        np.testing.assert_allclose(live["energy_wh"], model["energy_wh"], rtol=5e-3)
+        assert all(v != pytest.approx(0.123) for v in live["latency_s"])
+    rejected = s["rejected"]
+    assert rejected["uav0"]["unsigned or badly signed"] > 100
+    assert rejected["uav1"]["unsigned or badly signed"] > 100
+    with open(record, "rb") as f:
+        reader = make_reader(f)
+        events = [m.data.decode(errors="replace") for _, _, m in reader.iter_messages(topics=["/events"])]
+    with open(record, "rb") as f:
+        summaries = [json.loads(m.data) for _, _, m in make_reader(f).iter_messages(topics=["/controller/summary"])]
+    assert any("dropped" in e and "unsigned" in e for e in events)
+    assert summaries and summaries[-1]["rejected"]["uav0"]["unsigned or badly signed"] > 100
