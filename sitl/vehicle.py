@@ -105,6 +105,25 @@ DEFAULT_PARAMS: dict[str, tuple[float, int]] = {
     "MAV_SYS_ID": (1, mavlink.MAV_PARAM_TYPE_INT32),
     "SYS_AUTOSTART": (10015, mavlink.MAV_PARAM_TYPE_INT32),
 }
+# name -> (min, max) a PARAM_SET must respect: the ranges of PX4's parameter metadata
+# (parameter reference, v1.15), where PX4 gives none, what the kinematic model can fly.
+PARAM_BOUNDS: dict[str, tuple[float, float]] = {
+    "MIS_TAKEOFF_ALT": (0.0, 80.0),
+    "MPC_XY_CRUISE": (3.0, 20.0),
+    "MPC_XY_VEL_MAX": (0.0, 20.0),
+    "MPC_Z_VEL_MAX_UP": (0.5, 8.0),
+    "MPC_Z_VEL_MAX_DN": (0.5, 4.0),
+    "MPC_TKO_SPEED": (1.0, 5.0),
+    "MPC_LAND_SPEED": (0.6, 4.0),
+    "MPC_ACC_HOR": (2.0, 15.0),
+    "RTL_RETURN_ALT": (0.0, 150.0),
+    "NAV_ACC_RAD": (0.05, 200.0),
+    "COM_DISARM_LAND": (-1.0, 20.0),
+    "BAT1_CAPACITY": (-1.0, 100000.0),
+    "BAT1_N_CELLS": (1, 16),
+    "MAV_SYS_ID": (1, 250),
+    "SYS_AUTOSTART": (0, 9999999),
+}
 # default stream rates, Hz of wall-clock time (the rescue payload adds RESCUE_UAV_STATE)
 DEFAULT_STREAMS: dict[int, float] = {
     mavlink.MAVLINK_MSG_ID_HEARTBEAT: 1.0,
@@ -150,7 +169,8 @@ class Vehicle(MavNode):
         super().__init__(sysid, clock=clock, targets=[api_addr, gcs_addr], bind_host=bind_host,
                          local_port=local_port, signing_key=signing_key)
         self.geo = geodesy
-        self.params = ParamServer(self, DEFAULT_PARAMS, {"MAV_SYS_ID": sysid, **(params or {})})
+        self.params = ParamServer(self, DEFAULT_PARAMS, {"MAV_SYS_ID": sysid, **(params or {})},
+                                  bounds=PARAM_BOUNDS)
         self.flight = FlightModel(clock=clock, geodesy=geodesy, param=self.params.value, home_enu=home_enu,
                                   on_item_reached=self._item_reached)
         self.telemetry = Telemetry(self, DEFAULT_STREAMS)
@@ -387,7 +407,7 @@ class Vehicle(MavNode):
                 lambda p, frame, reply: t.reply_with(mavlink.MAVLINK_MSG_ID_HOME_POSITION, reply),
             mavlink.MAV_CMD_DO_SET_HOME: self._cmd_set_home,
         }.items():
-            c.register(cmd, handler)
+            c.register(cmd, handler, needs=_NEEDS.get(cmd, ()))
 
     def _cmd_arm_disarm(self, p, frame, reply) -> int:
         f = self.flight
@@ -425,7 +445,7 @@ class Vehicle(MavNode):
     def _cmd_set_mode(self, p, frame, reply) -> int:
         if not int(p[0]) & mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
             return mavlink.MAV_RESULT_DENIED
-        mode = normalise_mode(int(p[1]), int(p[2]))
+        mode = normalise_mode(int(p[1]), int(p[2]) if finite(p[2]) else 0)
         res = self.flight.mode_change_result(mode)
         if res == mavlink.MAV_RESULT_ACCEPTED:
             self.flight.enter_mode(mode)
@@ -485,6 +505,15 @@ class Vehicle(MavNode):
             return mavlink.MAV_RESULT_DENIED
         reply.append((self._home_msg(), False))
         return mavlink.MAV_RESULT_ACCEPTED
+
+
+# the command parameters (0-based) a handler needs finite; the others may be NaN ("not given")
+_NEEDS = {
+    mavlink.MAV_CMD_COMPONENT_ARM_DISARM: (0,),
+    mavlink.MAV_CMD_DO_SET_MODE: (0, 1),
+    mavlink.MAV_CMD_DO_CHANGE_SPEED: (1,),
+    mavlink.MAV_CMD_DO_SET_HOME: (0,),
+}
 
 
 def _wrap(a: float) -> float:

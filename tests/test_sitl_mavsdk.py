@@ -511,10 +511,14 @@ def test_rescue_ctl_sitl_subprocess_serves_every_uav_and_stops_on_sigterm():
 
 
 @pytest.mark.slow
-def test_fuzz_100k_mutated_frames_then_mission_upload(client_for):
+def test_fuzz_100k_mutated_frames_then_mission_upload(client_for, caplog):
     """≥ 100 000 mutated MAVLink frames (bit flips, truncation, bad CRC, wrong target, random
-    bytes, floods of valid commands) never stop the vehicle: it still accepts a mission."""
+    bytes, floods of valid commands, parameter writes and commands with absurd, NaN and infinite
+    values) never stop the vehicle: afterwards every parameter is within its range, every stream
+    flows, and a 4-waypoint mission flies in full."""
     import random
+
+    from sitl.vehicle import DEFAULT_STREAMS, PARAM_BOUNDS
 
     fleet, c, _ = client_for(1)
     uav = fleet.vehicles[0]
@@ -530,6 +534,34 @@ def test_fuzz_100k_mutated_frames_then_mission_upload(client_for):
         c.mav.command_long_encode(7, 1, 400, 0, 1, 0, 0, 0, 0, 0, 0),  # wrong target
     ]
     frames = [m.pack(c.mav) for m in valid]
+    absurd = [float("nan"), float("inf"), float("-inf"), -1e30, 1e30, -1.0, 0.0, 1e9, -1e9, 3.4e38]
+    names = [n.encode() for n in PARAM_BOUNDS]
+    refused = (mavlink.MAV_CMD_DO_SET_MODE, mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, mavlink.MAV_CMD_REQUEST_MESSAGE,
+               mavlink.MAV_CMD_COMPONENT_ARM_DISARM, mavlink.MAV_CMD_DO_CHANGE_SPEED, mavlink.MAV_CMD_NAV_TAKEOFF)
+
+    def hostile() -> bytes:
+        """A well-formed frame carrying values no autopilot may take: out-of-range or non-finite
+        parameter writes, commands whose needed parameters are NaN or infinite."""
+        if rng.random() < 0.5:
+            v = rng.choice(absurd)
+            name = rng.choice(names)
+            lo, hi = PARAM_BOUNDS[name.decode()]
+            if math.isfinite(v) and lo <= v <= hi:
+                v = hi * 2 + 1
+            if name in (b"BAT1_N_CELLS", b"MAV_SYS_ID", b"SYS_AUTOSTART") and rng.random() < 0.5:
+                iv = rng.choice([-1, 1 << 30, -(1 << 31)])  # below or above each of their ranges
+                v = struct.unpack("<f", struct.pack("<i", iv))[0]
+                return c.mav.param_set_encode(1, 1, name, v, mavlink.MAV_PARAM_TYPE_INT32).pack(c.mav)
+            return c.mav.param_set_encode(1, 1, name, v, mavlink.MAV_PARAM_TYPE_REAL32).pack(c.mav)
+        bad = rng.choice([float("nan"), float("inf"), float("-inf")])
+        cmd = rng.choice(refused)
+        p = [0.0] * 7
+        p[{mavlink.MAV_CMD_DO_CHANGE_SPEED: 1, mavlink.MAV_CMD_NAV_TAKEOFF: 6}.get(cmd, 0)] = float("inf") \
+            if cmd == mavlink.MAV_CMD_NAV_TAKEOFF else bad
+        if cmd == mavlink.MAV_CMD_SET_MESSAGE_INTERVAL and rng.random() < 0.5:
+            p[0], p[1] = rng.choice(list(DEFAULT_STREAMS)), bad
+        return c.mav.command_long_encode(1, 1, cmd, 0, *p).pack(c.mav)
+
     sent = lost = 0
     deadline = time.monotonic() + 60
     # Until the vehicle has taken in 100 000 of them: bursts of 200, each let through before
@@ -537,7 +569,7 @@ def test_fuzz_100k_mutated_frames_then_mission_upload(client_for):
     while uav.rx_datagrams - start < 100_000 and time.monotonic() < deadline:
         for _ in range(200):
             f = bytearray(rng.choice(frames))
-            kind = rng.randrange(6)
+            kind = rng.randrange(7)
             if kind == 0:  # bit flips
                 for _ in range(rng.randint(1, 4)):
                     i = rng.randrange(len(f))
@@ -550,6 +582,8 @@ def test_fuzz_100k_mutated_frames_then_mission_upload(client_for):
                 f = bytearray([0xFD]) + bytearray(rng.randbytes(rng.randint(1, 300)))
             elif kind == 4:  # several frames glued, one damaged
                 f = f + bytearray(rng.choice(frames))[:-2] + bytearray(rng.choice(frames))
+            elif kind == 6:  # values out of range, NaN, inf
+                f = bytearray(hostile())
             # kind 5: a valid frame (a flood of real commands and mission starts)
             c.send_raw(bytes(f))
             sent += 1
@@ -561,19 +595,53 @@ def test_fuzz_100k_mutated_frames_then_mission_upload(client_for):
     assert uav.rx_bad > 10_000  # the damage was seen as damage
     time.sleep(0.5)
     c.collect(set(), 0.5)  # drain what the flood provoked
-    # A clean mission upload afterwards (retrying the count once if a stale transfer is open).
+    # every parameter within its range
+    for name, (lo, hi) in PARAM_BOUNDS.items():
+        assert lo <= uav.param(name) <= hi, (name, uav.param(name))
+    assert uav.params.refused > 1000
+    # every stream flows, heartbeats without a gap (no I/O thread blocked)
+    c.send(c.mav.heartbeat_encode(6, 8, 0, 0, 0))
+    seen: dict = {}
+    t_end = time.monotonic() + 4.0
+    while time.monotonic() < t_end:
+        for m in c.collect(set(_stream_names()), 0.1):
+            seen.setdefault(m.get_type(), []).append(time.monotonic())
+    missing = [n for n in _stream_names() if n not in seen]
+    assert not missing, missing
+    beats = seen["HEARTBEAT"]
+    assert len(beats) >= 3 and max(b - a for a, b in zip(beats, beats[1:])) < 1.5
+    # survived failures are counted, logged rate-limited and without tracebacks
+    sitl_logs = [r for r in caplog.records if r.name.startswith("sitl")]
+    assert len(sitl_logs) <= 20 * (len(uav.faults) + 1) and not any(r.exc_info for r in sitl_logs)
+    # a 4-waypoint mission, flown in full (retrying the count once if a stale transfer is open)
     c.send(c.mav.mission_clear_all_encode(1, 1, 0))
     c.recv({"MISSION_ACK"}, timeout=2)
-    n = 2
+    n = 4
     c.send(c.mav.mission_count_encode(1, 1, n, 0))
     for seq in range(n):
         req = c.recv({"MISSION_REQUEST_INT"}, timeout=3, pred=lambda m, s=seq: m.seq == s)
         assert req is not None, f"no request for item {seq} after the fuzz"
-        lat, lon = _offset(20.0 * seq, 0.0)
+        lat, lon = _offset(20.0 * seq, 10.0 * (seq % 2))
         c.send(c.mav.mission_item_int_encode(1, 1, seq, mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
                                              mavlink.MAV_CMD_NAV_WAYPOINT, 0, 1, 0, 1, 0, float("nan"),
                                              int(lat * 1e7), int(lon * 1e7), 12.0, 0))
     ack = c.recv({"MISSION_ACK"}, timeout=3)
     assert ack is not None and ack.type == mavlink.MAV_MISSION_ACCEPTED
-    assert [it.seq for it in fleet.vehicles[0].missions[0]] == [0, 1]
-    assert c.recv({"HEARTBEAT"}, timeout=3) is not None  # still alive
+    assert [it.seq for it in fleet.vehicles[0].missions[0]] == list(range(n))
+    for cmd, p1 in ((mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1.0), (mavlink.MAV_CMD_MISSION_START, 0.0)):
+        c.send(c.mav.command_long_encode(1, 1, cmd, 0, p1, 0, 0, 0, 0, 0, 0))
+        a = c.recv({"COMMAND_ACK"}, timeout=3, pred=lambda m, k=cmd: m.command == k)
+        assert a is not None and a.result == mavlink.MAV_RESULT_ACCEPTED, (cmd, a)
+    reached = set()
+    t_end = time.monotonic() + 60
+    while len(reached) < n and time.monotonic() < t_end:
+        m = c.recv({"MISSION_ITEM_REACHED"}, timeout=0.5)
+        if m is not None:
+            reached.add(m.seq)
+    assert reached == set(range(n)), f"flew {len(reached)}/{n}: {sorted(reached)}"
+
+
+def _stream_names() -> list[str]:
+    from sitl.vehicle import DEFAULT_STREAMS
+
+    return [mavlink.mavlink_map[mid].msgname for mid in DEFAULT_STREAMS]

@@ -283,7 +283,7 @@ def test_every_system_kind_serves_streams_and_commands_with_the_same_rules():
     gcs = mavlink.MAVLink(None, 250, 190)
     hb = mavlink.MAVLINK_MSG_ID_HEARTBEAT
     try:
-        kinds = {"uav": (fleet.vehicles[0], 0.001), "airship": (fleet.rescue_world.airship, 0.01),
+        kinds = {"uav": (fleet.vehicles[0], 0.01), "airship": (fleet.rescue_world.airship, 0.01),
                  "ger-gateway": (fleet.rescue_world.gateway, 0.01)}
         for name, (node, shortest) in kinds.items():
             assert node.NAME == name

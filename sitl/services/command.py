@@ -3,16 +3,19 @@
 The ack goes to the sender (its system, component and UDP address); a command no
 service registered is UNSUPPORTED, one whose handler raises is FAILED. Handlers run
 under the system's lock and may append (message, to_sender) pairs to send after the ack.
+
+A parameter of ±inf is never a value, and NaN is one only where MAVLink lets it mean "not
+given": a command with an infinite parameter, or NaN in one its handler `needs`, is DENIED
+before the handler runs (a handler that still raises on a value is DENIED too, counted once
+in the node's faults with no traceback).
 """
 
 from __future__ import annotations
 
-import logging
+import math
 from typing import Callable
 
 from mavlink_bridge.dialect import rescue as mavlink
-
-log = logging.getLogger(__name__)
 
 POSITION_COMMANDS = {  # COMMAND_INT x/y are lat/lon*1e7 for these
     mavlink.MAV_CMD_DO_REPOSITION,
@@ -31,13 +34,16 @@ class CommandServer:
     def __init__(self, node):
         self.node = node
         self.handlers: dict[int, Handler] = {}
+        self.needs: dict[int, tuple] = {}  # command -> indices of the parameters that must be finite
         self.received = 0
         self.acks_sent = 0
         node.on("COMMAND_LONG", self._h_command_long)
         node.on("COMMAND_INT", self._h_command_int)
 
-    def register(self, command: int, handler: Handler) -> None:
+    def register(self, command: int, handler: Handler, needs: tuple = ()) -> None:
+        """Answer `command` with `handler`; `needs`: the parameter indices (0-based) it needs finite."""
         self.handlers[command] = handler
+        self.needs[command] = tuple(needs)
 
     def _h_command_long(self, msg, addr) -> None:
         self._run(msg, addr, msg.command,
@@ -57,13 +63,22 @@ class CommandServer:
         self.received += 1
         reply: list = []
         handler = self.handlers.get(command)
-        try:
-            with node.lock:
-                result = handler(p, frame, reply) if handler is not None else mavlink.MAV_RESULT_UNSUPPORTED
-        except Exception:
-            log.exception("%s%d: command %d failed", node.NAME, node.sysid, command)
-            result = mavlink.MAV_RESULT_FAILED
-            reply = []
+        if handler is None:
+            result = mavlink.MAV_RESULT_UNSUPPORTED
+        elif any(math.isinf(v) for v in p) or any(math.isnan(p[i]) for i in self.needs.get(command, ())):
+            result = mavlink.MAV_RESULT_DENIED
+        else:
+            try:
+                with node.lock:
+                    result = handler(p, frame, reply)
+            except (ValueError, OverflowError) as exc:  # a value the handler cannot use
+                node.fault(f"command {command}", exc)
+                result = mavlink.MAV_RESULT_DENIED
+                reply = []
+            except Exception as exc:
+                node.fault(f"command {command}", exc)
+                result = mavlink.MAV_RESULT_FAILED
+                reply = []
         node.send(node.mav.command_ack_encode(command, result, 0, 0, msg.get_srcSystem(), msg.get_srcComponent()),
                   addr)
         self.acks_sent += 1

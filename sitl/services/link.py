@@ -15,8 +15,10 @@ from __future__ import annotations
 
 import collections
 import logging
+import math
 import select
 import socket
+import struct
 import threading
 import time
 from typing import Callable, Optional
@@ -29,6 +31,13 @@ log = logging.getLogger(__name__)
 
 PEER_TIMEOUT_S = 5.0  # wall: stop streaming to a peer silent this long
 MAX_PEERS = 32
+FAULT_LOG_EVERY_S = 10.0  # wall: at most one log line per kind of fault this often
+MAX_COUNTED_ADDRESSES = 256  # per-address frame counters kept (the most recent)
+
+_INT_RANGES = {"int8_t": (-2 ** 7, 2 ** 7 - 1), "uint8_t": (0, 2 ** 8 - 1), "int16_t": (-2 ** 15, 2 ** 15 - 1),
+               "uint16_t": (0, 2 ** 16 - 1), "int32_t": (-2 ** 31, 2 ** 31 - 1), "uint32_t": (0, 2 ** 32 - 1),
+               "int64_t": (-2 ** 63, 2 ** 63 - 1), "uint64_t": (0, 2 ** 64 - 1)}
+_FLOAT_MAX = 3.4028234663852886e38
 
 
 class MavNode:
@@ -68,6 +77,9 @@ class MavNode:
         self.rx_bad = 0
         self.rx_frames: collections.Counter = collections.Counter()
         self.tx_frames: collections.Counter = collections.Counter()
+        self.faults: collections.Counter = collections.Counter()
+        """Failures survived, by kind (a handler or builder that raised, a field clamped to pack)."""
+        self._fault_logged: dict[str, float] = {}
         self.silent = False
         """Fault injection: a silent node neither sends nor answers (a lost vehicle)."""
         self._silence_pending = False
@@ -120,7 +132,7 @@ class MavNode:
 
     def link_stats(self) -> dict:
         return {"rx_datagrams": self.rx_datagrams, "rx_messages": self.rx_messages, "rx_bad": self.rx_bad,
-                "rx_rejected_unsigned": self.rx_rejected_unsigned,
+                "rx_rejected_unsigned": self.rx_rejected_unsigned, "faults": dict(self.faults),
                 "rx_frames": {f"{a[0]}:{a[1]}": n for a, n in self.rx_frames.items()},
                 "tx_frames": {f"{a[0]}:{a[1]}": n for a, n in self.tx_frames.items()}}
 
@@ -160,8 +172,18 @@ class MavNode:
                     self.silent, self._silence_pending = True, False
                 for service in self._services:
                     service.poll(time.monotonic())
-            except Exception:  # never let a bug kill the link
-                log.exception("%s%d: I/O step failed", self.NAME, self.sysid)
+            except Exception as exc:  # never let a bug kill the link
+                self.fault("I/O step", exc)
+
+    def fault(self, kind: str, exc: Optional[BaseException] = None) -> None:
+        """Count a survived failure of `kind`; one log line per kind every FAULT_LOG_EVERY_S, no
+        traceback (a hostile peer can provoke one per frame)."""
+        self.faults[kind] += 1
+        now = time.monotonic()
+        if now - self._fault_logged.get(kind, -FAULT_LOG_EVERY_S) >= FAULT_LOG_EVERY_S:
+            self._fault_logged[kind] = now
+            log.warning("%s%d: %s failed %d time(s) so far%s", self.NAME, self.sysid, kind, self.faults[kind],
+                        f" (last: {type(exc).__name__}: {exc})" if exc is not None else "")
 
     def go_silent(self) -> None:
         """Stop answering after the frames already queued have been sent (fault injection)."""
@@ -185,13 +207,13 @@ class MavNode:
                         self.rx_bad += 1
                     continue
                 self.rx_messages += 1
-                self.rx_frames[addr] += 1
+                _count(self.rx_frames, addr)
                 if msg.get_srcSystem() == self.sysid and msg.get_srcComponent() == self.compid:
                     continue  # our own frame looped back
                 self._note_peer(addr)
                 self._handle(msg, addr)
-            except Exception:
-                log.debug("%s%d: dropped %r from %s", self.NAME, self.sysid, msg, addr, exc_info=True)
+            except Exception as exc:
+                self.fault(f"handling {msg.get_type()}", exc)
 
     def _note_peer(self, addr) -> None:
         if addr not in self._peers and len(self._peers) >= MAX_PEERS:
@@ -215,11 +237,21 @@ class MavNode:
         sock = self.sock
         if sock is None or self.silent:
             return
-        buf = msg.pack(self.mav)
+        try:
+            buf = msg.pack(self.mav)
+        except (struct.error, OverflowError, ValueError, TypeError):
+            # a field outside its wire type: sent clamped into it, as a C autopilot's casts would
+            self.fault(f"packing {msg.get_type()} (clamped)")
+            clamp_fields(msg)
+            try:
+                buf = msg.pack(self.mav)
+            except Exception as exc:
+                self.fault(f"packing {msg.get_type()}", exc)
+                return
         for a in [addr] if addr is not None else self.destinations():
             try:
                 sock.sendto(buf, a)
-                self.tx_frames[a] += 1
+                _count(self.tx_frames, a)
             except OSError:
                 pass
 
@@ -245,6 +277,39 @@ class MavNode:
         h = self.handlers.get(t)
         if h is not None:
             h(msg, addr)
+
+
+def _count(counter: collections.Counter, addr) -> None:
+    """Count a frame for `addr`, keeping the MAX_COUNTED_ADDRESSES most recently counted addresses."""
+    if addr not in counter and len(counter) >= MAX_COUNTED_ADDRESSES:
+        counter.pop(next(iter(counter)))
+    counter[addr] += 1
+
+
+def clamp_fields(msg) -> None:
+    """Every field of `msg` within its wire type: integers rounded and clamped (NaN as 0), floats
+    within float32's range."""
+
+    def clamp(v, t):
+        rng = _INT_RANGES.get(t)
+        if rng is None:
+            if t in ("float", "double") and isinstance(v, (int, float)) and not math.isnan(v):
+                return min(max(float(v), -_FLOAT_MAX), _FLOAT_MAX) if t == "float" else float(v)
+            return v
+        try:
+            f = float(v)
+        except (TypeError, ValueError):
+            return 0
+        if math.isnan(f):
+            return 0
+        return int(min(max(f, rng[0]), rng[1])) if math.isinf(f) else min(max(int(v), rng[0]), rng[1])
+
+    for name, t in zip(msg.fieldnames, msg.fieldtypes):
+        v = getattr(msg, name)
+        if isinstance(v, (list, tuple)):
+            setattr(msg, name, [clamp(x, t) for x in v])
+        elif not isinstance(v, (str, bytes)):
+            setattr(msg, name, clamp(v, t))
 
 
 def answer_timesync(node: MavNode):

@@ -7,13 +7,14 @@ the system's plan (for a UAV its flight model), which flies mission 0.
 
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass, field
 from typing import Callable, Optional, Protocol
 
 from mavlink_bridge.dialect import rescue as mavlink
 
-from .frames import GLOBAL_FRAMES
+from .frames import GLOBAL_FRAMES, finite
 
 MAX_MISSION_ITEMS = 1000
 UPLOAD_RETRY_S = 0.25  # wall: re-request a missing item after this long
@@ -128,6 +129,10 @@ class MissionServer:
         self._mission_item(msg, addr, msg.x, msg.y)
 
     def _h_mission_item(self, msg, addr) -> None:  # legacy float item
+        if not (finite(msg.x) and finite(msg.y)):  # NaN x/y are "not given" only off the map
+            ok = msg.frame not in GLOBAL_FRAMES and not (math.isinf(msg.x) or math.isinf(msg.y))
+            self._mission_item(msg, addr, 0 if ok else None, 0 if ok else None)
+            return
         if msg.frame in GLOBAL_FRAMES:
             x, y = int(round(msg.x * 1e7)), int(round(msg.y * 1e7))
         else:
@@ -146,6 +151,11 @@ class MissionServer:
         up.retries = 0
         if msg.seq != len(up.items):
             self._request_item(up)  # duplicate or out of order: ask again for the one we need
+            return
+        params = (msg.param1, msg.param2, msg.param3, msg.param4, msg.z)
+        if x is None or any(math.isinf(v) for v in params) or (msg.frame in GLOBAL_FRAMES and not finite(msg.z)):
+            self._upload = None  # a position or parameter no vehicle can use: the upload ends
+            self._ack(addr, *src, mavlink.MAV_MISSION_INVALID, up.mission_type)
             return
         up.items.append(Item(msg.seq, msg.frame, msg.command, msg.current, msg.autocontinue,
                              msg.param1, msg.param2, msg.param3, msg.param4, x, y, msg.z, msg.mission_type))

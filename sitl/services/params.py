@@ -2,10 +2,15 @@
 
 Values of integer type travel byte-wise in PARAM_VALUE.param_value, the float
 whose bits are the int32, as PX4 does (MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE).
+
+A PARAM_SET outside the parameter's range (its metadata: `bounds`), non-finite, or of an unknown
+name changes nothing: the node answers PARAM_ERROR (VALUE_OUT_OF_RANGE, DOES_NOT_EXIST) and, for a
+known name, PARAM_VALUE with the value it keeps, so a client waiting for the echo sees the truth.
 """
 
 from __future__ import annotations
 
+import math
 import struct
 from typing import Optional
 
@@ -26,9 +31,13 @@ INT_TYPES = {
 class ParamServer:
     """Named parameters of one `MavNode`, in a fixed order (the PARAM_VALUE index)."""
 
-    def __init__(self, node, defaults: dict[str, tuple[float, int]], overrides: Optional[dict[str, float]] = None):
-        """defaults: name -> (value, MAV_PARAM_TYPE); overrides: name -> value, new names REAL32."""
+    def __init__(self, node, defaults: dict[str, tuple[float, int]], overrides: Optional[dict[str, float]] = None,
+                 bounds: Optional[dict[str, tuple[float, float]]] = None):
+        """defaults: name -> (value, MAV_PARAM_TYPE); overrides: name -> value, new names REAL32;
+        bounds: name -> (min, max) a PARAM_SET must respect (the configuration itself may not)."""
         self.node = node
+        self.bounds = dict(bounds or {})
+        self.refused = 0
         self.names = list(defaults)
         self.values = {k: v for k, (v, _t) in defaults.items()}
         self.types = {k: t for k, (_v, t) in defaults.items()}
@@ -77,21 +86,34 @@ class ParamServer:
         name = _param_name(msg.param_id)
         with self.node.lock:
             if name not in self.values:
-                return
-            stored = self.types[name]
-            v = float(msg.param_value)
-            if stored in INT_TYPES:
-                v = _float_bits_to_int(v) if msg.param_type in INT_TYPES else int(round(v)) if finite(v) else None
-                if v is None:
-                    return
-            elif not finite(v):
-                return
-            self.values[name] = v
-            m = self._param_value_msg(name)
+                err, m = mavlink.MAV_PARAM_ERROR_DOES_NOT_EXIST, None
+            else:
+                v = _set_value(self.types[name], msg.param_type, float(msg.param_value))
+                lo, hi = self.bounds.get(name, (-math.inf, math.inf))
+                if v is not None and lo <= v <= hi:
+                    self.values[name] = v
+                    err = None
+                else:
+                    err = mavlink.MAV_PARAM_ERROR_VALUE_OUT_OF_RANGE
+                m = self._param_value_msg(name)
+        if err is not None:
+            self.refused += 1
+            self.node.send(self.node.mav.param_error_encode(msg.get_srcSystem(), msg.get_srcComponent(),
+                                                            name.encode()[:16], -1, err), addr)
+            if m is not None:
+                self.node.send(m, addr)  # the value kept
+            return
         self.node.send(m, addr)  # the setter first, then everyone else listening
         for a in self.node.destinations():
             if a != addr:
                 self.node.send(m, a)
+
+
+def _set_value(stored: int, sent: int, v: float):
+    """The value a PARAM_SET asks for, in the stored type, or None if it is not a number."""
+    if stored in INT_TYPES:
+        return _float_bits_to_int(v) if sent in INT_TYPES else int(round(v)) if finite(v) else None
+    return v if finite(v) else None
 
 
 def _param_name(pid) -> str:

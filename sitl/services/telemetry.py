@@ -3,6 +3,9 @@
 A system provides one builder per message id (a builder returns a message, a list
 of them, or None for "nothing now") and a default rate for those it streams; rates
 are Hz of wall-clock time, so MAVLink clients see the same cadence at any speed-up.
+SET_MESSAGE_INTERVAL grants intervals between the system's shortest (`min_interval_s`) and
+MAX_INTERVAL_S; a builder that raises costs its message that once (counted in the node's
+faults), never the other streams.
 """
 
 from __future__ import annotations
@@ -14,13 +17,16 @@ from mavlink_bridge.dialect import rescue as mavlink
 
 from .frames import finite
 
+MAX_INTERVAL_S = 60.0  # wall: the longest interval SET_MESSAGE_INTERVAL grants (besides off)
+DEFAULT_MIN_INTERVAL_S = 0.01  # wall: 100 Hz, the fastest any stream goes
+
 _UNSEEN = object()  # a watched key's value before the first poll: any real value differs
 
 
 class Telemetry:
     """The stream table of one `MavNode`, polled by its I/O thread."""
 
-    def __init__(self, node, streams: dict[int, float], *, min_interval_s: float = 0.001):
+    def __init__(self, node, streams: dict[int, float], *, min_interval_s: float = DEFAULT_MIN_INTERVAL_S):
         self.node = node
         self.default_hz: dict[int, float] = {}
         self.builders: dict[int, Callable] = {}
@@ -66,8 +72,12 @@ class Telemetry:
         b = self.builders.get(mid)
         if b is None:
             return None
-        with self.node.lock:
-            return b()
+        try:
+            with self.node.lock:
+                return b()
+        except Exception as exc:  # e.g. a state no message can carry: that message is skipped
+            self.node.fault(f"building message {mid}", exc)
+            return None
 
     def build_all(self, mid: int) -> list:
         """The messages `mid` stands for now: one, several for a list, or none."""
@@ -98,9 +108,10 @@ class Telemetry:
     # -- commands -----------------------------------------------------------------------
     def serve_commands(self, commands) -> None:
         """Answer MAV_CMD_SET_MESSAGE_INTERVAL and MAV_CMD_REQUEST_MESSAGE through `commands`."""
-        commands.register(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, self.cmd_set_message_interval)
+        commands.register(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, self.cmd_set_message_interval, needs=(0, 1))
         commands.register(mavlink.MAV_CMD_REQUEST_MESSAGE,
-                          lambda p, frame, reply: self.reply_with(int(p[0]) if finite(p[0]) else -1, reply))
+                          lambda p, frame, reply: self.reply_with(int(p[0]) if finite(p[0]) else -1, reply),
+                          needs=(0,))
 
     def cmd_set_message_interval(self, p, frame, reply) -> int:
         """param1 message id; param2 interval in µs, −1 off, 0 the default rate."""
@@ -114,7 +125,7 @@ class Telemetry:
             hz = self.default_hz.get(mid)
             self.set_interval(mid, 1.0 / hz if hz else 0.0)
         elif us > 0:
-            self.set_interval(mid, max(float(us) * 1e-6, self.min_interval_s))
+            self.set_interval(mid, min(max(float(us) * 1e-6, self.min_interval_s), MAX_INTERVAL_S))
         else:
             return mavlink.MAV_RESULT_DENIED
         return mavlink.MAV_RESULT_ACCEPTED
