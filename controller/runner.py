@@ -95,6 +95,7 @@ def run_episode(scenario: Scenario, scenario_arg: str, make_policy: Callable, po
                 cmd += ["--signing-key", signing_secret]
             proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                                     env={**os.environ, "PYTHONUNBUFFERED": "1"})
+            sitl_output = _drain(proc)
             recorder.log("info", f"SITL started (pid {proc.pid}): {' '.join(cmd[3:])}")
         summary = asyncio.run(controller.run())
     except KeyboardInterrupt:
@@ -111,10 +112,11 @@ def run_episode(scenario: Scenario, scenario_arg: str, make_policy: Callable, po
         if proc is not None:
             proc.send_signal(signal.SIGTERM)
             try:
-                _, sitl_err = proc.communicate(timeout=10)
+                proc.wait(timeout=10)
             except subprocess.TimeoutExpired:
                 proc.kill()
-                _, sitl_err = proc.communicate()
+                proc.wait()
+            sitl_err = sitl_output()
         if controller is not None:
             controller.relay.drain()
             controller.relay.stop()
@@ -131,3 +133,30 @@ def run_episode(scenario: Scenario, scenario_arg: str, make_policy: Callable, po
     stats = json.loads(stats_path.read_text()) if stats_path.exists() else {}
     model = slot_model_run(scenario, make_policy(), seed, len(summary.slots)) if summary and summary.slots else []
     return RunResult(summary, str(record), stats, model, error, interrupted)
+
+
+def _drain(proc, keep: int = 200) -> Callable[[], str]:
+    """Read the child's stdout and stderr as they come (a full pipe would block the SITL's threads
+    on their next log line); returns a function that waits for the pipes to close and gives the
+    last `keep` lines of stderr."""
+    import collections
+    import threading
+
+    tail: collections.deque = collections.deque(maxlen=keep)
+
+    def read(stream, lines) -> None:
+        for line in stream:
+            if lines is not None:
+                lines.append(line)
+
+    threads = [threading.Thread(target=read, args=(proc.stdout, None), daemon=True),
+               threading.Thread(target=read, args=(proc.stderr, tail), daemon=True)]
+    for t in threads:
+        t.start()
+
+    def result() -> str:
+        for t in threads:
+            t.join(5.0)
+        return "".join(tail)
+
+    return result
