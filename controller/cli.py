@@ -271,6 +271,7 @@ def sitl_command(
                                               "and QGC) or 64 hex digits; unsigned commands are refused."),
     lockstep: bool = typer.Option(False, help="Fixed physics steps (deterministic results for the same commands)."),
     physics_hz: float = typer.Option(20.0, help="Physics and flight-control rate, steps per simulated second."),
+    bind: str = typer.Option("127.0.0.1", help="Address the systems bind; 0.0.0.0 exposes them to the network."),
 ) -> None:
     """Run the SITL (UAVs, GER gateway, airship; MAVLink 2 over UDP, PX4 identities) until SIGINT or SIGTERM."""
     import signal
@@ -294,7 +295,7 @@ def sitl_command(
                   origin=(z.origin_lat, z.origin_lon, z.origin_alt_m),
                   homes=[tuple(p) for p in uav_start_positions(scn)], scenario=scn, seed=seed,
                   failures=failures, signing_key=_signing(signing_key), lockstep=lockstep,
-                  physics_dt=1.0 / physics_hz)
+                  physics_dt=1.0 / physics_hz, bind_host=bind)
 
     def stop(signum, frame):  # SIGTERM ends the run as Ctrl-C does
         raise KeyboardInterrupt

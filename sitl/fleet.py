@@ -39,7 +39,7 @@ class Fleet:
         origin: tuple[float, float, float] = DEFAULT_ORIGIN,
         spacing: float = 5.0,
         homes: Optional[list[tuple[float, float]]] = None,
-        bind_host: str = "0.0.0.0",
+        bind_host: str = "127.0.0.1",
         local_base_port: Optional[int] = None,
         physics_dt: float = 0.05,
         params: Optional[dict[str, float]] = None,

@@ -90,7 +90,7 @@ class MissionWorld:
     """The slot-level world behind the SITL's systems; stepped by the fleet's physics thread."""
 
     def __init__(self, scenario: Scenario, seed: int, geodesy, clock, *, base_port: int,
-                 api_host: str = "127.0.0.1", gcs=None, bind_host: str = "0.0.0.0",
+                 api_host: str = "127.0.0.1", gcs=None, bind_host: str = "127.0.0.1",
                  failures: Optional[dict[int, int]] = None, signing_key: Optional[bytes] = None):
         self.scenario = scenario
         self.seed = seed

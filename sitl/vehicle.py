@@ -161,7 +161,7 @@ class Vehicle(MavNode):
         home_enu: tuple[float, float] = (0.0, 0.0),
         api_addr: Optional[tuple[str, int]] = None,
         gcs_addr: Optional[tuple[str, int]] = None,
-        bind_host: str = "0.0.0.0",
+        bind_host: str = "127.0.0.1",
         local_port: int = 0,
         params: Optional[dict[str, float]] = None,
         signing_key: Optional[bytes] = None,

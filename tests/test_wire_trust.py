@@ -235,3 +235,111 @@ def test_forged_unsigned_results_change_no_figure_of_a_signed_run(tmp_path):
         summaries = [json.loads(m.data) for _, _, m in make_reader(f).iter_messages(topics=["/controller/summary"])]
     assert any("dropped" in e and "unsigned" in e for e in events)
     assert summaries and summaries[-1]["rejected"]["uav0"]["unsigned or badly signed"] > 100
+
+
+# --------------------------------------------------------------------------- exposure and floods
+def _count_datagrams(p: Peer, seconds: float) -> int:
+    n, deadline = 0, time.monotonic() + seconds
+    while time.monotonic() < deadline:
+        try:
+            p.sock.recvfrom(65535)
+            n += 1
+        except socket.timeout:
+            pass
+    return n
+
+
+def test_the_sitl_binds_the_loopback_address_by_default(fleet_of):
+    fleet, _ = fleet_of()
+    assert {n.local_address[0] for n in fleet.nodes} == {"127.0.0.1"}
+
+
+@pytest.mark.parametrize("key", [None, signing_key("wire trust")], ids=["unsigned", "signed"])
+def test_one_unsigned_heartbeat_buys_at_most_5_datagrams_in_5_s(fleet_of, key):
+    fleet, _ = fleet_of(signing_key=key)
+    p = Peer()
+    try:
+        p.sendto(p.pack(p.mav.heartbeat_encode(6, 8, 0, 0, 0)), _uav_addr(fleet))
+        got = _count_datagrams(p, 5.0)
+        assert got <= 5 if key is None else got == 0, got
+    finally:
+        p.close()
+
+
+FLOOD = r"""
+import socket, sys, time
+from mavlink_bridge.dialect import rescue as mavlink
+ports, rate, seconds = [int(x) for x in sys.argv[1].split(",")], float(sys.argv[2]), float(sys.argv[3])
+s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+s.bind(("127.0.0.1", 0))
+mav = mavlink.MAVLink(None, 250, 190)
+reqs = [mav.param_request_list_encode(0, 0).pack(mav),
+        mav.command_long_encode(0, 0, mavlink.MAV_CMD_REQUEST_MESSAGE, 0, 148, 0, 0, 0, 0, 0, 0).pack(mav),
+        mav.mission_request_list_encode(0, 0, 0).pack(mav), mav.ping_encode(1, 1, 0, 0).pack(mav)]
+n, t0 = 0, time.monotonic()
+while time.monotonic() - t0 < seconds:
+    for _ in range(100):
+        try:
+            s.sendto(reqs[n % len(reqs)], ("127.0.0.1", ports[n % len(ports)]))
+        except OSError:
+            pass
+        n += 1
+    ahead = n / rate - (time.monotonic() - t0)
+    if ahead > 0:
+        time.sleep(ahead)
+print(n / (time.monotonic() - t0))
+"""
+
+
+@pytest.mark.slow
+def test_a_request_flood_over_the_fleet_never_stops_the_heartbeats(tmp_path):
+    """20 000 requests/s (parameter lists, REQUEST_MESSAGE, mission lists, pings) spread over 3
+    UAVs from another process: every UAV's heartbeat reaches its API link without a gap of 1.5 s,
+    in wall or simulated time (speed-up 1)."""
+    import os
+
+    base = free_port_block(3)
+    fleet = Fleet(3, base_port=base, speedup=1.0, gcs=None)
+    clients = []
+    try:
+        for i in range(3):
+            c = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+            c.bind(("127.0.0.1", base + i))
+            c.setblocking(False)
+            clients.append(c)
+        fleet.start()
+        time.sleep(1.0)
+        ports = ",".join(str(v.local_address[1]) for v in fleet.vehicles)
+        flood = subprocess.Popen([sys.executable, "-c", FLOOD, ports, "20000", "8"], stdout=subprocess.PIPE,
+                                 text=True, env={**os.environ})
+        beats: dict[int, list] = {i: [] for i in range(3)}
+        parsers = [mavlink.MAVLink(None) for _ in range(3)]
+        deadline = time.monotonic() + 8.0
+        import select
+        while time.monotonic() < deadline:
+            ready, _, _ = select.select(clients, [], [], 0.05)
+            for c in ready:
+                i = clients.index(c)
+                while True:
+                    try:
+                        data, _ = c.recvfrom(65535)
+                    except BlockingIOError:
+                        break
+                    for m in parsers[i].parse_buffer(data) or []:
+                        if m.get_type() == "HEARTBEAT":
+                            beats[i].append((time.monotonic(), fleet.clock.time))
+        rate = float(flood.communicate(timeout=30)[0])
+    finally:
+        fleet.stop()
+        for c in clients:
+            c.close()
+    assert rate > 15_000, rate  # the flood ran near its rate
+    for i, b in beats.items():
+        wall = [t for t, _ in b]
+        sim = [s for _, s in b]
+        gaps_wall = [y - x for x, y in zip(wall, wall[1:])]
+        gaps_sim = [y - x for x, y in zip(sim, sim[1:])]
+        assert len(b) >= 5 and max(gaps_wall) < 1.5 and max(gaps_sim) < 1.5, (i, gaps_wall, gaps_sim)
+    served = sum(v.rx_datagrams for v in fleet.vehicles)
+    print(f"flood {rate:.0f}/s, served {served}, max heartbeat gap wall "
+          f"{max(max(y - x for (x, _), (y, _) in zip(b, b[1:])) for b in beats.values()):.2f} s")

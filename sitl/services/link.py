@@ -1,14 +1,23 @@
 """The link of every simulated MAVLink system: one UDP socket, peers, signing, one I/O thread, dispatch.
 
 Every simulated system (UAV, GER gateway, airship) is a `MavNode`: it binds a
-UDP socket, sends to its configured targets (API link, GCS) and to every peer
-that sent it a valid frame in the last few seconds, and dispatches incoming
+UDP socket (127.0.0.1 unless told otherwise), sends to its configured targets
+(API link, GCS) and to every peer that sent it a valid frame in the last few
+seconds, and dispatches incoming
 messages by type to the handlers its services registered with `on()`. The
 services (streams, commands, missions, parameters) add themselves with
 `add_service()`; the I/O thread polls them. Protocol I/O runs on wall-clock
 time in the node's own thread, so physics never stalls it (DESIGN.md, MAVLink
 contract). Frames are built and parsed with the generated `rescue` dialect,
 which includes MAVLink's common set.
+
+What a stranger can make a system send is bounded. With a signing key only a signed frame makes
+its sender a peer (an unsigned read-only request is still answered, once, to its address).
+Without one, a peer earns PEER_CREDIT_PER_FRAME streamed datagrams per frame it sends (up to
+PEER_CREDIT_MAX): one forged heartbeat buys at most that many datagrams back, while configured
+targets and signed peers get every stream. Each pass of the I/O thread handles incoming
+datagrams for at most RX_BUDGET_S before the streams are served, so a flood of requests delays
+and drops replies (the receive buffer is small enough to shed it), never the heartbeat.
 """
 
 from __future__ import annotations
@@ -31,6 +40,10 @@ log = logging.getLogger(__name__)
 
 PEER_TIMEOUT_S = 5.0  # wall: stop streaming to a peer silent this long
 MAX_PEERS = 32
+PEER_CREDIT_PER_FRAME = 5  # streamed datagrams an unauthenticated peer earns per frame it sends
+PEER_CREDIT_MAX = 50
+RX_BUDGET_S = 0.005  # wall: receive work per I/O pass before the streams are served
+RCVBUF_BYTES = 1 << 20  # a backlog of about a thousand datagrams; a flood beyond it is shed
 FAULT_LOG_EVERY_S = 10.0  # wall: at most one log line per kind of fault this often
 MAX_COUNTED_ADDRESSES = 256  # per-address frame counters kept (the most recent)
 
@@ -46,7 +59,7 @@ class MavNode:
 
     NAME = "node"
 
-    def __init__(self, sysid: int, *, clock, targets: list, bind_host: str = "0.0.0.0",
+    def __init__(self, sysid: int, *, clock, targets: list, bind_host: str = "127.0.0.1",
                  local_port: int = 0, signing_key: Optional[bytes] = None, compid: int = AUTOPILOT_COMPID):
         if not 1 <= sysid <= 254:
             raise ValueError(f"sysid must be in 1..254, got {sysid}")
@@ -84,6 +97,7 @@ class MavNode:
         """Fault injection: a silent node neither sends nor answers (a lost vehicle)."""
         self._silence_pending = False
         self._peers: dict[tuple, float] = {}
+        self._credit: dict[tuple, Optional[int]] = {}  # peer -> datagrams it may still be streamed (None: all)
         self._events: collections.deque = collections.deque()  # (msg, addr or None) from other threads
         self.handlers: dict[str, Callable] = {}  # message type -> handler(msg, addr)
         self._services: list = []
@@ -102,7 +116,7 @@ class MavNode:
         if self._thread is not None:
             return
         s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        s.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 22)  # bursts wait while the I/O thread is busy
+        s.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, RCVBUF_BYTES)  # bursts wait while the I/O thread is busy
         s.bind(self._bind)
         s.setblocking(False)
         self.sock = s
@@ -157,7 +171,8 @@ class MavNode:
             except (OSError, ValueError):
                 break
             if r:
-                for _ in range(512):
+                budget_end = time.monotonic() + RX_BUDGET_S
+                while time.monotonic() < budget_end:
                     try:
                         data, addr = sock.recvfrom(65535)
                     except (BlockingIOError, InterruptedError):
@@ -210,25 +225,34 @@ class MavNode:
                 _count(self.rx_frames, addr)
                 if msg.get_srcSystem() == self.sysid and msg.get_srcComponent() == self.compid:
                     continue  # our own frame looped back
-                self._note_peer(addr)
+                if self.signing_key is None or msg.get_signed():
+                    self._note_peer(addr, authenticated=msg.get_signed())
                 self._handle(msg, addr)
             except Exception as exc:
                 self.fault(f"handling {msg.get_type()}", exc)
 
-    def _note_peer(self, addr) -> None:
+    def _note_peer(self, addr, authenticated: bool) -> None:
         if addr not in self._peers and len(self._peers) >= MAX_PEERS:
             oldest = min(self._peers, key=self._peers.get)
             self._peers.pop(oldest)
+            self._credit.pop(oldest, None)
         self._peers[addr] = time.monotonic()
+        credit = self._credit.get(addr, 0)
+        if authenticated:
+            self._credit[addr] = None
+        elif credit is not None:
+            self._credit[addr] = min(credit + PEER_CREDIT_PER_FRAME, PEER_CREDIT_MAX)
 
     def destinations(self) -> list:
-        """The configured targets and every peer heard from in the last PEER_TIMEOUT_S."""
+        """The configured targets and every peer heard from in the last PEER_TIMEOUT_S that may
+        still be streamed to (see the module docstring)."""
         now = time.monotonic()
         out = list(self.targets)
         for a, t in list(self._peers.items()):
             if now - t > PEER_TIMEOUT_S:
                 self._peers.pop(a, None)
-            elif a not in out:
+                self._credit.pop(a, None)
+            elif a not in out and self._credit.get(a, 0) != 0:
                 out.append(a)
         return out
 
@@ -249,6 +273,10 @@ class MavNode:
                 self.fault(f"packing {msg.get_type()}", exc)
                 return
         for a in [addr] if addr is not None else self.destinations():
+            if addr is None and a not in self.targets:
+                credit = self._credit.get(a)
+                if credit is not None:
+                    self._credit[a] = credit - 1
             try:
                 sock.sendto(buf, a)
                 _count(self.tx_frames, a)
