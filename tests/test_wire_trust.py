@@ -343,3 +343,91 @@ def test_a_request_flood_over_the_fleet_never_stops_the_heartbeats(tmp_path):
     served = sum(v.rx_datagrams for v in fleet.vehicles)
     print(f"flood {rate:.0f}/s, served {served}, max heartbeat gap wall "
           f"{max(max(y - x for (x, _), (y, _) in zip(b, b[1:])) for b in beats.values()):.2f} s")
+
+
+# --------------------------------------------------------------------------- the relay's peers
+def _relay(tmp_path, key=None):
+    got = []
+    rec = Recorder(tmp_path / "r.mcap")
+    relay = Relay(rec, lambda link, m: got.append(m), key)
+    port = free_port_block(1, host="127.0.0.1")
+    relay.add("uav0", port, 1)
+    relay.start()
+    return relay, rec, got, ("127.0.0.1", port)
+
+
+def _wait(pred, timeout=5.0):
+    deadline = time.monotonic() + timeout
+    while not pred() and time.monotonic() < deadline:
+        time.sleep(0.02)
+    return pred()
+
+
+@pytest.mark.parametrize("signed", [False, True], ids=["unsigned", "signed"])
+def test_a_relay_link_keeps_its_peer_and_moves_only_for_a_signed_frame(tmp_path, signed):
+    key = signing_key("wire trust") if signed else None
+    relay, rec, got, addr = _relay(tmp_path, key)
+    first, other, stranger = Peer(1, 1, key), Peer(1, 1, key), Peer(7, 1, key)
+    link = relay.links["uav0"]
+    try:
+        first.sendto(first.pack(first.mav.ping_encode(1, 1, 0, 0)), addr)
+        assert _wait(lambda: len(got) == 1) and link.peer == first.sock.getsockname()
+        stranger.sendto(stranger.pack(stranger.mav.ping_encode(2, 2, 0, 0)), addr)  # another system id
+        assert _wait(lambda: link.rejected["not from the link's system"] == 1)
+        other.sendto(other.pack(other.mav.ping_encode(3, 3, 0, 0)), addr)  # the same system, a new address
+        if signed:  # proven by the key: the peer moves, as an event
+            assert _wait(lambda: link.peer == other.sock.getsockname()) and link.peer_changes == 1
+        else:  # anyone can claim system 1: the first peer stays
+            assert _wait(lambda: link.rejected["not from the link's peer"] == 1)
+            assert link.peer == first.sock.getsockname()
+        assert [m.seq for m in got] == ([1, 3] if signed else [1])
+        if signed:
+            unsigned = Peer(1, 1)
+            unsigned.sendto(unsigned.pack(unsigned.mav.ping_encode(4, 4, 0, 0)), addr)
+            assert _wait(lambda: link.rejected["unsigned or badly signed"] == 1)
+            unsigned.close()
+    finally:
+        for p in (first, other, stranger):
+            p.close()
+        relay.stop()
+        rec.close()
+    with open(tmp_path / "r.mcap", "rb") as f:
+        reader = make_reader(f)
+        raw = sum(1 for _ in reader.iter_messages(topics=["/mavlink/raw"]))
+    assert raw == (4 if signed else 3)  # dropped frames are still recorded
+
+
+def test_offload_results_count_only_for_the_command_sent(tmp_path):
+    from controller.telemetry import Telemetry
+    from sitl.model.scenario import load
+
+    rec = Recorder(tmp_path / "t.mcap")
+    tel = Telemetry(load("tiny"), rec)
+    rejected = []
+    tel.on_reject = lambda link, reason: rejected.append(reason)
+    relay = Relay(rec, tel.on_message)
+    links = [relay.add(f"uav{i}", free_port_block(1, host="127.0.0.1"), i + 1) for i in range(2)]
+    try:
+        tel.expect(1, 0, 0)  # task 1 went to uav0 (system 1) in slot 0
+        nan = float("nan")
+
+        def result(sysid, task, slot, latency=100.0, e=1.0, compid=1):
+            mav = mavlink.MAVLink(None, sysid, compid)
+            m = mav.rescue_offload_result_encode(task, slot, mavlink.RESCUE_RESULT_OK, 0, -1, 0, 1.0, 0.0,
+                                                 latency, 0.0, 0.0, latency, e, e, e, e)
+            return mavlink.MAVLink(None).parse_buffer(m.pack(mav))[0]
+
+        for sysid, link, kw in ((2, links[1], {"task": 1, "slot": 0}),  # another UAV
+                                (1, links[0], {"task": 1, "slot": 1}),  # another slot
+                                (1, links[0], {"task": 2, "slot": 0}),  # a task never sent
+                                (1, links[0], {"task": 1, "slot": 0, "compid": 191}),  # not the autopilot
+                                (1, links[0], {"task": 1, "slot": 0, "latency": nan}),
+                                (1, links[0], {"task": 1, "slot": 0, "latency": -1.0}),
+                                (1, links[0], {"task": 1, "slot": 0, "e": float("inf")})):
+            tel.on_message(link, result(sysid, **kw))
+        assert tel.results == {} and len(rejected) == 7
+        tel.on_message(links[0], result(1, 1, 0))
+        assert list(tel.results) == [1] and tel.results[1].latency == 100.0
+    finally:
+        relay.stop()
+        rec.close()
