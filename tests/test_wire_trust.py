@@ -270,8 +270,9 @@ FLOOD = r"""
 import socket, sys, time
 from mavlink_bridge.dialect import rescue as mavlink
 ports, rate, seconds = [int(x) for x in sys.argv[1].split(",")], float(sys.argv[2]), float(sys.argv[3])
-s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-s.bind(("127.0.0.1", 0))
+socks = [socket.socket(socket.AF_INET, socket.SOCK_DGRAM) for _ in range(int(sys.argv[4]))]
+for s in socks:
+    s.bind(("127.0.0.1", 0))
 mav = mavlink.MAVLink(None, 250, 190)
 reqs = [mav.param_request_list_encode(0, 0).pack(mav),
         mav.command_long_encode(0, 0, mavlink.MAV_CMD_REQUEST_MESSAGE, 0, 148, 0, 0, 0, 0, 0, 0).pack(mav),
@@ -280,7 +281,7 @@ n, t0 = 0, time.monotonic()
 while time.monotonic() - t0 < seconds:
     for _ in range(100):
         try:
-            s.sendto(reqs[n % len(reqs)], ("127.0.0.1", ports[n % len(ports)]))
+            socks[n % len(socks)].sendto(reqs[n % len(reqs)], ("127.0.0.1", ports[n % len(ports)]))
         except OSError:
             pass
         n += 1
@@ -292,30 +293,37 @@ print(n / (time.monotonic() - t0))
 
 
 @pytest.mark.slow
-def test_a_request_flood_over_the_fleet_never_stops_the_heartbeats(tmp_path):
-    """20 000 requests/s (parameter lists, REQUEST_MESSAGE, mission lists, pings) spread over 3
-    UAVs from another process: every UAV's heartbeat reaches its API link without a gap of 1.5 s,
-    in wall or simulated time (speed-up 1)."""
+@pytest.mark.parametrize("sources", [1, 64])
+def test_a_request_flood_over_the_fleet_never_stops_the_heartbeats(sources):
+    """20 000 requests/s (parameter lists, REQUEST_MESSAGE, mission lists, pings) from another
+    process (one source port, or 64), spread over every system of the `default` scenario's SITL (UAVs, GER gateway,
+    airship) at speed-up 1: every system's heartbeat reaches its API link without a gap of
+    1.5 s (wall and simulated) during the flood and after it, and a ping right after the flood
+    is answered within 1 s (no backlog of stale requests)."""
     import os
+    import select
 
-    base = free_port_block(3)
-    fleet = Fleet(3, base_port=base, speedup=1.0, gcs=None)
+    from mavlink_bridge.contract import AIRSHIP_PORT_OFFSET, GATEWAY_PORT_OFFSET
+    from sitl.model.scenario import load
+    from sitl.model.world import uav_start_positions
+
+    scn = load("default")
+    u = scn.uav.count
+    base = free_port_block(u, below=10)
+    fleet = Fleet(u, base_port=base, speedup=1.0, gcs=None, scenario=scn, seed=0,
+                  homes=[tuple(p) for p in uav_start_positions(scn)])
+    api_ports = [base + i for i in range(u)] + [base + GATEWAY_PORT_OFFSET, base + AIRSHIP_PORT_OFFSET]
     clients = []
-    try:
-        for i in range(3):
-            c = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-            c.bind(("127.0.0.1", base + i))
-            c.setblocking(False)
-            clients.append(c)
-        fleet.start()
-        time.sleep(1.0)
-        ports = ",".join(str(v.local_address[1]) for v in fleet.vehicles)
-        flood = subprocess.Popen([sys.executable, "-c", FLOOD, ports, "20000", "8"], stdout=subprocess.PIPE,
-                                 text=True, env={**os.environ})
-        beats: dict[int, list] = {i: [] for i in range(3)}
-        parsers = [mavlink.MAVLink(None) for _ in range(3)]
-        deadline = time.monotonic() + 8.0
-        import select
+    for port in api_ports:
+        c = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        c.bind(("127.0.0.1", port))
+        c.setblocking(False)
+        clients.append(c)
+    beats: dict[int, list] = {i: [] for i in range(len(clients))}
+    parsers = [mavlink.MAVLink(None) for _ in clients]
+
+    def listen(seconds: float) -> None:
+        deadline = time.monotonic() + seconds
         while time.monotonic() < deadline:
             ready, _, _ = select.select(clients, [], [], 0.05)
             for c in ready:
@@ -328,21 +336,40 @@ def test_a_request_flood_over_the_fleet_never_stops_the_heartbeats(tmp_path):
                     for m in parsers[i].parse_buffer(data) or []:
                         if m.get_type() == "HEARTBEAT":
                             beats[i].append((time.monotonic(), fleet.clock.time))
+
+    try:
+        fleet.start()
+        listen(1.5)
+        nodes = fleet.nodes
+        ports = ",".join(str(n.local_address[1]) for n in nodes)
+        flood = subprocess.Popen([sys.executable, "-c", FLOOD, ports, "20000", "8", str(sources)], stdout=subprocess.PIPE,
+                                 text=True, env={**os.environ})
+        listen(8.0)
         rate = float(flood.communicate(timeout=30)[0])
+        p = Peer()
+        try:
+            t0 = time.monotonic()
+            p.sendto(p.pack(p.mav.ping_encode(7, 7, 0, 0)), fleet.vehicles[0].local_address)
+            answered = p.recv({"PING"}, 1.0, lambda m: m.seq == 7) is not None
+            ping_s = time.monotonic() - t0
+        finally:
+            p.close()
+        listen(4.0)
     finally:
         fleet.stop()
         for c in clients:
             c.close()
     assert rate > 15_000, rate  # the flood ran near its rate
+    worst_wall = worst_sim = 0.0
     for i, b in beats.items():
-        wall = [t for t, _ in b]
-        sim = [s for _, s in b]
-        gaps_wall = [y - x for x, y in zip(wall, wall[1:])]
-        gaps_sim = [y - x for x, y in zip(sim, sim[1:])]
-        assert len(b) >= 5 and max(gaps_wall) < 1.5 and max(gaps_sim) < 1.5, (i, gaps_wall, gaps_sim)
-    served = sum(v.rx_datagrams for v in fleet.vehicles)
-    print(f"flood {rate:.0f}/s, served {served}, max heartbeat gap wall "
-          f"{max(max(y - x for (x, _), (y, _) in zip(b, b[1:])) for b in beats.values()):.2f} s")
+        gaps_wall = [y[0] - x[0] for x, y in zip(b, b[1:])]
+        gaps_sim = [y[1] - x[1] for x, y in zip(b, b[1:])]
+        assert len(b) >= 8, (i, len(b))
+        worst_wall, worst_sim = max(worst_wall, *gaps_wall), max(worst_sim, *gaps_sim)
+    print(f"flood {rate:.0f}/s over {len(nodes)} systems: served {sum(n.rx_datagrams for n in nodes)}, "
+          f"worst heartbeat gap {worst_wall:.2f} s wall, {worst_sim:.2f} s sim; ping after {ping_s:.3f} s")
+    assert worst_wall < 1.5 and worst_sim < 1.5
+    assert answered
 
 
 # --------------------------------------------------------------------------- the relay's peers

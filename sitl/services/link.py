@@ -15,7 +15,9 @@ What a stranger can make a system send is bounded. With a signing key only a sig
 its sender a peer (an unsigned read-only request is still answered, once, to its address).
 Without one, a peer earns PEER_CREDIT_PER_FRAME streamed datagrams per frame it sends (up to
 PEER_CREDIT_MAX): one forged heartbeat buys at most that many datagrams back, while configured
-targets and signed peers get every stream. Each pass of the I/O thread handles incoming
+targets and signed peers get every stream. A stranger (neither a configured target nor a
+signed peer) is served at most REQUEST_RATE datagrams/s, and all strangers together at most
+STRANGERS_RATE; the rest is dropped unread. Each pass of the I/O thread handles incoming
 datagrams for at most RX_BUDGET_S before the streams are served, so a flood of requests delays
 and drops replies (the receive buffer is small enough to shed it), never the heartbeat.
 """
@@ -42,6 +44,8 @@ PEER_TIMEOUT_S = 5.0  # wall: stop streaming to a peer silent this long
 MAX_PEERS = 32
 PEER_CREDIT_PER_FRAME = 5  # streamed datagrams an unauthenticated peer earns per frame it sends
 PEER_CREDIT_MAX = 50
+REQUEST_RATE = (200.0, 400.0)  # datagrams/s and burst served to one stranger's address
+STRANGERS_RATE = (500.0, 1000.0)  # datagrams/s and burst served to all strangers together
 RX_BUDGET_S = 0.005  # wall: receive work per I/O pass before the streams are served
 RCVBUF_BYTES = 1 << 20  # a backlog of about a thousand datagrams; a flood beyond it is shed
 FAULT_LOG_EVERY_S = 10.0  # wall: at most one log line per kind of fault this often
@@ -98,6 +102,9 @@ class MavNode:
         self._silence_pending = False
         self._peers: dict[tuple, float] = {}
         self._credit: dict[tuple, Optional[int]] = {}  # peer -> datagrams it may still be streamed (None: all)
+        self._buckets: dict = {}  # address (or None: all strangers) -> [tokens, last refill]
+        self.rx_shed = 0
+        """Datagrams from strangers dropped unread, over REQUEST_RATE (see the module docstring)."""
         self._events: collections.deque = collections.deque()  # (msg, addr or None) from other threads
         self.handlers: dict[str, Callable] = {}  # message type -> handler(msg, addr)
         self._services: list = []
@@ -146,7 +153,8 @@ class MavNode:
 
     def link_stats(self) -> dict:
         return {"rx_datagrams": self.rx_datagrams, "rx_messages": self.rx_messages, "rx_bad": self.rx_bad,
-                "rx_rejected_unsigned": self.rx_rejected_unsigned, "faults": dict(self.faults),
+                "rx_rejected_unsigned": self.rx_rejected_unsigned, "rx_shed": self.rx_shed,
+                "faults": dict(self.faults),
                 "rx_frames": {f"{a[0]}:{a[1]}": n for a, n in self.rx_frames.items()},
                 "tx_frames": {f"{a[0]}:{a[1]}": n for a, n in self.tx_frames.items()}}
 
@@ -172,15 +180,19 @@ class MavNode:
                 break
             if r:
                 budget_end = time.monotonic() + RX_BUDGET_S
-                while time.monotonic() < budget_end:
+                while (t := time.monotonic()) < budget_end:
                     try:
                         data, addr = sock.recvfrom(65535)
                     except (BlockingIOError, InterruptedError):
                         break
                     except OSError:  # e.g. ICMP port unreachable surfaced on Linux
                         break
-                    if not self.silent:
+                    if self.silent:
+                        continue
+                    if self._admit(addr, t):
                         self.on_datagram(data, addr)
+                    else:
+                        self.rx_shed += 1
             try:
                 self._drain_events()
                 if self._silence_pending:  # what was queued before the fault still went out
@@ -199,6 +211,15 @@ class MavNode:
             self._fault_logged[kind] = now
             log.warning("%s%d: %s failed %d time(s) so far%s", self.NAME, self.sysid, kind, self.faults[kind],
                         f" (last: {type(exc).__name__}: {exc})" if exc is not None else "")
+
+    def _admit(self, addr, now: float) -> bool:
+        """Whether to read a datagram from `addr`: always from a target or a signed peer, from a
+        stranger within its own and all strangers' token buckets."""
+        if addr in self.targets or (addr in self._credit and self._credit[addr] is None):
+            return True
+        if addr not in self._buckets and len(self._buckets) > MAX_COUNTED_ADDRESSES:
+            self._buckets.pop(next(k for k in self._buckets if k is not None))
+        return _take(self._buckets, addr, REQUEST_RATE, now) and _take(self._buckets, None, STRANGERS_RATE, now)
 
     def go_silent(self) -> None:
         """Stop answering after the frames already queued have been sent (fault injection)."""
@@ -305,6 +326,19 @@ class MavNode:
         h = self.handlers.get(t)
         if h is not None:
             h(msg, addr)
+
+
+def _take(buckets: dict, key, rate: tuple, now: float) -> bool:
+    """Take one token from buckets[key] (refilled at rate[0]/s up to rate[1]); False if empty."""
+    b = buckets.get(key)
+    if b is None:
+        b = buckets[key] = [rate[1], now]
+    b[0] = min(rate[1], b[0] + (now - b[1]) * rate[0])
+    b[1] = now
+    if b[0] < 1.0:
+        return False
+    b[0] -= 1.0
+    return True
 
 
 def _count(counter: collections.Counter, addr) -> None:
