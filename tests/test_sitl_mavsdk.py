@@ -639,6 +639,9 @@ def test_fuzz_100k_mutated_frames_then_mission_upload(client_for, caplog):
         if m is not None:
             reached.add(m.seq)
     assert reached == set(range(n)), f"flew {len(reached)}/{n}: {sorted(reached)}"
+    print(f"fuzz: {uav.rx_datagrams - start} datagrams, {uav.rx_bad} bad, {uav.params.refused} parameter "
+          f"writes refused, faults {dict(uav.faults)}, worst heartbeat gap {max(b - a for a, b in zip(beats, beats[1:])):.2f} s, "
+          f"mission {len(reached)}/{n}")
 
 
 def _stream_names() -> list[str]:

@@ -226,6 +226,8 @@ def test_forged_unsigned_results_change_no_figure_of_a_signed_run(tmp_path):
         np.testing.assert_allclose(live["energy_wh"], model["energy_wh"], rtol=5e-3)
         assert all(v != pytest.approx(0.123) for v in live["latency_s"])
     rejected = s["rejected"]
+    print(f"forged: {sent[0]} sent, rejected {rejected}, latencies {[r['latency_s'] for r in s['slots']]}, "
+          f"model {[m['latency_s'] for m in out['slot_model']]}")
     assert rejected["uav0"]["unsigned or badly signed"] > 100
     assert rejected["uav1"]["unsigned or badly signed"] > 100
     with open(record, "rb") as f:
@@ -458,3 +460,18 @@ def test_offload_results_count_only_for_the_command_sent(tmp_path):
     finally:
         relay.stop()
         rec.close()
+
+
+@pytest.mark.slow
+def test_the_sitl_childs_output_is_read_as_it_comes():
+    """`run --sitl` reads its SITL child's pipes while it runs: a child writing far more than a
+    pipe holds (64 KiB) to stderr and stdout still finishes, and the end of its stderr is kept
+    for the error message."""
+    from controller.runner import _drain
+
+    child = ("import sys\nfor i in range(20000):\n    print('log line', i, file=sys.stderr)\n"
+             "    print('out', i)\nprint('the last word', file=sys.stderr)\n")
+    proc = subprocess.Popen([sys.executable, "-c", child], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    output = _drain(proc)
+    assert proc.wait(timeout=60) == 0
+    assert output().rstrip().endswith("the last word")
