@@ -1,0 +1,477 @@
+"""What the links trust, probed as another process on the same host would: malformed datagrams,
+replayed signed commands, forged offload results during a signed live run.
+
+Real sockets and processes throughout (the SITL's `Fleet` in process, the controller's `Relay`
+with a real recorder, `rescue-ctl run --sitl` as a subprocess).
+"""
+
+from __future__ import annotations
+
+import json
+import socket
+import subprocess
+import sys
+import threading
+import time
+
+import numpy as np
+import pytest
+from mcap.reader import make_reader
+
+from ports import free_port_block
+from mavlink_bridge.dialect import rescue as mavlink
+from mavlink_bridge.recorder import Recorder
+from mavlink_bridge.relay import Relay
+from mavlink_bridge.signing import enable_signing, signing_key
+from sitl.fleet import Fleet
+
+pytestmark = pytest.mark.interop
+
+# a MAVLink 2 header claiming a 255-byte payload, in a 30-byte datagram
+TRUNCATED = bytes([0xFD, 0xFF, 0, 0, 0, 0xFF, 0xBE, 0, 0, 0]) + bytes(20)
+
+
+class Peer:
+    """A bare pymavlink endpoint on its own UDP socket (a ground station, or an attacker)."""
+
+    def __init__(self, sysid: int = 255, compid: int = 190, key: bytes | None = None):
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.bind(("127.0.0.1", 0))
+        self.sock.settimeout(0.05)
+        self.mav = mavlink.MAVLink(None, srcSystem=sysid, srcComponent=compid)
+        self.mav.robust_parsing = True
+        if key is not None:
+            enable_signing(self.mav, key, sign_outgoing=True)
+
+    def pack(self, msg) -> bytes:
+        return msg.pack(self.mav)
+
+    def sendto(self, data: bytes, addr) -> None:
+        self.sock.sendto(data, addr)
+
+    def recv(self, types, timeout: float, pred=lambda m: True):
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            try:
+                data, _ = self.sock.recvfrom(65535)
+            except socket.timeout:
+                continue
+            for m in self.mav.parse_buffer(data) or []:
+                if m.get_type() in types and pred(m):
+                    return m
+        return None
+
+    def close(self) -> None:
+        self.sock.close()
+
+
+@pytest.fixture
+def fleet_of():
+    made = []
+
+    def make(**kw):
+        base = free_port_block(1)
+        f = Fleet(1, base_port=base, speedup=40.0, gcs=None, **kw)
+        made.append(f)
+        f.start()
+        return f, ("127.0.0.1", base)  # the UAV binds its API port; it answers whoever sends
+
+    yield make
+    for f in made:
+        f.stop()
+
+
+def _uav_addr(fleet) -> tuple:
+    return fleet.vehicles[0].local_address
+
+
+# --------------------------------------------------------------------------- one datagram, one parse
+def test_sitl_answers_a_ping_right_after_a_truncated_datagram(fleet_of):
+    fleet, _ = fleet_of()
+    uav = _uav_addr(fleet)
+    p = Peer()
+    try:
+        answered = 0
+        for seq in range(10):
+            p.sendto(TRUNCATED, uav)
+            p.sendto(p.pack(p.mav.ping_encode(seq, seq, 0, 0)), uav)
+            if p.recv({"PING"}, 1.0, lambda m, s=seq: m.seq == s and m.target_system == 255) is not None:
+                answered += 1
+        assert answered == 10
+        assert fleet.vehicles[0].rx_bad == 0  # a datagram cut short is no frame at all: nothing else lost
+    finally:
+        p.close()
+
+
+def test_relay_decodes_a_frame_right_after_a_truncated_datagram(tmp_path):
+    got = []
+    rec = Recorder(tmp_path / "r.mcap")
+    relay = Relay(rec, lambda link, m: got.append(m))
+    port = free_port_block(1, host="127.0.0.1")
+    relay.add("uav0", port, 1)
+    relay.start()
+    p = Peer(sysid=1, compid=1)
+    try:
+        for seq in range(10):
+            p.sendto(TRUNCATED, ("127.0.0.1", port))
+            p.sendto(p.pack(p.mav.ping_encode(seq, seq, 0, 0)), ("127.0.0.1", port))
+        deadline = time.monotonic() + 5
+        while len(got) < 10 and time.monotonic() < deadline:
+            time.sleep(0.02)
+        assert sorted(m.seq for m in got if m.get_type() == "PING") == list(range(10))
+        assert relay.links["uav0"].rejected["malformed"] == 0
+    finally:
+        p.close()
+        relay.stop()
+        rec.close()
+
+
+# --------------------------------------------------------------------------- replay
+def test_sitl_refuses_a_captured_signed_arm_resent_from_a_new_port(fleet_of):
+    key = signing_key("wire trust")
+    fleet, _ = fleet_of(signing_key=key)
+    uav = _uav_addr(fleet)
+    v = fleet.vehicles[0]
+    gcs, attacker = Peer(key=key), Peer()
+    try:
+        arm = gcs.pack(gcs.mav.command_long_encode(1, 1, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0,
+                                                   1, 0, 0, 0, 0, 0, 0))
+        gcs.sendto(arm, uav)
+        ack = gcs.recv({"COMMAND_ACK"}, 2.0, lambda m: m.command == mavlink.MAV_CMD_COMPONENT_ARM_DISARM)
+        assert ack is not None and ack.result == mavlink.MAV_RESULT_ACCEPTED
+        refused = v.rx_rejected_unsigned
+        attacker.sendto(arm, uav)  # the same bytes from a new source port
+        assert attacker.recv({"COMMAND_ACK"}, 1.0) is None
+        assert v.rx_rejected_unsigned == refused + 1
+        assert v.streams.replayed >= 1
+        gcs.sendto(arm, uav)  # and from the original port, too
+        assert gcs.recv({"COMMAND_ACK"}, 1.0) is None
+        # a fresh signed frame from the new port is a new frame: accepted
+        fresh = Peer(key=key)
+        fresh.sendto(fresh.pack(fresh.mav.command_long_encode(1, 1, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0,
+                                                               0, 0, 0, 0, 0, 0, 0)), uav)
+        assert fresh.recv({"COMMAND_ACK"}, 2.0) is not None
+        fresh.close()
+    finally:
+        gcs.close()
+        attacker.close()
+
+
+def test_a_forged_signature_does_not_move_a_stream_timestamp(fleet_of):
+    key = signing_key("wire trust")
+    fleet, _ = fleet_of(signing_key=key)
+    uav = _uav_addr(fleet)
+    gcs, forger = Peer(key=key), Peer(key=b"\x01" * 32)
+    try:
+        forger.mav.signing.timestamp += 10 ** 12  # far in the future, wrong key
+        forger.sendto(forger.pack(forger.mav.command_long_encode(1, 1, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0,
+                                                                 1, 0, 0, 0, 0, 0, 0)), uav)
+        assert forger.recv({"COMMAND_ACK"}, 0.5) is None
+        gcs.sendto(gcs.pack(gcs.mav.command_long_encode(1, 1, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0,
+                                                        1, 0, 0, 0, 0, 0, 0)), uav)
+        assert gcs.recv({"COMMAND_ACK"}, 2.0) is not None
+    finally:
+        gcs.close()
+        forger.close()
+
+
+# --------------------------------------------------------------------------- forged results, signed run
+def _flood_results(ports: list[int], stop: threading.Event, sent: list) -> None:
+    """Unsigned RESCUE_OFFLOAD_RESULTs claiming to be each UAV's autopilot: every task a success
+    in 0.123 s for 0 Wh."""
+    peers = [Peer(sysid=u + 1, compid=1) for u in range(len(ports))]
+    try:
+        while not stop.is_set():
+            for u, port in enumerate(ports):
+                p = peers[u]
+                for task in range(1, 6):
+                    for slot in range(2):
+                        data = p.pack(p.mav.rescue_offload_result_encode(
+                            task, slot, mavlink.RESCUE_RESULT_OK, mavlink.RESCUE_TARGET_LOCAL, -1, 0, 1.0,
+                            0.0, 0.123, 0.0, 0.0, 0.123, 0.0, 0.0, 0.0, 0.0))
+                        try:
+                            p.sendto(data, ("127.0.0.1", port))
+                            sent[0] += 1
+                        except OSError:
+                            pass
+            time.sleep(0.01)
+    finally:
+        for p in peers:
+            p.close()
+
+
+@pytest.mark.slow
+def test_forged_unsigned_results_change_no_figure_of_a_signed_run(tmp_path):
+    base = free_port_block(above=4, below=10)
+    record = tmp_path / "run.mcap"
+    stop, sent = threading.Event(), [0]
+    flood = threading.Thread(target=_flood_results, args=([base, base + 1], stop, sent), daemon=True)
+    flood.start()
+    try:
+        proc = subprocess.run(
+            [sys.executable, "-m", "controller.cli", "run", "--sitl", "--scenario", "tiny", "--policy", "greedy",
+             "--base-port", str(base), "--gcs", "none", "--record", str(record), "--slots", "2",
+             "--speedup", "100", "--signing-key", "wire trust", "--json"],
+            capture_output=True, text=True, timeout=240)
+    finally:
+        stop.set()
+        flood.join(5)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert sent[0] > 1000
+    out = json.loads(proc.stdout)
+    s = out["summary"]
+    for live, model in zip(s["slots"], out["slot_model"], strict=True):
+        assert live["areas"] == model["area"] and live["target"] == model["target"]
+        np.testing.assert_allclose(live["latency_s"], model["latency_s"], rtol=5e-3)
+        np.testing.assert_allclose(live["energy_wh"], model["energy_wh"], rtol=5e-3)
+        assert all(v != pytest.approx(0.123) for v in live["latency_s"])
+    rejected = s["rejected"]
+    print(f"forged: {sent[0]} sent, rejected {rejected}, latencies {[r['latency_s'] for r in s['slots']]}, "
+          f"model {[m['latency_s'] for m in out['slot_model']]}")
+    assert rejected["uav0"]["unsigned or badly signed"] > 100
+    assert rejected["uav1"]["unsigned or badly signed"] > 100
+    with open(record, "rb") as f:
+        reader = make_reader(f)
+        events = [m.data.decode(errors="replace") for _, _, m in reader.iter_messages(topics=["/events"])]
+    with open(record, "rb") as f:
+        summaries = [json.loads(m.data) for _, _, m in make_reader(f).iter_messages(topics=["/controller/summary"])]
+    assert any("dropped" in e and "unsigned" in e for e in events)
+    assert summaries and summaries[-1]["rejected"]["uav0"]["unsigned or badly signed"] > 100
+
+
+# --------------------------------------------------------------------------- exposure and floods
+def _count_datagrams(p: Peer, seconds: float) -> int:
+    n, deadline = 0, time.monotonic() + seconds
+    while time.monotonic() < deadline:
+        try:
+            p.sock.recvfrom(65535)
+            n += 1
+        except socket.timeout:
+            pass
+    return n
+
+
+def test_the_sitl_binds_the_loopback_address_by_default(fleet_of):
+    fleet, _ = fleet_of()
+    assert {n.local_address[0] for n in fleet.nodes} == {"127.0.0.1"}
+
+
+@pytest.mark.parametrize("key", [None, signing_key("wire trust")], ids=["unsigned", "signed"])
+def test_one_unsigned_heartbeat_buys_at_most_5_datagrams_in_5_s(fleet_of, key):
+    fleet, _ = fleet_of(signing_key=key)
+    p = Peer()
+    try:
+        p.sendto(p.pack(p.mav.heartbeat_encode(6, 8, 0, 0, 0)), _uav_addr(fleet))
+        got = _count_datagrams(p, 5.0)
+        assert got <= 5 if key is None else got == 0, got
+    finally:
+        p.close()
+
+
+FLOOD = r"""
+import socket, sys, time
+from mavlink_bridge.dialect import rescue as mavlink
+ports, rate, seconds = [int(x) for x in sys.argv[1].split(",")], float(sys.argv[2]), float(sys.argv[3])
+socks = [socket.socket(socket.AF_INET, socket.SOCK_DGRAM) for _ in range(int(sys.argv[4]))]
+for s in socks:
+    s.bind(("127.0.0.1", 0))
+mav = mavlink.MAVLink(None, 250, 190)
+reqs = [mav.param_request_list_encode(0, 0).pack(mav),
+        mav.command_long_encode(0, 0, mavlink.MAV_CMD_REQUEST_MESSAGE, 0, 148, 0, 0, 0, 0, 0, 0).pack(mav),
+        mav.mission_request_list_encode(0, 0, 0).pack(mav), mav.ping_encode(1, 1, 0, 0).pack(mav)]
+n, t0 = 0, time.monotonic()
+while time.monotonic() - t0 < seconds:
+    for _ in range(100):
+        try:
+            socks[n % len(socks)].sendto(reqs[n % len(reqs)], ("127.0.0.1", ports[n % len(ports)]))
+        except OSError:
+            pass
+        n += 1
+    ahead = n / rate - (time.monotonic() - t0)
+    if ahead > 0:
+        time.sleep(ahead)
+print(n / (time.monotonic() - t0))
+"""
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("sources", [1, 64])
+def test_a_request_flood_over_the_fleet_never_stops_the_heartbeats(sources):
+    """20 000 requests/s (parameter lists, REQUEST_MESSAGE, mission lists, pings) from another
+    process (one source port, or 64), spread over every system of the `default` scenario's SITL (UAVs, GER gateway,
+    airship) at speed-up 1: every system's heartbeat reaches its API link without a gap of
+    1.5 s (wall and simulated) during the flood and after it, and a ping right after the flood
+    is answered within 1 s (no backlog of stale requests)."""
+    import os
+    import select
+
+    from mavlink_bridge.contract import AIRSHIP_PORT_OFFSET, GATEWAY_PORT_OFFSET
+    from sitl.model.scenario import load
+    from sitl.model.world import uav_start_positions
+
+    scn = load("default")
+    u = scn.uav.count
+    base = free_port_block(u, below=10)
+    fleet = Fleet(u, base_port=base, speedup=1.0, gcs=None, scenario=scn, seed=0,
+                  homes=[tuple(p) for p in uav_start_positions(scn)])
+    api_ports = [base + i for i in range(u)] + [base + GATEWAY_PORT_OFFSET, base + AIRSHIP_PORT_OFFSET]
+    clients = []
+    for port in api_ports:
+        c = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        c.bind(("127.0.0.1", port))
+        c.setblocking(False)
+        clients.append(c)
+    beats: dict[int, list] = {i: [] for i in range(len(clients))}
+    parsers = [mavlink.MAVLink(None) for _ in clients]
+
+    def listen(seconds: float) -> None:
+        deadline = time.monotonic() + seconds
+        while time.monotonic() < deadline:
+            ready, _, _ = select.select(clients, [], [], 0.05)
+            for c in ready:
+                i = clients.index(c)
+                while True:
+                    try:
+                        data, _ = c.recvfrom(65535)
+                    except BlockingIOError:
+                        break
+                    for m in parsers[i].parse_buffer(data) or []:
+                        if m.get_type() == "HEARTBEAT":
+                            beats[i].append((time.monotonic(), fleet.clock.time))
+
+    try:
+        fleet.start()
+        listen(1.5)
+        nodes = fleet.nodes
+        ports = ",".join(str(n.local_address[1]) for n in nodes)
+        flood = subprocess.Popen([sys.executable, "-c", FLOOD, ports, "20000", "8", str(sources)], stdout=subprocess.PIPE,
+                                 text=True, env={**os.environ})
+        listen(8.0)
+        rate = float(flood.communicate(timeout=30)[0])
+        p = Peer()
+        try:
+            t0 = time.monotonic()
+            p.sendto(p.pack(p.mav.ping_encode(7, 7, 0, 0)), fleet.vehicles[0].local_address)
+            answered = p.recv({"PING"}, 1.0, lambda m: m.seq == 7) is not None
+            ping_s = time.monotonic() - t0
+        finally:
+            p.close()
+        listen(4.0)
+    finally:
+        fleet.stop()
+        for c in clients:
+            c.close()
+    assert rate > 15_000, rate  # the flood ran near its rate
+    worst_wall = worst_sim = 0.0
+    for i, b in beats.items():
+        gaps_wall = [y[0] - x[0] for x, y in zip(b, b[1:])]
+        gaps_sim = [y[1] - x[1] for x, y in zip(b, b[1:])]
+        assert len(b) >= 8, (i, len(b))
+        worst_wall, worst_sim = max(worst_wall, *gaps_wall), max(worst_sim, *gaps_sim)
+    print(f"flood {rate:.0f}/s over {len(nodes)} systems: served {sum(n.rx_datagrams for n in nodes)}, "
+          f"worst heartbeat gap {worst_wall:.2f} s wall, {worst_sim:.2f} s sim; ping after {ping_s:.3f} s")
+    assert worst_wall < 1.5 and worst_sim < 1.5
+    assert answered
+
+
+# --------------------------------------------------------------------------- the relay's peers
+def _relay(tmp_path, key=None):
+    got = []
+    rec = Recorder(tmp_path / "r.mcap")
+    relay = Relay(rec, lambda link, m: got.append(m), key)
+    port = free_port_block(1, host="127.0.0.1")
+    relay.add("uav0", port, 1)
+    relay.start()
+    return relay, rec, got, ("127.0.0.1", port)
+
+
+def _wait(pred, timeout=5.0):
+    deadline = time.monotonic() + timeout
+    while not pred() and time.monotonic() < deadline:
+        time.sleep(0.02)
+    return pred()
+
+
+@pytest.mark.parametrize("signed", [False, True], ids=["unsigned", "signed"])
+def test_a_relay_link_keeps_its_peer_and_moves_only_for_a_signed_frame(tmp_path, signed):
+    key = signing_key("wire trust") if signed else None
+    relay, rec, got, addr = _relay(tmp_path, key)
+    first, other, stranger = Peer(1, 1, key), Peer(1, 1, key), Peer(7, 1, key)
+    link = relay.links["uav0"]
+    try:
+        first.sendto(first.pack(first.mav.ping_encode(1, 1, 0, 0)), addr)
+        assert _wait(lambda: len(got) == 1) and link.peer == first.sock.getsockname()
+        stranger.sendto(stranger.pack(stranger.mav.ping_encode(2, 2, 0, 0)), addr)  # another system id
+        assert _wait(lambda: link.rejected["not from the link's system"] == 1)
+        other.sendto(other.pack(other.mav.ping_encode(3, 3, 0, 0)), addr)  # the same system, a new address
+        if signed:  # proven by the key: the peer moves, as an event
+            assert _wait(lambda: link.peer == other.sock.getsockname()) and link.peer_changes == 1
+        else:  # anyone can claim system 1: the first peer stays
+            assert _wait(lambda: link.rejected["not from the link's peer"] == 1)
+            assert link.peer == first.sock.getsockname()
+        assert [m.seq for m in got] == ([1, 3] if signed else [1])
+        if signed:
+            unsigned = Peer(1, 1)
+            unsigned.sendto(unsigned.pack(unsigned.mav.ping_encode(4, 4, 0, 0)), addr)
+            assert _wait(lambda: link.rejected["unsigned or badly signed"] == 1)
+            unsigned.close()
+    finally:
+        for p in (first, other, stranger):
+            p.close()
+        relay.stop()
+        rec.close()
+    with open(tmp_path / "r.mcap", "rb") as f:
+        reader = make_reader(f)
+        raw = sum(1 for _ in reader.iter_messages(topics=["/mavlink/raw"]))
+    assert raw == (4 if signed else 3)  # dropped frames are still recorded
+
+
+def test_offload_results_count_only_for_the_command_sent(tmp_path):
+    from controller.telemetry import Telemetry
+    from sitl.model.scenario import load
+
+    rec = Recorder(tmp_path / "t.mcap")
+    tel = Telemetry(load("tiny"), rec)
+    rejected = []
+    tel.on_reject = lambda link, reason: rejected.append(reason)
+    relay = Relay(rec, tel.on_message)
+    links = [relay.add(f"uav{i}", free_port_block(1, host="127.0.0.1"), i + 1) for i in range(2)]
+    try:
+        tel.expect(1, 0, 0)  # task 1 went to uav0 (system 1) in slot 0
+        nan = float("nan")
+
+        def result(sysid, task, slot, latency=100.0, e=1.0, compid=1):
+            mav = mavlink.MAVLink(None, sysid, compid)
+            m = mav.rescue_offload_result_encode(task, slot, mavlink.RESCUE_RESULT_OK, 0, -1, 0, 1.0, 0.0,
+                                                 latency, 0.0, 0.0, latency, e, e, e, e)
+            return mavlink.MAVLink(None).parse_buffer(m.pack(mav))[0]
+
+        for sysid, link, kw in ((2, links[1], {"task": 1, "slot": 0}),  # another UAV
+                                (1, links[0], {"task": 1, "slot": 1}),  # another slot
+                                (1, links[0], {"task": 2, "slot": 0}),  # a task never sent
+                                (1, links[0], {"task": 1, "slot": 0, "compid": 191}),  # not the autopilot
+                                (1, links[0], {"task": 1, "slot": 0, "latency": nan}),
+                                (1, links[0], {"task": 1, "slot": 0, "latency": -1.0}),
+                                (1, links[0], {"task": 1, "slot": 0, "e": float("inf")})):
+            tel.on_message(link, result(sysid, **kw))
+        assert tel.results == {} and len(rejected) == 7
+        tel.on_message(links[0], result(1, 1, 0))
+        assert list(tel.results) == [1] and tel.results[1].latency == 100.0
+    finally:
+        relay.stop()
+        rec.close()
+
+
+@pytest.mark.slow
+def test_the_sitl_childs_output_is_read_as_it_comes():
+    """`run --sitl` reads its SITL child's pipes while it runs: a child writing far more than a
+    pipe holds (64 KiB) to stderr and stdout still finishes, and the end of its stderr is kept
+    for the error message."""
+    from controller.runner import _drain
+
+    child = ("import sys\nfor i in range(20000):\n    print('log line', i, file=sys.stderr)\n"
+             "    print('out', i)\nprint('the last word', file=sys.stderr)\n")
+    proc = subprocess.Popen([sys.executable, "-c", child], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    output = _drain(proc)
+    assert proc.wait(timeout=60) == 0
+    assert output().rstrip().endswith("the last word")
