@@ -8,8 +8,8 @@ changes any of them changes behaviour.
 
 The slot model is deterministic, so its figures must agree bit for bit. The live run's
 decisions (areas, targets, shares) must be identical; its latencies and energies come
-from a SITL whose physics runs on wall-clock ticks, so they agree to 1e-6 relative
-(two runs of the same commit differ in the last few digits).
+from a SITL whose physics runs on wall-clock ticks, so they agree to 1e-4 relative
+(two runs of the same commit differ from the seventh digit on, more on a loaded machine).
 """
 
 from __future__ import annotations
@@ -59,4 +59,4 @@ def test_live_run_makes_the_stored_decisions(tmp_path):
         assert {k: got[k] for k in DECISION_KEYS} == {k: want[k] for k in DECISION_KEYS}
         assert got["success"] == want["success"]
         for k in OUTCOME_KEYS:
-            assert got[k] == pytest.approx(want[k], rel=1e-6, abs=1e-9), (got["slot"], k)
+            assert got[k] == pytest.approx(want[k], rel=1e-4, abs=1e-9), (got["slot"], k)
