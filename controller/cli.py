@@ -247,8 +247,9 @@ def sitl_command(
     from sitl.model.world import uav_start_positions
     from sitl.fleet import Fleet
 
-    from .cli_checks import base_port_room, new_file
+    from .cli_checks import base_port_room, bind_host, new_file
 
+    bind_host(bind)
     if not 1.0 <= physics_hz <= 1000.0:
         raise UsageProblem(f"--physics-hz = {physics_hz}: must be in 1…1000")
     scn = scenario_mod.load(scenario)

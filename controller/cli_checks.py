@@ -67,6 +67,16 @@ def host_port(flag: str, value: str) -> tuple[str, int] | None:
     return host, int(port)
 
 
+def bind_host(value: str) -> str:
+    """An IPv4 address of this machine to bind the SITL's sockets to (0.0.0.0: every interface)."""
+    try:
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+            s.bind((value, 0))
+    except (OSError, UnicodeError, OverflowError):
+        raise UsageProblem(f"--bind = {value!r}: not an IPv4 address of this machine") from None
+    return value
+
+
 LOOPBACK = ("127.0.0.1", "localhost")
 
 

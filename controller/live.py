@@ -339,8 +339,9 @@ class LiveController:
                     cmd[1] = now
             if expired():
                 waiting = sorted(legs) or [i for i in sent if sent[i] not in self.tel.results]
+                names = ", ".join(f"uav{int(i)}" for i in waiting)
                 raise LiveError(f"slot {slot}: timed out after {self.sim_budget_s:g} s of simulated time "
-                                f"waiting for the {'legs' if legs else 'offload results'} of uav{waiting}")
+                                f"waiting for the {'legs' if legs else 'offload results'} of {names}")
             await asyncio.sleep(0.02)
         self._finish_slot(slot, areas, target, names, share, sent)
 
@@ -451,7 +452,15 @@ async def _retry(call, what: str, tries: int = 3):
         except Exception as exc:  # MAVSDK raises its own error types per plugin
             last = exc
             await asyncio.sleep(0.2)
-    raise LiveError(f"could not {what}: {last}")
+    raise LiveError(f"could not {what}: {_reason(last)}")
+
+
+def _reason(exc: Exception) -> str:
+    """A MAVSDK error's result and the call that failed, without its parameters (raw item reprs)."""
+    result, origin = getattr(exc, "result", None), getattr(exc, "origin", None)
+    if result is not None and origin is not None:
+        return f"{getattr(result, 'name', result)} ({origin})"
+    return str(exc) or type(exc).__name__
 
 
 def _free_udp_port() -> int:

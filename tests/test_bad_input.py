@@ -130,6 +130,8 @@ SUBPROCESS = [
     (["sitl", "--physics-hz", "nan"], "--physics-hz = nan"),
     (["sitl", "--stats", "/proc/nope/s.json"], "--stats = /proc/nope/s.json: its folder /proc/nope cannot be created"),
     (["sitl", "--stats", "{stats}"], "already exists"),
+    (["sitl", "--bind", "192.0.2.1"], "--bind = '192.0.2.1': not an IPv4 address of this machine"),
+    (["sitl", "--bind", "nonsense"], "--bind = 'nonsense'"),
     (["run", "--sitl", "--seed", "-1", "--scenario", "tiny", "--policy", "greedy"], "'--seed'"),
     (["run", "--sitl", "--speedup", "inf", "--scenario", "tiny", "--policy", "greedy"], "'--speedup': inf"),
 ]
