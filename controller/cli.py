@@ -21,7 +21,9 @@ from policies.checkpoint import CheckpointError
 from sitl.model.scenario import ScenarioError
 
 from .baselines import POLICIES
+from .distributed import ClusterProblem, RayOptionCommand
 from .registry import NAMES, PolicyNameError, check_policy
+from .sweep import sweep as sweep_command
 
 app = typer.Typer(
     name="rescue-ctl",
@@ -32,6 +34,7 @@ app = typer.Typer(
 )
 scenario_app = typer.Typer(help="Inspect and check scenario files.", no_args_is_help=True)
 app.add_typer(scenario_app, name="scenario")
+app.command("sweep", cls=RayOptionCommand)(sweep_command)
 
 # soft_wrap: a message is one line whatever the terminal width (or none, in a pipe),
 # so long paths never split a line that scripts and tests grep for.
@@ -507,12 +510,13 @@ def replay(
 # -- experiment -------------------------------------------------------------------
 
 
-@app.command()
+@app.command(cls=RayOptionCommand)
 def experiment(
     fig: str = typer.Argument(..., help="fig5 … fig10, or all."),
     quick: bool = typer.Option(False, "--quick", help="A small version that finishes in minutes."),
     seeds: int = typer.Option(0, help="Seeds per point (0: 3, or 2 with --quick)."),
     out: Path = typer.Option(Path("runs/experiments"), help="Directory for the PNG, CSV and table."),
+    ray: Optional[str] = typer.Option(None, "--ray", metavar="[ADDRESS]", help="Runs as Ray tasks: alone a local Ray; auto, HOST:PORT or ray://HOST:PORT a cluster (docs/cluster.md)."),
 ) -> None:
     """Regenerate a figure of the paper (SPEC §12) with our baselines and oracle beside it."""
     from .experiments import EXPERIMENTS, run_experiment
@@ -524,7 +528,7 @@ def experiment(
         raise UsageProblem(f"--seeds = {seeds}: must be ≥ 1")
     n = seeds or (2 if quick else 3)
     for f in figs:
-        paths = run_experiment(f, out, quick=quick, seeds=n,
+        paths = run_experiment(f, out, quick=quick, seeds=n, ray=ray,
                                log=lambda m: print(m, file=sys.stderr))
         for p in paths:
             print(p)
@@ -571,7 +575,7 @@ def main(argv: list[str] | None = None) -> None:
     command = typer.main.get_command(app)
     try:
         code = command.main(args=argv, prog_name="rescue-ctl", standalone_mode=False)
-    except (ScenarioError, UsageProblem, CheckpointError, PolicyNameError) as exc:
+    except (ScenarioError, UsageProblem, CheckpointError, PolicyNameError, ClusterProblem) as exc:
         _fail(str(exc))
     except typer.Abort:
         print("rescue-ctl: interrupted", file=sys.stderr)

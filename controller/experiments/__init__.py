@@ -18,7 +18,8 @@ once per output folder.
 
 Modules: `runs` (budgets, sweeps, the run cache), `report` (statistics over
 seeds, CSV/markdown/PNG writers), `curves` (fig5, fig6), `sweeps` (fig7,
-fig8), `groups` (fig9), `trajectories` (fig10).
+fig8), `groups` (fig9), `trajectories` (fig10), `plan` (a figure's runs listed ahead
+for Ray).
 """
 
 from __future__ import annotations
@@ -44,13 +45,14 @@ __all__ = ["BASE", "EVAL_SEED_OFFSET", "EXPERIMENTS", "FULL", "HEURISTICS", "LAB
 
 def run_experiment(fig: str, out: Path, quick: bool = False, seeds: int | None = None,
                    log: Callable[[str], None] = print, budget: Budget | None = None,
-                   policy: str = "greedy") -> list[Path]:
+                   policy: str = "greedy", ray: str | None = None) -> list[Path]:
     """Run one experiment of SPEC §12 and write `figN.png`, `figN.csv`, `figN.md` under `out`.
 
     `seeds` training seeds 0…seeds−1 (default 2 quick, 3 full); `budget`
     replaces the quick/full budget (tests shrink it); `policy` is fig10's
-    policy (a heuristic name, a shipped learned name or a checkpoint path).
-    Returns the written paths.
+    policy (a heuristic name, a shipped learned name or a checkpoint path);
+    `ray` (local, auto, HOST:PORT, ray://HOST:PORT) runs the figure's training
+    runs and evaluations as Ray tasks first (controller/distributed.py). Returns the written paths.
     """
     if fig not in EXPERIMENTS:
         raise ValueError(f"experiment {fig!r}: expected one of {', '.join(EXPERIMENTS)}")
@@ -67,6 +69,11 @@ def run_experiment(fig: str, out: Path, quick: bool = False, seeds: int | None =
     torch.set_num_threads(1)  # small nets: one thread is fastest, and shares a busy machine
     start = time.perf_counter()
     try:
+        if ray is not None and fig != "fig10":  # fig10 rolls out one policy: nothing to spread
+            from ..distributed import raise_failures, run_tasks
+            from .plan import tasks
+
+            raise_failures(run_tasks(tasks(fig, ctx), ctx, ray, log, label=fig), ctx, log)
         if fig == "fig10":
             paths = fig10(ctx, policy)
         else:

@@ -143,6 +143,8 @@ class Context:
     log: Callable[[str], None]
     _evals: dict = field(default_factory=dict)
     code_version: str = field(default_factory=checkpoint.code_version)
+    trained: int = 0
+    """Runs trained by this context (not found in out/runs/)."""
 
     def scenario(self, patch: dict | None = None, tag: str = "") -> Scenario:
         data = {"base": BASE, **(patch or {})}
@@ -150,28 +152,45 @@ class Context:
             data["name"] = f"{BASE}+{tag}"
         return scenario_mod.from_dict(data, source=f"experiment scenario {tag or BASE}")
 
-    def train(self, scn: Scenario, algo: str, seed: int, overrides: dict | None = None,
-              checkpoints: int = 1) -> Run:
-        """Train (or reuse from out/runs/) one run; with checkpoints > 1 evaluate along the way."""
+    def run_key(self, scn: Scenario, algo: str, seed: int, overrides: dict | None = None,
+                checkpoints: int = 1) -> tuple[dict, Path]:
+        """Everything that determines a training run, and its folder under out/runs/."""
         b = self.budget
-        overrides = dict(overrides or {})
         key = {"scenario": scenario_values(scn), "algo": algo,
-               "config": _resolved_config(algo, overrides), "seed": seed,
+               "config": _resolved_config(algo, dict(overrides or {})), "seed": seed,
                "episodes": b.train_episodes, "worlds": b.worlds, "checkpoints": checkpoints,
                "eval_episodes": b.eval_episodes if checkpoints > 1 else None,
                "code_version": self.code_version}
         digest = hashlib.sha256(json.dumps(key, sort_keys=True).encode()).hexdigest()[:12]
-        run_dir = self.out / "runs" / f"{algo}-s{seed}-{digest}"
+        return key, self.out / "runs" / f"{algo}-s{seed}-{digest}"
+
+    def cached(self, scn: Scenario, algo: str, seed: int, overrides: dict | None = None,
+               checkpoints: int = 1) -> Run | None:
+        """The finished run of these settings under out/runs/, or None."""
+        key, run_dir = self.run_key(scn, algo, seed, overrides, checkpoints)
         record = run_dir / "run.json"
         if record.is_file():
             saved = json.loads(record.read_text())
             if saved.get("key") == key:
                 return Run(algo, seed, run_dir, _read_scalars(run_dir / "scalars.csv"),
                            saved.get("checkpoints", []))
+        return None
+
+    def train(self, scn: Scenario, algo: str, seed: int, overrides: dict | None = None,
+              checkpoints: int = 1) -> Run:
+        """Train (or reuse from out/runs/) one run; with checkpoints > 1 evaluate along the way."""
+        b = self.budget
+        overrides = dict(overrides or {})
+        run = self.cached(scn, algo, seed, overrides, checkpoints)
+        if run is not None:
+            return run
+        key, run_dir = self.run_key(scn, algo, seed, overrides, checkpoints)
+        record = run_dir / "run.json"
         if run_dir.exists():
             shutil.rmtree(run_dir)
         what = f"{algo} seed {seed} on {scn.name}" + (f" {overrides}" if overrides else "")
         self.log(f"  training {what}: {b.train_episodes} episodes")
+        self.trained += 1
         t0 = time.perf_counter()
         iterations = math.ceil(b.train_episodes / b.worlds)
         marks = sorted({max(1, round(iterations * k / checkpoints)) for k in range(1, checkpoints + 1)})
@@ -189,15 +208,23 @@ class Context:
                                       "wall_s": time.perf_counter() - t0}, indent=1))
         return Run(algo, seed, run_dir, _read_scalars(run_dir / "scalars.csv"), evals)
 
+    def eval_key(self, scn: Scenario, method: str | Run, seed: int) -> tuple:
+        name = method if isinstance(method, str) else str(method.policy)
+        return (json.dumps(scenario_values(scn), sort_keys=True), name, seed,
+                self.budget.eval_episodes)
+
     def evaluate(self, scn: Scenario, method: str | Run, seed: int) -> dict:
         """evaluate()'s metrics for a heuristic name or a run, on the held-out worlds of `seed`."""
-        name = method if isinstance(method, str) else str(method.policy)
-        key = (json.dumps(scenario_values(scn), sort_keys=True), name, seed,
-               self.budget.eval_episodes)
+        key = self.eval_key(scn, method, seed)
         if key not in self._evals:
+            name = method if isinstance(method, str) else str(method.policy)
             rep = evaluate(scn, name, self.budget.eval_episodes, EVAL_SEED_OFFSET + seed)
             self._evals[key] = rep["metrics"]
         return self._evals[key]
+
+    def remember(self, scn: Scenario, method: str | Run, seed: int, metrics: dict) -> None:
+        """Keep metrics evaluated elsewhere (a Ray worker) as if `evaluate` had computed them."""
+        self._evals[self.eval_key(scn, method, seed)] = metrics
 
     def methods_on(self, scn: Scenario, checkpoints: int = 1):
         """Every method on one scenario: yields (method, seed, run or None, metrics)."""
