@@ -35,7 +35,7 @@ if TYPE_CHECKING:  # the experiments import torch: not at the command line's sta
     from .experiments.runs import Budget, Context
 
 ROOT = Path(__file__).resolve().parent.parent
-"""The checkout that holds `controller` (put on the workers' PYTHONPATH)."""
+"""The checkout that holds `controller` (on the PYTHONPATH of a local Ray's workers)."""
 _HOST_PORT = re.compile(r"^(?:ray://)?(?P<host>[A-Za-z0-9_.\-]+|\[[0-9a-fA-F:]+\]):(?P<port>\d{1,5})$")
 
 
@@ -111,9 +111,13 @@ class Cluster:
             raise ClusterProblem("--ray needs Ray: pip install -e '.[ray]'") from None
         self.ray = ray
         os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")
-        path = os.pathsep.join(p for p in (str(ROOT), os.environ.get("PYTHONPATH", "")) if p)
-        env = {"env_vars": {"PYTHONPATH": path, "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}}
-        kw = dict(include_dashboard=False, num_cpus=os.cpu_count()) if self.address is None else {}
+        env = {"env_vars": {"OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}}
+        kw = {}
+        if self.address is None:  # a Ray of our own on this machine: its workers import this checkout
+            path = os.pathsep.join(p for p in (str(ROOT), os.environ.get("PYTHONPATH", "")) if p)
+            env["env_vars"]["PYTHONPATH"] = path
+            kw = dict(include_dashboard=False, num_cpus=os.cpu_count())
+        # on a cluster the nodes import what their `ray start` environment has (_probe checks)
         try:
             ray.init(address=self.address, runtime_env=env, log_to_driver=False,
                      logging_level="ERROR", configure_logging=True, **kw)
@@ -232,7 +236,9 @@ def run_tasks(tasks: Sequence[Task], ctx: Context, address: str | None, log: Cal
     with (cluster or _Here()) as where, Progress(*columns, console=console,
                                                   disable=not console.is_terminal) as bar:
         where_ = f"on Ray ({where.cpus} CPUs)" if cluster else "here, one after another"
-        log(f"{label}: {len(tasks)} runs {where_}")
+        to_train = sum(t.learned and t.policy is None for t in tasks)
+        log(f"{label}: {len(tasks)} runs {where_}: {to_train} to train, "
+            f"{len(tasks) - to_train} to evaluate only")
         job = bar.add_task(label, total=len(tasks), running=0, done=0, failed=0)
 
         def finished(task: Task, result: dict | None, error: str | None, running: int) -> bool:

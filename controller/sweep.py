@@ -97,7 +97,6 @@ def sweep(
     def log(message: str) -> None:
         print(message, file=sys.stderr)
 
-    out.mkdir(parents=True, exist_ok=True)
     budget = Budget(train_episodes=episodes, eval_episodes=eval_episodes, worlds=worlds, checkpoints=1)
     ctx = Context(out, budget, seed_list, log)
     points = [(overrides, s) for overrides in grid for s in seed_list]
@@ -105,6 +104,7 @@ def sweep(
     log(f"sweep: {algo} on {scn.name}, {len(grid)} setting(s) × {len(seed_list)} seed(s); "
         f"{len(points) - len(tasks)} point(s) in the run cache")
     failed = run_tasks(tasks, ctx, ray, log, label="sweep")
+    out.mkdir(parents=True, exist_ok=True)
     for path in write_summary(ctx, scn, algo, grid, points):
         print(path)
     raise_failures(failed, ctx, log)

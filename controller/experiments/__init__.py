@@ -63,7 +63,6 @@ def run_experiment(fig: str, out: Path, quick: bool = False, seeds: int | None =
     if not budget.quick and n_seeds < 3:
         log(f"{fig}: {n_seeds} seed(s); SPEC §12 asks for at least 3")
     out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
     ctx = Context(out, budget, tuple(range(n_seeds)), log)
     threads = torch.get_num_threads()
     torch.set_num_threads(1)  # small nets: one thread is fastest, and shares a busy machine
@@ -74,6 +73,7 @@ def run_experiment(fig: str, out: Path, quick: bool = False, seeds: int | None =
             from .plan import tasks
 
             raise_failures(run_tasks(tasks(fig, ctx), ctx, ray, log, label=fig), ctx, log)
+        out.mkdir(parents=True, exist_ok=True)
         if fig == "fig10":
             paths = fig10(ctx, policy)
         else:
