@@ -198,18 +198,20 @@ def execute(task: Task, budget: Budget, code_version: str) -> dict:
 
 
 def file_result(ctx: Context, task: Task, result: dict) -> None:
-    """Write a task's run folder under ctx.out/runs/ (run.json last: the cache's mark) and
-    remember its evaluation."""
+    """Write a task's run folder under ctx.out/runs/ and remember its evaluation."""
     if not task.learned:
         ctx.remember(task.scenario, task.method, task.seed, result["metrics"])
         return
-    if result["files"]:
+    if result["files"]:  # written aside, then renamed: Ctrl-C never leaves half a run folder
         run_dir = ctx.out / "runs" / task.run_id
-        if run_dir.exists():
-            shutil.rmtree(run_dir)
-        for rel, data in sorted(result["files"].items(), key=lambda kv: kv[0] == "run.json"):
-            (run_dir / rel).parent.mkdir(parents=True, exist_ok=True)
-            (run_dir / rel).write_bytes(data)
+        partial = run_dir.with_name(run_dir.name + ".partial")
+        for old in (partial, run_dir):
+            if old.exists():
+                shutil.rmtree(old)
+        for rel, data in result["files"].items():
+            (partial / rel).parent.mkdir(parents=True, exist_ok=True)
+            (partial / rel).write_bytes(data)
+        partial.rename(run_dir)
     run = ctx.cached(task.scenario, task.method, task.seed, task.overrides, task.checkpoints)
     if run is None:
         raise RuntimeError(f"run {task.run_id}: the worker's run does not match this driver's run key")
@@ -260,7 +262,7 @@ def run_tasks(tasks: Sequence[Task], ctx: Context, address: str | None, log: Cal
             return retry
 
         if cluster is None:
-            _sequential(tasks, ctx, finished, lambda n: bar.update(job, running=n))
+            _sequential(tasks, ctx, finished, lambda n: bar.update(job, running=n), log)
         else:
             _on_ray(cluster, tasks, ctx, finished, lambda n: bar.update(job, running=n), log)
     return state["failed"]
@@ -274,17 +276,22 @@ class _Here:
         pass
 
 
-def _sequential(tasks, ctx, finished, running) -> None:
+def _sequential(tasks, ctx, finished, running, log) -> None:
     queue = deque(tasks)
-    while queue:
-        task = queue.popleft()
-        running(1)
-        try:
-            result, error = execute(task, ctx.budget, ctx.code_version), None
-        except Exception as exc:
-            result, error = None, _one_line(exc)
-        if finished(task, result, error, 0):
-            queue.appendleft(task)
+    try:
+        while queue:
+            task = queue.popleft()
+            running(1)
+            try:
+                result, error = execute(task, ctx.budget, ctx.code_version), None
+            except Exception as exc:
+                result, error = None, _one_line(exc)
+            if finished(task, result, error, 0):
+                queue.appendleft(task)
+    except KeyboardInterrupt:
+        log(f"interrupted: {len(queue) + 1} runs not finished; finished runs are kept under "
+            f"{ctx.out / 'runs'}")
+        raise
 
 
 def _on_ray(cluster: Cluster, tasks, ctx, finished, running, log) -> None:

@@ -166,7 +166,7 @@ def test_two_node_cluster_runs_a_sweep_and_retries_a_failing_run(tmp_path):
 @pytest.mark.interop
 def test_ctrl_c_cancels_the_sweep_and_keeps_finished_runs(tmp_path):
     out = tmp_path / "sweep"
-    proc = subprocess.Popen([sys.executable, "-m", "controller.cli", "sweep", "--seeds", "0-7",
+    proc = subprocess.Popen([sys.executable, "-m", "controller.cli", "sweep", "--seeds", "0-19",
                              "--episodes", "32", "--eval-episodes", "4", "--out", str(out), "--ray"],
                             stderr=subprocess.PIPE, stdout=subprocess.DEVNULL, text=True, cwd=ROOT)
     lines = []
@@ -184,8 +184,9 @@ def test_ctrl_c_cancels_the_sweep_and_keeps_finished_runs(tmp_path):
     assert proc.returncode == 130, log
     assert "interrupted: cancelled" in log
     kept = [d for d in (out / "runs").iterdir() if (d / "run.json").is_file()]
-    assert 1 <= len(kept) < 8
-    assert not [d for d in (out / "runs").iterdir() if not (d / "run.json").is_file()]
+    assert 1 <= len(kept) < 20
+    assert not [d for d in (out / "runs").iterdir()
+                if not d.name.endswith(".partial") and not (d / "run.json").is_file()]
 
 
 @pytest.mark.slow
