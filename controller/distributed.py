@@ -116,7 +116,7 @@ class Cluster:
         if self.address is None:  # a Ray of our own on this machine: its workers import this checkout
             path = os.pathsep.join(p for p in (str(ROOT), os.environ.get("PYTHONPATH", "")) if p)
             env["env_vars"]["PYTHONPATH"] = path
-            kw = dict(include_dashboard=False, num_cpus=os.cpu_count())
+            kw = dict(include_dashboard=False)  # Ray counts the CPUs (and a container's limit)
         # on a cluster the nodes import what their `ray start` environment has (_probe checks)
         try:
             ray.init(address=self.address, runtime_env=env, log_to_driver=False,
