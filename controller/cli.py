@@ -23,7 +23,9 @@ from sitl.model.scenario import ScenarioError
 from .baselines import POLICIES
 from .cli_checks import PORT, SEED, UsageProblem, finite, finite_positive
 from .cli_checks import failures as _failures, host_port as _host_port, positive as _positive
+from .distributed import ClusterProblem, RayOptionCommand
 from .registry import NAMES, PolicyNameError, check_policy
+from .sweep import sweep as sweep_command
 
 app = typer.Typer(
     name="rescue-ctl",
@@ -34,6 +36,7 @@ app = typer.Typer(
 )
 scenario_app = typer.Typer(help="Inspect and check scenario files.", no_args_is_help=True)
 app.add_typer(scenario_app, name="scenario")
+app.command("sweep", cls=RayOptionCommand)(sweep_command)
 
 # soft_wrap: a message is one line whatever the terminal width (or none, in a pipe),
 # so long paths never split a line that scripts and tests grep for.
@@ -472,13 +475,14 @@ def replay(
 # -- experiment -------------------------------------------------------------------
 
 
-@app.command()
+@app.command(cls=RayOptionCommand)
 def experiment(
     fig: str = typer.Argument(..., help="fig5 … fig10, or all."),
     quick: bool = typer.Option(False, "--quick", help="A small version that finishes in minutes."),
     overwrite: bool = typer.Option(False, "--overwrite", help="Replace figN.* already in --out (its run cache is reused)."),
     seeds: int = typer.Option(0, help="Seeds per point (0: 3, or 2 with --quick)."),
     out: Path = typer.Option(Path("runs/experiments"), help="Directory for the PNG, CSV and table."),
+    ray: Optional[str] = typer.Option(None, "--ray", metavar="[ADDRESS]", help="Runs as Ray tasks: alone a local Ray; auto, HOST:PORT or ray://HOST:PORT a cluster (docs/cluster.md)."),
 ) -> None:
     """Regenerate a figure of the paper (SPEC §12) with our baselines and oracle beside it."""
     from .cli_checks import experiment_out
@@ -492,7 +496,7 @@ def experiment(
     n = seeds or (2 if quick else 3)
     experiment_out(out, figs, overwrite)
     for f in figs:
-        paths = run_experiment(f, out, quick=quick, seeds=n,
+        paths = run_experiment(f, out, quick=quick, seeds=n, ray=ray,
                                log=lambda m: print(m, file=sys.stderr))
         for p in paths:
             print(p)
@@ -539,7 +543,7 @@ def main(argv: list[str] | None = None) -> None:
     command = typer.main.get_command(app)
     try:
         code = command.main(args=argv, prog_name="rescue-ctl", standalone_mode=False)
-    except (ScenarioError, UsageProblem, CheckpointError, PolicyNameError) as exc:
+    except (ScenarioError, UsageProblem, CheckpointError, PolicyNameError, ClusterProblem) as exc:
         _fail(str(exc))
     except typer.Abort:
         print("rescue-ctl: interrupted", file=sys.stderr)
