@@ -494,6 +494,10 @@ def experiment(
     if seeds < 0:
         raise UsageProblem(f"--seeds = {seeds}: must be ≥ 1")
     n = seeds or (2 if quick else 3)
+    if ray is not None:
+        from .distributed import check_address
+
+        check_address(ray)  # before --out is made
     experiment_out(out, figs, overwrite)
     for f in figs:
         paths = run_experiment(f, out, quick=quick, seeds=n, ray=ray,

@@ -131,21 +131,22 @@ def test_two_node_cluster_runs_a_sweep_and_retries_a_failing_run(tmp_path):
         subprocess.run([str(RAY), "start", "--address", f"127.0.0.1:{head}", "--temp-dir", temp_dir,
                         *_node_args(second)], env=env, check=True, capture_output=True, timeout=120)
         out = tmp_path / "sweep"
-        # hidden = -1 passes the config and fails when the learner builds its networks
-        r = cli("sweep", "--seeds", "0-1", "--set", "hidden=-1,8", *SMALL_SWEEP, "--out", str(out),
+        # demo_pretrain without demonstrations passes the config and fails when training starts
+        r = cli("sweep", "--seeds", "0-1", "--set", "demo_pretrain=4,0", *SMALL_SWEEP, "--out", str(out),
                 "--ray", f"127.0.0.1:{head}")
         assert "4 runs on Ray (2 CPUs): 4 to train" in r.stderr, r.stderr
         assert r.returncode == 1, r.stderr
         failing = [ln for ln in r.stderr.splitlines() if "failed:" in ln]
-        assert len(failing) == 2 and all("retrying once" in ln and "negative dimension" in ln
+        assert len(failing) == 2 and all("retrying once" in ln and "demo_pretrain needs demonstrations" in ln
                                          for ln in failing), r.stderr
         assert r.stderr.count("failed again") == 2
         rows = (out / "sweep.csv").read_text().splitlines()
-        assert [row.split(",")[4] for row in rows[1:]] == ["failed", "failed", "done", "done"]
+        assert sorted((row.split(",")[0], row.split(",")[4]) for row in rows[1:]) == \
+            [("0", "done"), ("0", "done"), ("4", "failed"), ("4", "failed")]
         done = [row.split(",")[3] for row in rows[1:] if ",done," in row]
         assert all((out / "runs" / d / "run.json").is_file() and (out / "runs" / d / "policy.pt").is_file()
                    for d in done)
-        assert "| hidden=8 |" in (out / "sweep.md").read_text()
+        assert "| demo_pretrain=0 |" in (out / "sweep.md").read_text()
         # a driver of another version of the project: refused before any run, nothing written
         copy = tmp_path / "copy"
         copy.mkdir()
