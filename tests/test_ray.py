@@ -16,6 +16,7 @@ from pathlib import Path
 import pytest
 
 from controller.experiments import Budget, run_experiment
+from ports import free_port_block
 
 pytest.importorskip("ray")
 
@@ -48,28 +49,6 @@ def test_fig9_on_ray_writes_what_the_sequential_path_writes(tmp_path):
                    ray="local")
     assert any("runs on Ray" in line and "0 to train" in line for line in again), again
     assert filecmp.cmp(tmp_path / "ray" / "fig9.csv", tmp_path / "seq" / "fig9.csv", shallow=False)
-
-
-def _free_tcp_block(n: int) -> int:
-    for _ in range(200):
-        with socket.socket() as probe:
-            probe.bind(("127.0.0.1", 0))
-            base = probe.getsockname()[1]
-        if base + n >= 65535:
-            continue
-        socks = []
-        try:
-            for k in range(n):
-                s = socket.socket()
-                socks.append(s)
-                s.bind(("0.0.0.0", base + k))
-            return base
-        except OSError:
-            continue
-        finally:
-            for s in socks:
-                s.close()
-    raise RuntimeError("no free TCP port block")
 
 
 def _node_args(base: int) -> list[str]:
@@ -120,14 +99,14 @@ def _stop_nodes(temp_dir: str) -> None:
 @pytest.mark.interop
 def test_two_node_cluster_runs_a_sweep_and_retries_a_failing_run(tmp_path):
     temp_dir = tempfile.mkdtemp(prefix="rt", dir="/tmp")  # short: Ray's socket paths are bounded
-    head, second = _free_tcp_block(50), None
+    head, second = free_port_block(above=50, kind=socket.SOCK_STREAM), None
     env = {**os.environ, "PYTHONPATH": str(ROOT), "RAY_USAGE_STATS_ENABLED": "0"}
     try:
         subprocess.run([str(RAY), "start", "--head", "--port", str(head), "--temp-dir", temp_dir,
                         "--include-dashboard=false", "--dashboard-port", str(head + 7),
                         "--ray-client-server-port", str(head + 8), *_node_args(head)],
                        env=env, check=True, capture_output=True, timeout=120)
-        second = _free_tcp_block(50)
+        second = free_port_block(above=50, kind=socket.SOCK_STREAM)
         subprocess.run([str(RAY), "start", "--address", f"127.0.0.1:{head}", "--temp-dir", temp_dir,
                         *_node_args(second)], env=env, check=True, capture_output=True, timeout=120)
         out = tmp_path / "sweep"
@@ -169,7 +148,10 @@ def test_ctrl_c_cancels_the_sweep_and_keeps_finished_runs(tmp_path):
     out = tmp_path / "sweep"
     proc = subprocess.Popen([sys.executable, "-m", "controller.cli", "sweep", "--seeds", "0-19",
                              "--episodes", "32", "--eval-episodes", "4", "--out", str(out), "--ray"],
-                            stderr=subprocess.PIPE, stdout=subprocess.DEVNULL, text=True, cwd=ROOT)
+                            stderr=subprocess.PIPE, stdout=subprocess.DEVNULL, text=True, cwd=ROOT,
+                            # as a terminal's foreground job: a shell without job control starts
+                            # background jobs (and so this test's children) with SIGINT ignored
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     lines = []
     try:
         for line in proc.stderr:
