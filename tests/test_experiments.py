@@ -69,6 +69,7 @@ def test_fig9_files(fig9):
     assert len(summary) == 2 and all(ln.rstrip().endswith("| 4 |") for ln in summary)
 
 
+@pytest.mark.slow
 def test_fig9_base_setting_is_one_run(fig9):
     """The base setting recurs in all three panels: trained once, the same numbers everywhere."""
     out, paths = fig9

@@ -256,6 +256,7 @@ def test_the_sitl_binds_the_loopback_address_by_default(fleet_of):
     assert {n.local_address[0] for n in fleet.nodes} == {"127.0.0.1"}
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("key", [None, signing_key("wire trust")], ids=["unsigned", "signed"])
 def test_one_unsigned_heartbeat_buys_at_most_5_datagrams_in_5_s(fleet_of, key):
     fleet, _ = fleet_of(signing_key=key)
