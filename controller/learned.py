@@ -13,15 +13,18 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
+import torch
 
 import policies
 from policies import checkpoint
 from sitl.model.scenario import Scenario
 
 from .decision import SlotContext, decode
-from .observation import Decision, action_size, candidate_layout, observation_size
+from .observation import Decision, action_size, candidate_layout, observation_scale, observation_size
 
 LEARNED = ("hg-maddpg", "maddpg", "mappo")
+FLEET_POLICIES = "hg-maddpg or maddpg (their shipped actors serve every fleet) or a heuristic (greedy)"
+"""What to name where a checkpoint cannot serve a scenario."""
 SHIPPED = Path(policies.__file__).resolve().parent / "checkpoints"
 
 
@@ -39,7 +42,10 @@ def make_learner(algo: str, scenario: Scenario, seed: int, overrides: dict | Non
         overrides.setdefault("gamma", scenario.episode.discount)
         overrides.setdefault("reward_scale", scenario.episode.latency_weight * scenario.tasks.deadline_s)
         cfg = MADDPGConfig(algo=algo, **overrides)
-        return MADDPG(u, observation_size(k), action_size(k), cfg, seed, layout=candidate_layout())
+        learner = MADDPG(u, observation_size(k), action_size(k), cfg, seed, layout=candidate_layout())
+        if cfg.actor_shared:  # one actor for every fleet sees fixed physical scales
+            learner.obs_scale = torch.from_numpy(observation_scale(scenario))
+        return learner
     if algo == "mappo":
         from policies.mappo import MAPPO, MAPPOConfig
 
@@ -59,16 +65,24 @@ def load_policy(name: str, scenario: Scenario, seed: int = 0) -> "LearnedPolicy"
     """A policy (SlotContext → Decision) from a shipped name or a checkpoint file."""
     path = checkpoint_path(name)
     meta, state = checkpoint.load(path)
-    checkpoint.check_shape(meta, path, scenario.uav.count, observation_size(scenario.k_max),
-                           scenario.k_max)
+    config = dict(state["learner"]["config"])
+    shared = bool(config.get("actor_shared"))
+    if shared:  # any U and K_max; the observation's layout must still be this code's
+        checkpoint.check_layout(meta, path, candidate_layout(), FLEET_POLICIES)
+    else:
+        checkpoint.check_shape(meta, path, scenario.uav.count, observation_size(scenario.k_max),
+                               scenario.k_max, hint=FLEET_POLICIES)
     algo = meta.get("algo")
     if algo not in LEARNED:
         raise checkpoint.CheckpointError(f"checkpoint '{path}': unknown algorithm {algo!r}")
-    config = dict(state["learner"]["config"])
     config.pop("algo", None)
     try:
-        learner = make_learner(algo, scenario, seed, config)
-        load_learner_state(learner, state["learner"])
+        if shared:  # the actor alone: the critic and replay are the training scenario's
+            learner = make_learner(algo, scenario, seed, {**config, "buffer": 1})
+            learner.load_actor(state["learner"])
+        else:
+            learner = make_learner(algo, scenario, seed, config)
+            load_learner_state(learner, state["learner"])
     except (KeyError, RuntimeError, TypeError, ValueError) as exc:
         raise checkpoint.CheckpointError(
             f"checkpoint '{path}': networks do not load ({type(exc).__name__})") from None

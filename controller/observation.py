@@ -6,6 +6,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from sitl.model.geometry import Grid
+from sitl.model.scenario import Scenario
 from sitl.model.view import WorldView
 
 # Fixed observation layout: 11 own features, then 4 per GER slot of the subarea.
@@ -63,6 +65,32 @@ def build_observation(view: WorldView, areas: np.ndarray, queue_wh: np.ndarray):
                           per_ger.reshape(per_ger.shape[:2] + (-1,))], axis=-1)
     assert obs.shape[1] == u
     return obs.astype(np.float32), mask
+
+
+def _scales(scn: Scenario) -> dict[str, np.ndarray | float]:
+    """The divisors `build_observation` uses, by feature group."""
+    cols, rows = scn.grid
+    return {"cell": Grid(scn.zone.width_m, scn.zone.height_m, cols, rows).cell_size,
+            "compute": max(scn.ger.compute_hz[1], scn.uav.compute_hz), "tx_power": scn.uav.tx_power_w[1],
+            "bandwidth": scn.uav.bandwidth_hz[1], "data": scn.tasks.data_bytes[1] * 8,
+            "intensity": scn.tasks.intensity_cycles_per_bit[1]}
+
+
+def observation_scale(scn: Scenario) -> np.ndarray:
+    """Factors (N,) that turn this scenario's S25 observations into ones with SPEC §2's divisors
+    (fixed physical units: relative positions in SPEC §2's cells, compute in its largest GER
+    compute, …), for an actor that serves every scenario (ours, docs/learning.md). Positions in
+    the zone, the queue over Ē_u, the battery over its capacity and the validity flags are
+    ratios already and keep factor 1; on `default` and `paper-fig9` every factor is 1."""
+    here, ref = _scales(scn), _scales(Scenario())
+    cell = here["cell"] / ref["cell"]
+    ratio = {k: here[k] / ref[k] for k in ("compute", "tx_power", "bandwidth", "data", "intensity")}
+    own = {"compute": ratio["compute"], "tx_power": ratio["tx_power"], "bandwidth": ratio["bandwidth"],
+           "centre_dx": cell[0], "centre_dy": cell[1], "data": ratio["data"], "intensity": ratio["intensity"]}
+    per_ger = {"dx": cell[0], "dy": cell[1], "compute": ratio["compute"]}
+    # compute's own feature is uav compute / f_ref; × f_ref / f_ref(SPEC) gives uav compute / f_ref(SPEC)
+    row = [own.get(f, 1.0) for f in OWN_FEATURES] + [per_ger.get(f, 1.0) for f in GER_FEATURES] * scn.k_max
+    return np.asarray(row, dtype=np.float32)
 
 
 @dataclass

@@ -24,6 +24,7 @@ import torch
 
 from policies import checkpoint
 from sitl.model.scenario import Scenario
+from sitl.model.scenario import load as load_scenario
 
 from .env import RescueEnv
 from .learned import load_learner_state, make_learner
@@ -141,13 +142,13 @@ class _EpisodeStats:
 
 
 def _meta(algo, scenario: Scenario, seed: int, episodes_done: int, env, metrics: dict) -> dict:
-    from .observation import observation_size
+    from .observation import candidate_layout, observation_size
 
     return {
         "algo": algo, "scenario": scenario.name, "scenario_digest": scenario.digest(),
         "scenario_values": scenario.model_dump(mode="json"),
         "shape": {"agents": scenario.uav.count, "obs_dim": observation_size(scenario.k_max),
-                  "k_max": scenario.k_max},
+                  "k_max": scenario.k_max, "layout": list(candidate_layout())},
         "seed": seed, "episodes": episodes_done, "code_version": checkpoint.code_version(),
         "metrics": metrics, "worlds": env.num_worlds,
     }
@@ -214,6 +215,8 @@ def train(
         if algo == "mappo":
             raise ValueError("demonstrations apply to the off-policy learners (hg-maddpg, maddpg)")
         _store_demos(learner, scenario, demos, demo_episodes, worlds, seed)
+        for name in filter(None, (n.strip() for n in getattr(learner.config, "demo_scenarios", "").split(","))):
+            _store_demos(learner, load_scenario(name), demos, demo_episodes, worlds, seed, source=name)
     if getattr(learner.config, "demo_pretrain", 0) and not resume:  # MADDPG.pretrain refuses it without demos
         t0 = time.perf_counter()
         report = None if progress is None else (lambda done, losses: progress(0, {"pretrain": done, **losses}))
@@ -246,10 +249,14 @@ def train(
     return row
 
 
-def _store_demos(learner, scenario: Scenario, name: str, episodes: int, worlds: int, seed: int) -> None:
-    """Roll out heuristic `name`; its transitions go to the replay and the demonstration set."""
-    from .observation import encode_decision
+def _store_demos(learner, scenario: Scenario, name: str, episodes: int, worlds: int, seed: int,
+                 source: str | None = None) -> None:
+    """Roll out heuristic `name`; its transitions go to the replay and the demonstration set.
+    `source` (another scenario, for a shared actor): to that scenario's demonstration set only."""
+    from .observation import encode_decision, observation_scale
     from .registry import resolve_policy
+
+    scale = None if source is None else observation_scale(scenario)
 
     first = 10**6
     for start in range(0, episodes, worlds):
@@ -261,8 +268,9 @@ def _store_demos(learner, scenario: Scenario, name: str, episodes: int, worlds: 
             d = policy(ctx)
             act = encode_decision(d, scenario.k_max).astype(np.float32)
             r = env.step(d)
-            learner.store(ctx.obs, act, r.reward, r.obs, r.done)
-            learner.add_demos(ctx.obs, act)
+            if source is None:
+                learner.store(ctx.obs, act, r.reward, r.obs, r.done)
+            learner.add_demos(ctx.obs, act, source=source, scale=scale)
             if r.done:
                 break
 

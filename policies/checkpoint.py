@@ -71,12 +71,24 @@ def load(path: str | Path, full: bool = False) -> tuple[dict, dict]:
     return meta, state
 
 
-def check_shape(meta: dict, path: str | Path, agents: int, obs_dim: int, k_max: int) -> None:
-    """The checkpoint's networks must fit the scenario's U, observation and action sizes."""
+def check_shape(meta: dict, path: str | Path, agents: int, obs_dim: int, k_max: int, hint: str = "") -> None:
+    """The checkpoint's networks must fit the scenario's U, observation and action sizes.
+    `hint` names policies that would serve the scenario (added to the message)."""
     shape = meta.get("shape", {})
     want = {"agents": agents, "obs_dim": obs_dim, "k_max": k_max}
     for key, value in want.items():
         if shape.get(key) != value:
             raise CheckpointError(
                 f"checkpoint '{path}': trained for {key} = {shape.get(key)} "
-                f"(scenario '{meta.get('scenario')}'), this scenario has {value}")
+                f"(scenario '{meta.get('scenario')}'), this scenario has {value}"
+                + (f"; use {hint}" if hint else ""))
+
+
+def check_layout(meta: dict, path: str | Path, layout: tuple[int, ...], hint: str = "") -> None:
+    """A shared actor serves any U and K_max, but only observations of its layout (own features,
+    features per GER slot, index of the validity flag); `hint` as in `check_shape`."""
+    have = meta.get("shape", {}).get("layout")
+    if have is None or tuple(have) != tuple(layout):
+        raise CheckpointError(
+            f"checkpoint '{path}': its actor reads observations of layout {have}, this code's are "
+            f"{tuple(layout)}" + (f"; use {hint}" if hint else ""))

@@ -87,11 +87,19 @@ class Diffusion(nn.Module):
                              persistent=False)
         self.register_buffer("_c_eps_col", torch.tensor(self._c_eps)[:, None, None, None], persistent=False)
 
+    def action_dim(self, obs: torch.Tensor) -> int:
+        """x₀'s size for observations (…, N): fixed for SPEC's MLP, K_max + 2 of these observations
+        for the per-candidate network (which serves any K_max and, with one shared agent, any U)."""
+        if self.candidates is None:
+            return self.act_dim
+        own, per_ger, _ = self.candidates
+        return (obs.shape[-1] - own) // per_ger + 2
+
     def epsilon(self, x_t: torch.Tensor, obs: torch.Tensor, t: torch.Tensor | int) -> torch.Tensor:
         """ε_θ(x_t, o, t); t (B,) integer steps in 0…T−1, or one int for the whole batch
         (step index t ↔ the paper's t + 1)."""
         emb = self.time_table[t]
-        emb = emb.expand(self.agents, x_t.shape[1], -1) if emb.dim() == 1 else emb.expand(self.agents, -1, -1)
+        emb = emb.expand(x_t.shape[0], x_t.shape[1], -1) if emb.dim() == 1 else emb.expand(x_t.shape[0], -1, -1)
         if self.candidates is not None:
             out = self._candidate_epsilon(x_t, obs, emb)
         else:
@@ -106,7 +114,7 @@ class Diffusion(nn.Module):
 
     def _candidate_epsilon(self, x_t: torch.Tensor, obs: torch.Tensor, emb: torch.Tensor) -> torch.Tensor:
         a, b, _ = obs.shape
-        k = self.act_dim - 2
+        k = x_t.shape[-1] - 2  # any K_max: the per-candidate network's weights do not depend on it
         c = k + 1
         z = torch.cat([candidate_features(obs, self.candidates, k), x_t[..., :c, None],
                        x_t[..., None, c:].expand(a, b, c, 1), emb[:, :, None].expand(a, b, c, -1)], dim=-1)
@@ -160,7 +168,7 @@ class Diffusion(nn.Module):
         """x_T ~ N(0, I), T reverse steps, then clip to [−1, 1] (out of place). Differentiable.
         `clip=False` returns the chain's end unclipped (for losses whose gradient the clip
         would cut where x₀ leaves [−1, 1])."""
-        shape = (self.agents, obs.shape[1], self.act_dim)
+        shape = (obs.shape[0], obs.shape[1], self.action_dim(obs))
         noise = torch.randn((self.steps,) + shape, generator=generator, device=obs.device)
         cond = self._conditioning(obs)
         if not torch.is_grad_enabled() and clip:  # acting: the same chain with fewer, in-place ops
@@ -173,7 +181,7 @@ class Diffusion(nn.Module):
     def sample_without_noise(self, obs: torch.Tensor) -> torch.Tensor:
         """The chain with every draw set to zero: x_T = 0 and no noise added (a deterministic
         variant of S10's sampler, measured in docs/learning.md; not the default)."""
-        x = obs.new_zeros((self.agents, obs.shape[1], self.act_dim))
+        x = obs.new_zeros((obs.shape[0], obs.shape[1], self.action_dim(obs)))
         for t in reversed(range(self.steps)):
             x = self.p_sample(x, obs, t, None)
         return torch.clamp(x, -1.0, 1.0)

@@ -18,7 +18,7 @@ from torch import nn
 
 from . import settings
 from .diffusion import Diffusion
-from .nets import AgentMLP, decision_cloning_loss, frozen, soft_update, valid_candidates
+from .nets import AgentCandidateActor, AgentMLP, decision_cloning_loss, frozen, soft_update, valid_candidates
 from .replay import PrioritizedReplay
 
 
@@ -77,11 +77,17 @@ class MADDPGConfig:
 
     # -- research switches: networks (docs/learning.md) --
     actor_net: str = "mlp"
-    """hg-maddpg's ε-network: 'mlp' (SPEC §10) or 'candidates' (`nets.AgentCandidateNet`, ours)."""
+    """The actor's network: 'mlp' (SPEC §10–§11) or 'candidates' (ours): hg-maddpg's ε-network
+    `nets.AgentCandidateNet`, maddpg's actor `nets.AgentCandidateActor`."""
+    actor_shared: bool = False
+    """One actor for every agent (ours, beyond the paper): weights shared across the U agents, so
+    that with the 'candidates' network it serves any U and K_max; it then sees observations in
+    fixed physical scales (`observation_scale`, set by `controller.learned.make_learner`)."""
     candidate_hidden: int = 64
     """Hidden units per candidate (GER slot or airship) of the 'candidates' ε-network."""
     candidate_share: str = "pool"
-    """Where 'candidates' takes the share from: 'pool', 'chosen' or 'scored' (`Diffusion(share_from=…)`)."""
+    """Where 'candidates' takes the share from: 'pool', 'chosen' or 'scored' (`Diffusion(share_from=…)`;
+    maddpg: 'pool' or 'scored')."""
     diffusion_predict: str = "epsilon"
     """What hg-maddpg's network outputs: 'epsilon' (SPEC §10) or 'x0' (ours; `Diffusion(predict=…)`)."""
     critic_input: str = "x0"
@@ -104,6 +110,9 @@ class MADDPGConfig:
     """Updates on the demonstrations alone before the first environment step (needs demos); 0: off."""
     demo_pretrain_lr: float = 1e-3
     """Actor learning rate of the `demo_pretrain` updates."""
+    demo_scenarios: str = ""
+    """Comma-separated scenarios (presets or files) whose demonstrations a shared actor also clones,
+    in turn with the training scenario's (`train --demos`; ours, beyond the paper); "": none."""
 
     def __post_init__(self) -> None:
         for name, allowed in (("algo", ("hg-maddpg", "maddpg")), ("actor_net", ("mlp", "candidates")),
@@ -119,9 +128,16 @@ class MADDPGConfig:
                                "demo_pretrain"),
                        unit=("gamma", "eps_start", "eps_decay", "eps_min", "per_beta"))
         if self.algo != "hg-maddpg":
-            for name, default in (("actor_net", "mlp"), ("candidate_share", "pool"), ("diffusion_predict", "epsilon")):
-                if getattr(self, name) != default:
-                    raise ValueError(f"{name} {getattr(self, name)!r} is a setting of hg-maddpg's ε-network")
+            if self.diffusion_predict != "epsilon":
+                raise ValueError(f"diffusion_predict {self.diffusion_predict!r} is a setting of hg-maddpg's ε-network")
+            if self.candidate_share == "chosen":
+                raise ValueError("candidate_share 'chosen' reads x_t, a setting of hg-maddpg's ε-network")
+            if self.actor_net == "mlp" and self.candidate_share != "pool":
+                raise ValueError(f"candidate_share {self.candidate_share!r} needs actor_net 'candidates'")
+        if self.demo_scenarios and not self.actor_shared:
+            raise ValueError("demo_scenarios needs actor_shared (an actor that serves other scenarios)")
+        if self.actor_shared and self.actor_net != "candidates":
+            raise ValueError("actor_shared needs actor_net 'candidates' (the MLP's input size is one scenario's)")
 
 
 class MADDPG(nn.Module):
@@ -140,14 +156,19 @@ class MADDPG(nn.Module):
         torch.manual_seed(seed)
         self.agents, self.obs_dim, self.act_dim, self.config = agents, obs_dim, act_dim, config
         self.algo = config.algo
+        per_candidate = config.actor_net == "candidates"
+        actors = 1 if config.actor_shared else agents
         if config.algo == "hg-maddpg":
-            per_candidate = config.actor_net == "candidates"
-            self.actor = Diffusion(agents, obs_dim, act_dim, config.diffusion_steps,
+            self.actor = Diffusion(actors, obs_dim, act_dim, config.diffusion_steps,
                                    config.candidate_hidden if per_candidate else config.hidden,
                                    candidates=layout if per_candidate else None,
                                    share_from=config.candidate_share, predict=config.diffusion_predict)
+        elif per_candidate:
+            self.actor = AgentCandidateActor(actors, layout, config.candidate_hidden, config.candidate_share)
         else:
             self.actor = AgentMLP(agents, obs_dim, act_dim, config.hidden)
+        self.obs_scale: torch.Tensor | None = None
+        """Per-feature factors (N,) applied to the actor's observations (shared actors only)."""
         joint = agents * (obs_dim + act_dim)
         self.critic = AgentMLP(agents, joint, 1, config.hidden, layers=config.critic_layers)
         self.actor_target = copy.deepcopy(self.actor).requires_grad_(False)
@@ -165,23 +186,40 @@ class MADDPG(nn.Module):
         self.transitions = 0
         self.updates = 0
         self.demos: dict[str, np.ndarray] | None = None  # obs (N, U, obs), act (N, U, act)
+        self.fleet_demos: dict[str, dict[str, np.ndarray]] = {}
+        """Demonstrations of other scenarios (a shared actor's): name → obs, act, scale."""
 
-    def add_demos(self, obs: np.ndarray, act: np.ndarray) -> None:
-        """Keep demonstration pairs (W, U, …) for the behaviour-cloning term."""
+    def add_demos(self, obs: np.ndarray, act: np.ndarray, source: str | None = None,
+                  scale: np.ndarray | None = None) -> None:
+        """Keep demonstration pairs (W, U, …) for the behaviour-cloning term. `source` names
+        another scenario (a shared actor only; its observations have their own U, K_max and
+        `scale`): such sets are cloned in turn with this one, never seen by the critic."""
         o, a = np.asarray(obs, np.float32), np.asarray(act, np.float32)
-        if self.demos is None:
+        if source is not None and not self.config.actor_shared:
+            raise ValueError("demonstrations of other scenarios need actor_shared")
+        held = self.demos if source is None else self.fleet_demos.get(source)
+        if held is not None:
+            o, a = np.concatenate([held["obs"], o]), np.concatenate([held["act"], a])
+        if source is None:
             self.demos = {"obs": o, "act": a}
         else:
-            self.demos = {"obs": np.concatenate([self.demos["obs"], o]),
-                          "act": np.concatenate([self.demos["act"], a])}
+            self.fleet_demos[source] = {"obs": o, "act": a, "scale": np.asarray(scale, np.float32)}
 
     def _demo_loss(self, q_filter: bool) -> tuple[torch.Tensor, float]:
-        """The behaviour-cloning term on a batch of demonstrations, and the share of it kept."""
+        """The behaviour-cloning term on a batch of demonstrations, and the share of it kept.
+        With demonstrations of other scenarios the sets take turns, one per update; the
+        Q-filter applies to this scenario's only (the critic is this scenario's)."""
         c = self.config
-        n = len(self.demos["obs"])
-        idx = self.rng.integers(0, n, c.batch)
-        obs_j = torch.from_numpy(self.demos["obs"][idx])  # (B, U, N): every agent's, for the critic
-        act_j = torch.from_numpy(self.demos["act"][idx])
+        turn = self.updates % (1 + len(self.fleet_demos))
+        held, scale = self.demos, self.obs_scale
+        if turn:
+            held = self.fleet_demos[sorted(self.fleet_demos)[turn - 1]]
+            scale, q_filter = torch.from_numpy(held["scale"]), False
+        n, agents = held["obs"].shape[:2]
+        # as many agent-decisions per batch as this scenario's: fewer joint rows of a larger fleet
+        idx = self.rng.integers(0, n, max(1, round(c.batch * self.agents / agents)))
+        obs_j = torch.from_numpy(held["obs"][idx])  # (B, U, N): every agent's, for the critic
+        act_j = torch.from_numpy(held["act"][idx])
         obs, act = obs_j.transpose(0, 1), act_j.transpose(0, 1)  # (U, B, …)
         weight = None
         if q_filter:
@@ -194,12 +232,13 @@ class MADDPG(nn.Module):
                 weight = (q_demo > q_own).float()
         kept = 1.0 if weight is None else weight.mean().item()
         if c.demo_loss == "decision":
-            valid = valid_candidates(obs, self.layout, self.act_dim - 2)
-            x0 = (self.actor.sample(obs, self.gen, clip=False) if isinstance(self.actor, Diffusion)
-                  else torch.tanh(self.actor(obs)))
+            valid = valid_candidates(obs, self.layout, act.shape[-1] - 2)
+            x0 = self.actor_x0(self.actor, obs, clip=False, scale=scale)
             err = decision_cloning_loss(x0, act[..., :-1].argmax(dim=-1), (act[..., -1] + 1.0) / 2.0, valid,
                                         local_margin=c.demo_local_margin)
             return (err if weight is None else err * weight).mean(), kept
+        if turn or c.actor_shared:
+            raise ValueError("a shared actor clones with demo_loss 'decision'")
         if isinstance(self.actor, Diffusion):
             return self.actor.loss(act, obs, weight=weight, generator=self.gen), kept
         err = (torch.tanh(self.actor(obs)) - act).pow(2).mean(dim=-1)
@@ -226,9 +265,20 @@ class MADDPG(nn.Module):
     # -- acting ---------------------------------------------------------------------
     def policy(self, actor: nn.Module, obs: torch.Tensor) -> torch.Tensor:
         """x₀ (U, B, act) from observations (U, B, obs): the DDPM chain or tanh(MLP)."""
-        if isinstance(actor, Diffusion):
-            return actor.sample(obs, self.gen)
-        return torch.tanh(actor(obs))
+        return self.actor_x0(actor, obs)
+
+    def actor_x0(self, actor: nn.Module, obs: torch.Tensor, clip: bool = True,
+                 scale: torch.Tensor | None = None) -> torch.Tensor:
+        """x₀ (U, B, K_max + 2) from observations (U, B, N). A shared actor sees them times
+        `scale` (this scenario's `obs_scale` unless given) with the agents folded into the
+        batch, so U and K_max are any. `clip=False`: the DDPM chain's end before S10's clip."""
+        shared = self.config.actor_shared
+        if shared:
+            scale = self.obs_scale if scale is None else scale
+            u, b, n = obs.shape
+            obs = (obs if scale is None else obs * scale).reshape(1, u * b, n)
+        x = actor.sample(obs, self.gen, clip=clip) if isinstance(actor, Diffusion) else torch.tanh(actor(obs))
+        return x.reshape(u, b, -1) if shared else x
 
     @property
     def epsilon(self) -> float:
@@ -367,7 +417,16 @@ class MADDPG(nn.Module):
             out["rng"] = {"numpy": self.rng.bit_generator.state, "torch": self.gen.get_state()}
             if self.demos is not None:
                 out["demos"] = self.demos
+            if self.fleet_demos:
+                out["fleet_demos"] = self.fleet_demos
         return out
+
+    def load_actor(self, state: dict) -> None:
+        """The actor's networks alone from `state_dict_full`'s output: a shared actor trained on
+        another scenario (its critic, sized for that scenario's U and K_max, is not needed to act)."""
+        nets = state["nets"]
+        self.actor.load_state_dict({k.removeprefix("actor."): v for k, v in nets.items() if k.startswith("actor.")})
+        self.actor_target.load_state_dict(self.actor.state_dict())
 
     def load_state_dict_full(self, state: dict) -> None:
         self.load_state_dict(state["nets"])
@@ -380,3 +439,4 @@ class MADDPG(nn.Module):
             self.rng.bit_generator.state = state["rng"]["numpy"]
             self.gen.set_state(state["rng"]["torch"])
             self.demos = state.get("demos")
+            self.fleet_demos = state.get("fleet_demos", {})

@@ -157,6 +157,28 @@ class AgentCandidateNet(nn.Module):
         return torch.cat([per[..., 0], share], dim=-1)
 
 
+class AgentCandidateActor(nn.Module):
+    """MADDPG's per-candidate actor (ours): `AgentCandidateNet` on each candidate's own view,
+    pre-tanh x₀ (A, B, K_max + 2) from observations (A, B, N) of any K_max. The share is the
+    pooled one (`share_from="pool"`) or that of the candidate its own scores point to
+    (`"scored"`), the deterministic counterparts of the DDPM actor's."""
+
+    def __init__(self, agents: int, layout: tuple[int, int, int], hidden: int = 128, share_from: str = "pool"):
+        super().__init__()
+        if share_from not in ("pool", "scored"):
+            raise ValueError(f"share_from {share_from!r}: expected 'pool' or 'scored' for a deterministic actor")
+        self.layout, self.share_from = layout, share_from
+        own, per_ger, _ = layout
+        self.net = AgentCandidateNet(agents, own + per_ger + 1, hidden)
+
+    def forward(self, obs: torch.Tensor) -> torch.Tensor:
+        own, per_ger, _ = self.layout
+        k = (obs.shape[-1] - own) // per_ger
+        valid = valid_candidates(obs, self.layout, k)
+        return self.net(candidate_features(obs, self.layout, k), valid,
+                        "scores" if self.share_from == "scored" else None)
+
+
 @contextlib.contextmanager
 def frozen(module: nn.Module):
     """Autograd skips the module's parameter gradients inside the block (they are not wanted)."""

@@ -454,7 +454,8 @@ def test_cli_train_bad_input(tmp_path: Path):
     assert r.returncode == 2 and "--lr" in r.stderr
     for bad, says in ((["--set", "nonsense=1"], "--set 'nonsense=1'"), (["--set", "gamma=high"], "gamma takes a float"),
                       (["--set", "actor_net=transformer"], "actor_net 'transformer'"),
-                      (["--algo", "maddpg", "--set", "actor_net=candidates"], "hg-maddpg's ε-network"),
+                      (["--algo", "maddpg", "--set", "candidate_share=chosen"], "hg-maddpg's ε-network"),
+                      (["--set", "actor_shared=true"], "actor_shared needs actor_net 'candidates'"),
                       (["--algo", "maddpg", "--set", "diffusion_predict=x0"], "hg-maddpg's ε-network"),
                       (["--algo", "mappo", "--set", "demo_weight=1"], "mappo's settings"),
                       (["--set", "demo_pretrain=100"], "add --demos"),
@@ -489,6 +490,62 @@ def test_shipped_checkpoints_beat_random(algo: str):
 
 
 @pytest.mark.slow
-def test_shipped_checkpoint_on_another_shape_is_exit_2():
-    r = cli("evaluate", "--policy", "hg-maddpg", "--scenario", "large", "--episodes", "2")
-    assert r.returncode == 2 and "trained for agents = 3" in r.stderr
+def test_a_checkpoint_for_another_shape_is_exit_2_naming_one_that_serves():
+    r = cli("evaluate", "--policy", "mappo", "--scenario", "large", "--episodes", "2")
+    assert r.returncode == 2 and "trained for agents = 3" in r.stderr and "Traceback" not in r.stderr
+    assert len(r.stderr.strip().splitlines()) == 1 and "use hg-maddpg or maddpg" in r.stderr
+
+
+@pytest.mark.parametrize("algo", ["hg-maddpg", "maddpg"])
+@pytest.mark.parametrize("preset", ["tiny", "default", "fig10", "large"])
+def test_shipped_actors_serve_every_fleet(algo: str, preset: str):
+    """The shipped HG-MADDPG and MADDPG actors (trained on paper-fig9, cloned on tiny and large
+    too) decide on scenarios of other U and K_max; there they beat `random` (the tables of
+    docs/results.md compare them with local, greedy and the oracle on 100+ episodes)."""
+    from controller.evaluate import evaluate
+
+    scn = load(preset)
+    learned = evaluate(scn, algo, episodes=16, seed=5)
+    assert learned["failures"] < learned["tasks"]
+    rand = evaluate(scn, "random", episodes=16, seed=5)["metrics"]["p3_cost"]["mean"]
+    assert learned["metrics"]["p3_cost"]["mean"] < rand
+
+
+def test_a_shared_actor_is_one_network_for_any_fleet_and_candidate_count():
+    """actor_shared: one weight set (agents = 1) serves U = 2, K_max = 1 and U = 10, K_max = 6; the
+    same observation row gives the same x₀ whichever fleet it sits in (parameters shared across
+    agents, so no agent index enters)."""
+    for algo, extra in (("hg-maddpg", {"candidate_share": "chosen", "diffusion_predict": "x0"}),
+                        ("maddpg", {"candidate_share": "scored"})):
+        cfg = {"actor_net": "candidates", "actor_shared": True, "candidate_hidden": 16, **extra}
+        small = make_learner(algo, load("tiny"), 0, cfg)
+        big = make_learner(algo, load("large"), 1, cfg)
+        big.load_actor(small.state_dict_full(with_replay=False))
+        env = RescueEnv(load("large"), 2, seed=3)
+        x = big.act(env.obs, explore=False)
+        assert x.shape == (2, 10, load("large").k_max + 2) and np.all(np.abs(x) <= 1)
+        if algo == "maddpg":  # deterministic: agent 0's row alone gives agent 0's x₀
+            alone = big.act(env.obs[:, :1], explore=False)
+            np.testing.assert_allclose(alone[:, 0], x[:, 0], atol=1e-6)
+        assert all(p.shape[0] == 1 for p in big.actor.parameters() if p.dim() == 3)
+
+
+@pytest.mark.slow
+def test_fleet_demonstrations_clone_other_scenarios_into_one_actor(tmp_path: Path):
+    """demo_scenarios: the shared actor also clones greedy on other fleets; the policy it writes
+    loads on those (and any other) scenarios, where the non-shared one is exit 2."""
+    out = tmp_path / "fleet"
+    over = {"actor_net": "candidates", "actor_shared": True, "candidate_hidden": 16, "candidate_share": "scored",
+            "demo_loss": "decision", "demo_weight": 1.0, "demo_pretrain": 6, "demo_scenarios": "large",
+            "batch": 32, "updates_per_step": 1}
+    train("maddpg", load("tiny"), episodes=4, seed=0, out=out, worlds=4, overrides=over,
+          demos="greedy", demo_episodes=4)
+    meta, state = checkpoint.load(out / "checkpoint.pt", full=True)
+    assert state["learner"]["fleet_demos"]["large"]["obs"].shape[1:] == (10, 11 + 4 * load("large").k_max)
+    for preset in ("large", "default"):
+        policy = load_policy(str(out / "policy.pt"), load(preset))
+        ctx = RescueEnv(load(preset), 2, seed=0).context()
+        d = policy(ctx)
+        assert d.target.shape == (2, load(preset).uav.count)
+    with pytest.raises(ValueError, match="demo_scenarios needs actor_shared"):
+        MADDPGConfig(algo="maddpg", demo_scenarios="large")
