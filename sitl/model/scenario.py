@@ -289,7 +289,7 @@ def _drop_none(obj):
 
 # -- loading ----------------------------------------------------------------
 
-PRESETS = ("default", "paper-fig9", "fig10", "large", "tiny")
+PRESETS = ("default", "paper-fig9", "fig10", "large", "tiny", "tight-energy")
 
 
 def _deep_merge(base: dict, over: dict) -> dict:
