@@ -142,4 +142,7 @@ def test_training_figures_write_their_files(fig, budget, tmp_path):
     assert all(LABELS[m] in md for m in methods)
     if fig == "fig7":  # one change of energy per run: between the two evaluations
         deltas = [r for r in rows if r["queuing_energy_wh"] not in ("",)]
-        assert len(deltas) == 3 * 2 * 3  # panels × quick settings × learned methods (1 seed)
+        assert len(deltas) == 4 * 2 * 3  # panels × quick settings × learned methods (1 seed)
+        tight = [r for r in rows if r["parameter"] == "latency_weight_tight"]
+        assert {r["method"] for r in tight} == set(METHODS)
+        assert "tight-energy" in md and "latency (s)" in md

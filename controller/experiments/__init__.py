@@ -32,7 +32,7 @@ import torch
 
 from .curves import fig5, fig6
 from .groups import fig9
-from .report import reward_of
+from .report import QUICK_NOTE, reward_of
 from .runs import (BASE, EVAL_SEED_OFFSET, EXPERIMENTS, FULL, HEURISTICS, LABELS, LEARNED, METHODS,
                    PANELS, PAPER_CLAIM, QUICK, Budget, Context, Run, Sweep)
 from .sweeps import fig7, fig8
@@ -60,6 +60,8 @@ def run_experiment(fig: str, out: Path, quick: bool = False, seeds: int | None =
     n_seeds = budget.default_seeds if seeds is None else int(seeds)
     if n_seeds < 1:
         raise ValueError(f"seeds = {seeds}: must be ≥ 1")
+    if budget.quick:
+        log(f"{fig}: " + QUICK_NOTE.removeprefix("- ").format(episodes=budget.train_episodes))
     if not budget.quick and n_seeds < 3:
         log(f"{fig}: {n_seeds} seed(s); SPEC §12 asks for at least 3")
     out = Path(out)

@@ -8,7 +8,7 @@ import numpy as np
 
 from .report import (band, errorbars, fmt_ci, md_header, md_table, new_figure, over_seeds,
                      reward_of, save_png, values_over_seeds, write_csv, write_md, seed_curve)
-from .runs import BASE, COLOURS, EVAL_SEED_OFFSET, HEURISTICS, LABELS, LEARNED, PANELS, Context, final_mean
+from .runs import BASE, COLOURS, EVAL_SEED_OFFSET, EVALUATED, LABELS, LEARNED, PANELS, Context, final_mean
 
 
 # -- fig5: convergence -------------------------------------------------------------------
@@ -39,7 +39,7 @@ def fig5(ctx: Context) -> list[Path]:
         finals[algo] = (values_over_seeds(per_seed_final), over_seeds(per_seed_eval))
         ev = finals[algo][1]
         errorbars(ax, [x[-1]], [ev], COLOURS[algo], None, offset=0.01 * x[-1], linestyle="none")
-    for name in HEURISTICS:
+    for name in EVALUATED:
         per_seed = []
         for s in ctx.seeds:
             rep = reward_of(ctx.evaluate(scn, name, s), scn)
@@ -84,7 +84,7 @@ def fig6(ctx: Context) -> list[Path]:
     sweeps = PANELS["fig6"]
     fig, axes = new_figure(1, 3, (15, 4.5))
     refs = {}
-    for name in HEURISTICS:
+    for name in EVALUATED:
         per_seed = []
         for s in ctx.seeds:
             rep = reward_of(ctx.evaluate(scn, name, s), scn)
@@ -119,7 +119,7 @@ def fig6(ctx: Context) -> list[Path]:
         errorbars(ax, xs, evals, COLOURS["hg-maddpg"], "HG-MADDPG evaluated")
         errorbars(ax, xs, trains, "tab:orange", "HG-MADDPG final training", offset=0.08,
                    linestyle=":", markerfacecolor="none")
-        for name in HEURISTICS:
+        for name in EVALUATED:
             ax.axhline(refs[name]["mean"], color=COLOURS[name], linestyle="--", linewidth=1,
                        label=LABELS[name])
         ax.set_xticks(xs, [sweep.show(v) for v in points])
@@ -146,6 +146,6 @@ def fig6(ctx: Context) -> list[Path]:
         md += [f"## ({panel}) {sweep.label}", "",
                md_table([sweep.name, "final training reward", "evaluated reward"], table), ""]
     md += ["## References (evaluated on the same episodes)", "",
-           md_table(["method", "evaluated reward"], [[LABELS[n], fmt_ci(refs[n])] for n in HEURISTICS])]
+           md_table(["method", "evaluated reward"], [[LABELS[n], fmt_ci(refs[n])] for n in EVALUATED])]
     paths.append(write_md(out / "fig6.md", md))
     return paths

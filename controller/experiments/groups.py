@@ -26,7 +26,7 @@ def fig9(ctx: Context) -> list[Path]:
         stats = {m: [] for m in METHODS}
         table = []
         for v in points:
-            scn = ctx.scenario(sweep.scenario(v), f"{sweep.name}={sweep.show(v)}")
+            scn = ctx.sweep_scenario(sweep, v)
             for method, seed, run, mt in ctx.methods_on(scn):
                 row = {"panel": panel, "parameter": sweep.name, "setting": sweep.show(v),
                        "method": method, "seed": seed, "eval_seed": EVAL_SEED_OFFSET + seed,

@@ -15,7 +15,7 @@ from dataclasses import dataclass, field
 
 from sitl.model.scenario import Scenario
 
-from .runs import HEURISTICS, LEARNED, PANELS, Context
+from .runs import EVALUATED, LEARNED, PANELS, Context
 
 
 @dataclass(frozen=True)
@@ -49,7 +49,7 @@ def tasks(fig: str, ctx: Context) -> list[Task]:
         heuristics(scn)
 
     def heuristics(scn: Scenario) -> None:
-        for name in HEURISTICS:
+        for name in EVALUATED:
             wanted.extend((scn, name, s, {}, 1, True) for s in ctx.seeds)
 
     quick = ctx.budget.quick
@@ -65,7 +65,7 @@ def tasks(fig: str, ctx: Context) -> list[Task]:
         k = max(2, ctx.budget.checkpoints) if fig == "fig7" else 1
         for sweep in PANELS[fig]:
             for v in sweep.points(quick):
-                scn = ctx.scenario(sweep.scenario(v), f"{sweep.name}={sweep.show(v)}")
+                scn = ctx.sweep_scenario(sweep, v)
                 methods_on(scn, k, evaluate=fig != "fig7")
     # fig10 rolls out one policy: nothing to spread
     return pending(ctx, wanted)

@@ -126,12 +126,22 @@ def md_header(ctx: Context, title: str, what: str) -> list[str]:
     evals = ", ".join(str(EVAL_SEED_OFFSET + s) for s in ctx.seeds)
     over = ("Student-t over seeds" if len(ctx.seeds) >= 2 else
             "one seed: Student-t over that seed's evaluation episodes")
-    return [f"# {title}", "", what, "",
+    lines = [f"# {title}", "", what, "",
             f"- mode: {'quick' if b.quick else 'full'}; training seeds {seeds}; evaluation seeds "
             f"{evals} (held-out worlds)",
             f"- {b.train_episodes} training episodes per run ({b.worlds} worlds per iteration); "
             f"{b.eval_episodes} evaluation episodes per (setting, method, seed)",
-            f"- 95 % intervals: {over}", ""]
+            f"- 95 % intervals: {over}",
+            f"- {LABELS['shipped']}: the shipped checkpoint `policies/checkpoints/hg-maddpg.pt` evaluated as it "
+            "is (its recipe, not this budget, trained it; docs/learning.md)"]
+    if b.quick:
+        lines.append(QUICK_NOTE.format(episodes=b.train_episodes))
+    return lines + [""]
+
+
+QUICK_NOTE = ("- quick: the learners here are short runs ({episodes} training episodes), not trained to "
+              "convergence; their figures say little about the methods")
+"""What `--quick` says about its learners, in every table and in its log."""
 
 
 def write_md(path: Path, lines: Sequence[str]) -> Path:

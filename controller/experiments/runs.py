@@ -31,10 +31,16 @@ from ..learned import LEARNED
 from ..train import train
 
 EXPERIMENTS = ("fig5", "fig6", "fig7", "fig8", "fig9", "fig10")
-METHODS = LEARNED + HEURISTICS
-LABELS = {"hg-maddpg": "HG-MADDPG", "maddpg": "MADDPG", "mappo": "MAPPO", "local": "local",
+SHIPPED = {"shipped": "hg-maddpg"}
+"""Methods that evaluate a shipped checkpoint as it is (no training): method → policy name. The
+shipped HG-MADDPG is the documented variant that serves every fleet (docs/learning.md)."""
+EVALUATED = tuple(SHIPPED) + HEURISTICS
+"""Methods evaluated without training: the shipped checkpoint, the heuristics and the oracle."""
+METHODS = LEARNED + EVALUATED
+LABELS = {"hg-maddpg": "HG-MADDPG", "maddpg": "MADDPG", "mappo": "MAPPO",
+          "shipped": "HG-MADDPG shipped", "local": "local",
           "random": "random", "nearest": "nearest", "greedy": "greedy", "oracle": "oracle"}
-COLOURS = {"hg-maddpg": "tab:red", "maddpg": "tab:blue", "mappo": "tab:green",
+COLOURS = {"hg-maddpg": "tab:red", "maddpg": "tab:blue", "mappo": "tab:green", "shipped": "tab:brown",
            "local": "tab:gray", "random": "tab:olive", "nearest": "tab:cyan",
            "greedy": "tab:purple", "oracle": "black"}
 BASE = "paper-fig9"
@@ -76,10 +82,12 @@ class Sweep:
     values: tuple
     quick_values: tuple
     scenario: Callable[[object], dict] | None = None
-    """Patch of the `paper-fig9` scenario for a value."""
+    """Patch of the `base` scenario for a value."""
     learner: Callable[[object], dict] | None = None
     """Learner overrides (HG-MADDPG) for a value."""
     show: Callable[[object], str] = str
+    base: str = BASE
+    """The preset the patches apply to."""
 
     def points(self, quick: bool) -> tuple:
         return self.quick_values if quick else self.values
@@ -108,9 +116,16 @@ LEARNING_RATE = Sweep(
     "lr", "learning rate (actor and critic)", (1e-2, 1e-4, 1e-6), (1e-2, 1e-4),
     learner=lambda v: {"lr_actor": float(v), "lr_critic": float(v)}, show=lambda v: f"{v:g}")
 
+TIGHT = "tight-energy"
+"""The preset where the energy budget binds (Ē_u below `local`'s spending, 20 slots)."""
+TIGHT_LATENCY_WEIGHT = Sweep(
+    "latency_weight_tight", "latency weight V on tight-energy (Ē = 7 Wh, 20 slots)",
+    (0.1, 0.5, 1.0, 5.0, 10.0), (0.5, 5.0),
+    scenario=lambda v: {"episode": {"latency_weight": float(v)}}, show=lambda v: f"{v:g}", base=TIGHT)
+
 PANELS = {
     "fig6": (DIFFUSION_STEPS, BATCH, LEARNING_RATE),
-    "fig7": (LATENCY_WEIGHT, GER_COMPUTE, DATA_SIZE),
+    "fig7": (LATENCY_WEIGHT, GER_COMPUTE, DATA_SIZE, TIGHT_LATENCY_WEIGHT),
     "fig8": (GER_COMPUTE, GER_COUNT, DATA_SIZE),
     "fig9": (GER_COMPUTE, GER_COUNT, DATA_SIZE),
 }
@@ -146,11 +161,15 @@ class Context:
     trained: int = 0
     """Runs trained by this context (not found in out/runs/)."""
 
-    def scenario(self, patch: dict | None = None, tag: str = "") -> Scenario:
-        data = {"base": BASE, **(patch or {})}
+    def scenario(self, patch: dict | None = None, tag: str = "", base: str = BASE) -> Scenario:
+        data = {"base": base, **(patch or {})}
         if tag:
-            data["name"] = f"{BASE}+{tag}"
-        return scenario_mod.from_dict(data, source=f"experiment scenario {tag or BASE}")
+            data["name"] = f"{base}+{tag}"
+        return scenario_mod.from_dict(data, source=f"experiment scenario {tag or base}")
+
+    def sweep_scenario(self, sweep: "Sweep", value) -> Scenario:
+        """The scenario of one point of a sweep that patches the scenario."""
+        return self.scenario(sweep.scenario(value), f"{sweep.name}={sweep.show(value)}", sweep.base)
 
     def run_key(self, scn: Scenario, algo: str, seed: int, overrides: dict | None = None,
                 checkpoints: int = 1) -> tuple[dict, Path]:
@@ -217,7 +236,7 @@ class Context:
         """evaluate()'s metrics for a heuristic name or a run, on the held-out worlds of `seed`."""
         key = self.eval_key(scn, method, seed)
         if key not in self._evals:
-            name = method if isinstance(method, str) else str(method.policy)
+            name = SHIPPED.get(method, method) if isinstance(method, str) else str(method.policy)
             rep = evaluate(scn, name, self.budget.eval_episodes, EVAL_SEED_OFFSET + seed)
             self._evals[key] = rep["metrics"]
         return self._evals[key]
@@ -232,7 +251,7 @@ class Context:
             for seed in self.seeds:
                 run = self.train(scn, algo, seed, checkpoints=checkpoints)
                 yield algo, seed, run, self.evaluate(scn, run, seed)
-        for name in HEURISTICS:
+        for name in EVALUATED:
             for seed in self.seeds:
                 yield name, seed, None, self.evaluate(scn, name, seed)
 

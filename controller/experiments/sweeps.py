@@ -11,7 +11,7 @@ from sitl.model.scenario import Scenario
 from ..evaluate import interval
 from .report import (band, fmt_ci, md_header, md_table, methods_vs_setting, new_figure, over_seeds,
                      save_png, seed_curve, setting_colours, values_over_seeds, write_csv, write_md)
-from .runs import EVAL_SEED_OFFSET, HEURISTICS, LABELS, LEARNED, METHODS, PANELS, Context, final_mean
+from .runs import BASE, EVAL_SEED_OFFSET, EVALUATED, LABELS, LEARNED, METHODS, PANELS, TIGHT, Context, final_mean
 
 
 # -- fig7: queuing energy ---------------------------------------------------------------------
@@ -20,18 +20,20 @@ from .runs import EVAL_SEED_OFFSET, HEURISTICS, LABELS, LEARNED, METHODS, PANELS
 def fig7(ctx: Context) -> list[Path]:
     quick = ctx.budget.quick
     k = max(2, ctx.budget.checkpoints)
-    ctx.log(f"fig7: queuing energy vs episode (V, GER compute, data size); {k} checkpoints per run")
+    ctx.log(f"fig7: queuing energy vs episode (V, GER compute, data size; V on {TIGHT}); "
+            f"{k} checkpoints per run")
     rows, tables = [], []
-    fig, axes = new_figure(2, 3, (15, 8))
+    fig, axes = new_figure(2, len(PANELS["fig7"]), (20, 8))
     for p, sweep in enumerate(PANELS["fig7"]):
-        panel = "abc"[p]
+        panel = "abcd"[p]
         points = sweep.points(quick)
         top, bottom = axes[0, p], axes[1, p]
         colours = setting_colours(len(points))
         qrate = {m: [] for m in METHODS}
+        latency, energy_at = {m: [] for m in METHODS}, {m: [] for m in METHODS}
         table = []
         for i, v in enumerate(points):
-            scn = ctx.scenario(sweep.scenario(v), f"{sweep.name}={sweep.show(v)}")
+            scn = ctx.sweep_scenario(sweep, v)
             per_method: dict[str, dict] = {}
             for algo in LEARNED:
                 runs = [ctx.train(scn, algo, s, checkpoints=k) for s in ctx.seeds]
@@ -49,6 +51,7 @@ def fig7(ctx: Context) -> list[Path]:
                         rows.append(_fig7_row(panel, sweep, v, algo, r.seed, c["episodes"], mt, d))
                 last = [r.checkpoints[-1]["metrics"] for r in runs]
                 per_method[algo] = {
+                    "latency": over_seeds([m["latency_s"] for m in last]),
                     "queue": over_seeds([m["final_queue_wh"] for m in last]),
                     "rate": over_seeds([m["queue_rate_wh"] for m in last]),
                     "energy": over_seeds([m["energy_wh"] for m in last]),
@@ -63,20 +66,33 @@ def fig7(ctx: Context) -> list[Path]:
                             lo[j], hi[j] = interval(delta[:, j])["ci95"]
                     band(top, eps[1:], mean, lo, hi, colours[i], f"{sweep.name} = {sweep.show(v)}",
                           smooth=False, marker="o", markersize=3)
-            for name in HEURISTICS:
+            for name in EVALUATED:
                 per_seed = [ctx.evaluate(scn, name, s) for s in ctx.seeds]
                 for s, mt in zip(ctx.seeds, per_seed):
                     rows.append(_fig7_row(panel, sweep, v, name, s, None, mt, None))
-                per_method[name] = {"queue": over_seeds([m["final_queue_wh"] for m in per_seed]),
+                per_method[name] = {"latency": over_seeds([m["latency_s"] for m in per_seed]),
+                                    "queue": over_seeds([m["final_queue_wh"] for m in per_seed]),
                                     "rate": over_seeds([m["queue_rate_wh"] for m in per_seed]),
                                     "energy": over_seeds([m["energy_wh"] for m in per_seed])}
             for m in METHODS:
                 qrate[m].append(per_method[m]["rate"])
+                latency[m].append(per_method[m]["latency"])
+                energy_at[m].append(per_method[m]["energy"])
                 pm = per_method[m]
-                table.append([sweep.show(v), LABELS[m], fmt_ci(pm["queue"]), fmt_ci(pm["rate"]),
+                table.append([sweep.show(v), LABELS[m], fmt_ci(pm["latency"]), fmt_ci(pm["queue"]), fmt_ci(pm["rate"]),
                               fmt_ci(pm["energy"]),
                               fmt_ci(pm["mean_abs_delta"]) if "mean_abs_delta" in pm else "–",
                               fmt_ci(pm["last_delta"]) if "last_delta" in pm else "–"])
+        if sweep.base == TIGHT:  # where the budget binds: the V trade-off itself
+            top.cla()
+            methods_vs_setting(top, points, latency, sweep, "latency of successful tasks (s)",
+                                f"({panel}) latency vs V on {TIGHT}", spread=0.04)
+            methods_vs_setting(bottom, points, energy_at, sweep, "energy per UAV per slot (Wh)",
+                                f"({panel}) time-average energy vs V on {TIGHT}", spread=0.04)
+            bottom.axhline(scn.energy_budget_wh, color="gray", linestyle="--", linewidth=1,
+                           label=f"budget Ē_u = {scn.energy_budget_wh:g} Wh")
+            tables.append((panel, sweep, table))
+            continue
         top.axhline(0.0, color="gray", linewidth=0.8)
         top.set_xlabel("training episode")
         top.set_ylabel("queuing energy ΔE (Wh per UAV per slot)")
@@ -102,10 +118,13 @@ def fig7(ctx: Context) -> list[Path]:
         "energy per UAV per slot (Wh); the training loop logs no per-episode energy, so "
         "evaluations stand in for episodes. The table adds the final mean energy queue Q, "
         "Q/T (mean-rate stability: Q/T → 0) and the energy per slot from the last evaluation; "
-        "heuristics and the oracle do not learn, so they have Q, Q/T and energy only.")
+        "the shipped checkpoint, the heuristics and the oracle do not learn, so they have latency, "
+        f"Q, Q/T and energy only. Panels (a)–(c) are on {BASE} (SPEC's budget Ē_u = 40 Wh, which no "
+        f"method reaches); panel (d) sweeps V on {TIGHT} (Ē_u = 7 Wh below `local`'s spending, "
+        "20 slots), where the queue binds and its plots are latency and energy against V.")
     for panel, sweep, table in tables:
         md += [f"## ({panel}) {sweep.label}", "",
-               md_table([sweep.name, "method", "final Q (Wh)", "Q/T (Wh/slot)", "energy (Wh/slot)",
+               md_table([sweep.name, "method", "latency (s)", "final Q (Wh)", "Q/T (Wh/slot)", "energy (Wh/slot)",
                           "mean abs ΔE", "last ΔE"], table), ""]
     paths.append(write_md(out / "fig7.md", md))
     return paths
@@ -136,7 +155,7 @@ def fig8(ctx: Context) -> list[Path]:
         colours = setting_colours(len(points))
         table = []
         for i, v in enumerate(points):
-            scn = ctx.scenario(sweep.scenario(v), f"{sweep.name}={sweep.show(v)}")
+            scn = ctx.sweep_scenario(sweep, v)
             oracle = None
             for method, seed, run, mt in ctx.methods_on(scn):
                 base = {"panel": panel, "parameter": sweep.name, "setting": sweep.show(v),
@@ -168,7 +187,7 @@ def fig8(ctx: Context) -> list[Path]:
                                                       for rr in runs])),
                               f"{np.nanmin(half):.4g} – {np.nanmax(half):.4g}",
                               fmt_ci(per[algo]["latency"]), fmt_ci(per[algo]["completion"], 100, 3, (0.0, 1.0))])
-            for name in HEURISTICS:
+            for name in EVALUATED:
                 table.append([sweep.show(v), LABELS[name], "–", "–", fmt_ci(per[name]["latency"]),
                               fmt_ci(per[name]["completion"], 100, 3, (0.0, 1.0))])
         for r, algo in enumerate(LEARNED):
