@@ -21,7 +21,7 @@ from sitl.model.world import ChannelDraws, SlotOutcome, evaluate_slot
 from .areas import area_costs, select_areas
 from .decision import ActorPolicy, decide
 from .env import RescueEnv
-from .learned import LearnedPolicy, make_learner
+from .learned import load_policy, make_learner
 
 
 def _rate(work: Callable[[], int], seconds: float, warm_up: bool = True) -> float:
@@ -164,21 +164,25 @@ def area_selection(preset: str, worlds: int, seconds: float) -> dict:
 
 
 def decision_latency(preset: str, seconds: float) -> dict:
-    """One slot's decision for one world (S24, S25, the diffusion actor, S26) against its floor.
+    """One slot's decision for one world (S24, S25, the shipped HG-MADDPG actor, S26) against its floor.
 
-    The floor is a bare assignment solve on the same cost matrix plus the T
-    batched ε-network forwards of the DDPM chain, measured in the same run.
+    The actor is the shipped checkpoint's (`policies/checkpoints/hg-maddpg.pt`, one actor for
+    every fleet). The floor is a bare assignment solve on the same cost matrix plus the T
+    batched ε-network forwards of its DDPM chain on the same observations, measured in the same run.
     """
     import torch
 
     scn = load(preset)
     env = RescueEnv(scn, 1, seed=0)
-    learner = make_learner("hg-maddpg", scn, seed=0)
-    policy = LearnedPolicy(learner, {"algo": "hg-maddpg"})
+    policy = load_policy("hg-maddpg", scn)
+    learner = policy.learner
     view, queues = env.view, env.queues.q
     cost = area_costs(view)
     obs_t = torch.from_numpy(env.obs.transpose(1, 0, 2).copy())
+    if learner.config.actor_shared:  # as the actor sees them: fixed scales, agents in the batch
+        obs_t = (obs_t * learner.obs_scale).reshape(1, -1, obs_t.shape[-1])
     actor = learner.actor
+    act_dim = actor.action_dim(obs_t)
 
     def full() -> int:
         decide(view, queues, policy)
@@ -187,7 +191,7 @@ def decision_latency(preset: str, seconds: float) -> dict:
     def floor() -> int:
         linear_sum_assignment(cost[0])
         with torch.no_grad():
-            x = torch.randn(actor.agents, 1, actor.act_dim)
+            x = torch.randn(obs_t.shape[0], obs_t.shape[1], act_dim)
             for t in range(actor.steps):
                 x = actor.epsilon(x, obs_t, t)
         return 1
@@ -204,7 +208,7 @@ def decision_latency(preset: str, seconds: float) -> dict:
         "unit": "ms/slot",
         "value": t_full * 1e3,
         "anchor": t_floor * 1e3,
-        "anchor_is": "bare linear_sum_assignment + T batched ε-network forwards",
+        "anchor_is": "bare linear_sum_assignment + T batched ε-network forwards of the shipped actor",
         "ratio": t_full / t_floor,
         "target": "≤ 2×",
     }
