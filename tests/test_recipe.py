@@ -30,7 +30,8 @@ def test_shipped_recipe_is_the_shipped_checkpoints_run(algo):
     assert (r.run["scenario"], r.run["episodes"], r.run["seed"]) == (meta["scenario"], meta["episodes"], meta["seed"])
     assert r.run.get("worlds", 16) == meta["worlds"]
     assert asdict(config_class(algo)(algo=algo, **r.learner)) == state["learner"]["config"]
-    assert r.run["demos"] == "greedy" and r.run["demo_episodes"] == 1000
+    assert r.run["demos"] == "greedy" and r.run["demo_episodes"] == 500
+    assert state["learner"]["config"]["actor_shared"] and meta["shape"]["layout"] == [11, 4, 3]
 
 
 def test_shipped_recipes_listed():
