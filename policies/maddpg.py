@@ -415,10 +415,11 @@ class MADDPG(nn.Module):
             out["optim"] = {"actor": self.actor_opt.state_dict(), "critic": self.critic_opt.state_dict()}
             out["replay"] = self.replay.state_dict()
             out["rng"] = {"numpy": self.rng.bit_generator.state, "torch": self.gen.get_state()}
+            # as tensors: checkpoints load with weights_only, which refuses numpy arrays
             if self.demos is not None:
-                out["demos"] = self.demos
+                out["demos"] = _tensors(self.demos)
             if self.fleet_demos:
-                out["fleet_demos"] = self.fleet_demos
+                out["fleet_demos"] = {k: _tensors(v) for k, v in self.fleet_demos.items()}
         return out
 
     def load_actor(self, state: dict) -> None:
@@ -438,5 +439,13 @@ class MADDPG(nn.Module):
             self.replay.load_state_dict(state["replay"])
             self.rng.bit_generator.state = state["rng"]["numpy"]
             self.gen.set_state(state["rng"]["torch"])
-            self.demos = state.get("demos")
-            self.fleet_demos = state.get("fleet_demos", {})
+            self.demos = _arrays(state["demos"]) if state.get("demos") is not None else None
+            self.fleet_demos = {k: _arrays(v) for k, v in state.get("fleet_demos", {}).items()}
+
+
+def _tensors(arrays: dict[str, np.ndarray]) -> dict[str, torch.Tensor]:
+    return {k: torch.from_numpy(np.asarray(v)) for k, v in arrays.items()}
+
+
+def _arrays(tensors: dict) -> dict[str, np.ndarray]:
+    return {k: v.numpy() if isinstance(v, torch.Tensor) else np.asarray(v) for k, v in tensors.items()}
