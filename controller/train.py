@@ -183,6 +183,9 @@ def train(
     worlds = max(1, min(worlds, episodes))
     env = RescueEnv(scenario, worlds, seed)
     learner = make_learner(algo, scenario, seed, overrides)
+    # other scenarios' demonstrations (a shared actor): a bad name stops before out/ is written
+    names = getattr(learner.config, "demo_scenarios", "").split(",")
+    fleet = [(n.strip(), load_scenario(n.strip())) for n in names if n.strip()]
     episodes_done, start = 0, time.perf_counter()
     out.mkdir(parents=True, exist_ok=True)
     csv_path = out / "scalars.csv"
@@ -215,8 +218,8 @@ def train(
         if algo == "mappo":
             raise ValueError("demonstrations apply to the off-policy learners (hg-maddpg, maddpg)")
         _store_demos(learner, scenario, demos, demo_episodes, worlds, seed)
-        for name in filter(None, (n.strip() for n in getattr(learner.config, "demo_scenarios", "").split(","))):
-            _store_demos(learner, load_scenario(name), demos, demo_episodes, worlds, seed, source=name)
+        for name, other in fleet:
+            _store_demos(learner, other, demos, demo_episodes, worlds, seed, source=name)
     if getattr(learner.config, "demo_pretrain", 0) and not resume:  # MADDPG.pretrain refuses it without demos
         t0 = time.perf_counter()
         report = None if progress is None else (lambda done, losses: progress(0, {"pretrain": done, **losses}))
