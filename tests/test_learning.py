@@ -549,3 +549,9 @@ def test_fleet_demonstrations_clone_other_scenarios_into_one_actor(tmp_path: Pat
         assert d.target.shape == (2, load(preset).uav.count)
     with pytest.raises(ValueError, match="demo_scenarios needs actor_shared"):
         MADDPGConfig(algo="maddpg", demo_scenarios="large")
+    from sitl.model.scenario import ScenarioError
+
+    with pytest.raises(ScenarioError, match="nowhere"):
+        train("maddpg", load("tiny"), episodes=4, seed=0, out=tmp_path / "bad", worlds=4,
+              overrides={**over, "demo_scenarios": "large,nowhere"}, demos="greedy", demo_episodes=4)
+    assert not (tmp_path / "bad").exists()
