@@ -403,9 +403,14 @@ class LiveController:
         rec = SlotRecord(slot, areas[0].tolist(), target[0].tolist(), names, share[0].tolist(), latency,
                          success, energy_wh[0].tolist(), self.queues.q[0].tolist(), self.alive.tolist())
         self.records.append(rec)
-        self.recorder.json("/controller/latency", {"slot": slot, "latency_s": latency, "success": success})
+        # one type per field (mavlink_bridge.recorder.JSON_SCHEMAS): no result is 0 s, answered false
+        tasks = [(v, ok) for r in self.records for v, ok, a in zip(r.latency_s, r.success, r.alive) if a]
+        self.recorder.json("/controller/latency", {
+            "slot": slot, "latency_s": [0.0 if v is None else v for v in latency],
+            "answered": [v is not None for v in latency], "success": success,
+            "completion": sum(ok for _, ok in tasks) / len(tasks) if tasks else 0.0})
         self.recorder.json("/controller/queues", {"slot": slot, "queue_wh": rec.queue_wh,
-                                                  "energy_wh": rec.energy_wh})
+                                                  "energy_wh": rec.energy_wh, "budget_wh": scn.energy_budget_wh})
         for i in sent:
             link = self.uav_links[i]
             self.relay.send(link, link.encoder.rescue_energy_queue_encode(

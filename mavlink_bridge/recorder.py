@@ -33,7 +33,7 @@ import json
 import math
 import threading
 import time
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from types import TracebackType
 from typing import Any
@@ -125,36 +125,60 @@ MavlinkFrame = _mavlink_frame_class()
 """The generated protobuf class of `rescue.MavlinkFrame`."""
 
 
-def _num_list(kind: str) -> dict:
-    return {"type": "array", "items": {"type": [kind, "null"]}}
+def _array(kind: str) -> dict:
+    return {"type": "array", "items": {"type": kind}}
+
+
+def _object(title: str | None = None, **properties: dict) -> dict:
+    schema = {"type": "object", "properties": properties}
+    return {"title": title, **schema} if title else schema
 
 
 # JSON schemas of the controller's channels: Foxglove offers their fields in message paths.
+# One type per field and per array item: the viewers' JSON-schema parser (Lichtblick's, Foxglove's)
+# rejects a union such as ["number", "null"] and then drops the whole topic. So no payload field is
+# ever null: a task without a result has latency_s 0 with answered false (see docs/foxglove.md).
 # Other JSON topics are written schemaless. Fields beyond these are allowed.
+_INT, _NUM, _STR, _BOOL = ({"type": k} for k in ("integer", "number", "string", "boolean"))
+_SLOT_RECORD = _object(slot=_INT, areas=_array("integer"), target=_array("integer"),
+                       target_name=_array("string"), local_share=_array("number"),
+                       latency_s=_array("number"), answered=_array("boolean"), success=_array("boolean"),
+                       energy_wh=_array("number"), queue_wh=_array("number"), alive=_array("boolean"))
 JSON_SCHEMAS: dict[str, dict] = {
-    "/controller/decisions": {
-        "title": "rescue.ControllerDecisions", "type": "object",
-        "properties": {"slot": {"type": "integer"}, "area": _num_list("integer"),
-                       "target": _num_list("integer"), "target_name": _num_list("string"),
-                       "local_share": _num_list("number")},
-    },
-    "/controller/queues": {
-        "title": "rescue.ControllerQueues", "type": "object",
-        "properties": {"slot": {"type": "integer"}, "queue_wh": _num_list("number"),
-                       "energy_wh": _num_list("number")},
-    },
-    "/controller/latency": {
-        "title": "rescue.ControllerLatency", "type": "object",
-        "properties": {"slot": {"type": "integer"}, "latency_s": _num_list("number"),
-                       "success": _num_list("boolean")},
-    },
-    "/mavlink/decoded": {
-        "title": "rescue.MavlinkDecoded", "type": "object",
-        "properties": {"link": {"type": "string"}, "direction": {"type": "string"},
-                       "sysid": {"type": "integer"}, "compid": {"type": "integer"},
-                       "msg": {"type": "string"}, "fields": {"type": "object"}},
-    },
+    "/controller/decisions": _object(
+        "rescue.ControllerDecisions", slot=_INT, area=_array("integer"), target=_array("integer"),
+        target_name=_array("string"), local_share=_array("number"), alive=_array("boolean")),
+    "/controller/queues": _object(
+        "rescue.ControllerQueues", slot=_INT, queue_wh=_array("number"), energy_wh=_array("number"),
+        budget_wh=_NUM),
+    "/controller/latency": _object(
+        "rescue.ControllerLatency", slot=_INT, latency_s=_array("number"), answered=_array("boolean"),
+        success=_array("boolean"), completion=_NUM),
+    "/controller/summary": _object(
+        "rescue.ControllerSummary", scenario=_STR, policy=_STR, seed=_INT,
+        slots={"type": "array", "items": _SLOT_RECORD}, lost=_object(), mean_latency_s=_NUM,
+        answered=_INT, wall_s=_NUM, frames=_object(), rejected=_object()),
+    "/mavlink/decoded": _object(
+        "rescue.MavlinkDecoded", link=_STR, direction=_STR, sysid=_INT, compid=_INT, msg=_STR,
+        fields=_object()),
 }
+
+
+def summary_message(summary: Mapping) -> dict:
+    """`LiveSummary.to_dict()` as written on /controller/summary: no nulls (see JSON_SCHEMAS).
+
+    A slot's missing latency becomes 0 with `answered` false; a mean over no task becomes 0 with
+    `answered` (the number of tasks with a result) 0."""
+    slots = []
+    answered = 0
+    for rec in summary.get("slots", []):
+        lat = list(rec.get("latency_s", []))
+        got = [v is not None and math.isfinite(v) for v in lat]
+        answered += sum(got)
+        slots.append({**rec, "latency_s": [float(v) if ok else 0.0 for v, ok in zip(lat, got)], "answered": got})
+    mean = summary.get("mean_latency_s")
+    mean = float(mean) if mean is not None and math.isfinite(mean) else 0.0
+    return {**summary, "slots": slots, "mean_latency_s": mean, "answered": answered}
 
 
 def _to_builtin(value: Any) -> Any:
@@ -205,12 +229,15 @@ class Recorder:
     """
 
     def __init__(self, path: Path, *, flush_s: float = FLUSH_S, live_port: int | None = None,
-                 metadata: dict[str, str] | None = None):
+                 metadata: dict[str, str] | None = None, vehicles: Sequence[str] = ()):
         """Open `path` for writing (it must not exist) and start the flush timer.
 
         live_port: also serve the channels over the Foxglove WebSocket protocol on
         127.0.0.1:live_port (0 picks a free port; see `live_port` afterwards).
         metadata: written as the MCAP metadata record "rescue-ctl".
+        vehicles: names whose "/<vehicle>/fix" channels (and colours) exist from the start.
+        Every channel, these and the controller's JSON topics, is registered here, before any
+        message: a live client that connects early is subscribed before slot 0 is written.
         """
         if not flush_s > 0:
             raise RecordingError(f"flush_s = {flush_s}: must be > 0")
@@ -248,8 +275,11 @@ class Recorder:
         self._tf = FrameTransformsChannel(TF_TOPIC, context=ctx)
         self._events = LogChannel(EVENTS_TOPIC, context=ctx)
         self._fixes: dict[str, LocationFixChannel] = {}
-        self._json: dict[str, foxglove.Channel] = {}
+        self._json = {topic: foxglove.Channel(topic, schema=schema, context=ctx)
+                      for topic, schema in JSON_SCHEMAS.items()}
         self._colors: dict[str, Color] = {}
+        for vehicle in vehicles:
+            self._fix_channel(vehicle)
 
         self._stop = threading.Event()
         self._flusher = threading.Thread(target=self._flush_loop, name="mcap-flush", daemon=True)
@@ -294,10 +324,7 @@ class Recorder:
         ns, stamp = _stamp(t)
         with self._lock:
             self._check_open()
-            channel = self._fixes.get(vehicle)
-            if channel is None:
-                channel = LocationFixChannel(f"/{vehicle}/fix", context=self._context)
-                self._fixes[vehicle] = channel
+            channel = self._fix_channel(vehicle)
             fix = LocationFix(timestamp=stamp, frame_id=vehicle, latitude=float(lat),
                               longitude=float(lon), altitude=float(alt), color=self._color(vehicle))
             channel.log(fix, log_time=ns)
@@ -408,6 +435,13 @@ class Recorder:
                 # the chunk compresses. close() joins this thread before closing the writer.
                 self._writer.flush()
                 flushed = logged
+
+    def _fix_channel(self, vehicle: str) -> LocationFixChannel:
+        channel = self._fixes.get(vehicle)
+        if channel is None:
+            channel = self._fixes[vehicle] = LocationFixChannel(f"/{vehicle}/fix", context=self._context)
+            self._color(vehicle)  # colours in order of registration: uav0 blue, uav1 orange, ...
+        return channel
 
     def _check_open(self) -> None:
         if self._closed:

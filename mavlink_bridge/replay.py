@@ -173,7 +173,7 @@ def summarise(path: Path) -> dict:
     messages (total); topics ({topic: count}); schemas ({topic: schema name}); vehicles (names
     from the "/<vehicle>/fix" topics); sysids (source system ids of the received raw frames,
     i.e. the vehicles' MAVLink ids); frames ({link: {"rx": n, "tx": n}} from "/mavlink/raw");
-    decisions (messages on "/controller/decisions"); mean_latency_s (mean of every non-null
+    decisions (messages on "/controller/decisions"); mean_latency_s (mean of every answered
     `latency_s` entry on "/controller/latency", None without any); metadata ({name: {k: v}}).
     Raises `RecordingError` if the file is not MCAP at all.
     """
@@ -205,8 +205,11 @@ def summarise(path: Path) -> dict:
                 if direction == "rx":
                     sysids.update(_sysids(frame.data))
             elif topic == LATENCY_TOPIC:
-                values = json.loads(message.data).get("latency_s") or []
-                latencies += [float(v) for v in values if v is not None and math.isfinite(v)]
+                obj = json.loads(message.data)
+                values = obj.get("latency_s") or []
+                answered = obj.get("answered") or [True] * len(values)  # older files: null when none
+                latencies += [float(v) for v, ok in zip(values, answered)
+                              if ok and v is not None and math.isfinite(v)]
         except (DecodeError, ValueError, TypeError, AttributeError) as exc:
             state.complete, state.error = False, f"undecodable message on {topic}: {exc}"
             break

@@ -492,3 +492,70 @@ def test_layout_file_is_consistent_with_foxglove_schema():
                   "/controller/decisions.local_share", "/events", "/mavlink/raw", "/mavlink/decoded"):
         assert topic in text
     assert configs["3D!scene"]["followTf"] == "map"
+
+
+_VIEWER_TYPES = {"boolean", "string", "number", "integer", "object", "array"}
+
+
+def _one_type_everywhere(schema: dict, where: str) -> list[str]:
+    """The places in `schema` that a viewer's JSON-schema parser (one type per field and per
+    array item, as Lichtblick's and Foxglove's) refuses."""
+    bad = []
+    for name, prop in schema.get("properties", {}).items():
+        at = f"{where}.{name}"
+        kind = prop.get("type")
+        if not isinstance(kind, str) or kind not in _VIEWER_TYPES:
+            bad.append(f"{at}: {kind!r}")
+        elif kind == "object":
+            bad += _one_type_everywhere(prop, at)
+        elif kind == "array":
+            item = prop.get("items", {}).get("type")
+            if not isinstance(item, str) or item not in _VIEWER_TYPES - {"array"}:
+                bad.append(f"{at}[]: {item!r}")
+            elif item == "object":
+                bad += _one_type_everywhere(prop["items"], f"{at}[]")
+    return bad
+
+
+def test_json_schemas_have_one_type_per_field_and_array_item():
+    from mavlink_bridge.recorder import JSON_SCHEMAS
+
+    for topic, schema in JSON_SCHEMAS.items():
+        assert schema["type"] == "object" and schema["title"].startswith("rescue."), topic
+        assert _one_type_everywhere(schema, topic) == []
+    assert JSON_SCHEMAS["/controller/summary"]["properties"]["rejected"]["type"] == "object"
+
+
+def test_summary_message_has_no_nulls():
+    from mavlink_bridge.recorder import summary_message
+
+    summary = {"scenario": "tiny", "slots": [{"slot": 0, "latency_s": [1.5, None]}],
+               "mean_latency_s": float("nan"), "rejected": {}}
+    msg = summary_message(summary)
+    assert msg["slots"][0]["latency_s"] == [1.5, 0.0] and msg["slots"][0]["answered"] == [True, False]
+    assert (msg["mean_latency_s"], msg["answered"]) == (0.0, 1)
+    assert "null" not in json.dumps(msg)
+
+
+def test_every_channel_is_advertised_before_the_first_message(tmp_path):
+    """A live client that connects before anything is written already sees every topic, so it
+    is subscribed when slot 0's decisions and the first fixes are written."""
+    port = _free_tcp_port()
+    with Recorder(tmp_path / "early.mcap", live_port=port, vehicles=["uav0", "uav1"]):
+        client = _WsClient(port)
+        try:
+            expected = {"/mavlink/raw", "/scene", "/tf", "/events", "/uav0/fix", "/uav1/fix",
+                        "/controller/decisions", "/controller/latency", "/controller/queues",
+                        "/controller/summary", "/mavlink/decoded"}
+            topics: set[str] = set()
+            deadline = time.monotonic() + 10
+            while not expected <= topics:
+                assert time.monotonic() < deadline
+                opcode, payload = client.recv()
+                if opcode == 1 and (msg := json.loads(payload))["op"] == "advertise":
+                    topics |= {c["topic"] for c in msg["channels"]}
+                    schemas = {c["topic"]: c.get("schemaName") for c in msg["channels"]}
+                    assert schemas.get("/controller/summary", "rescue.ControllerSummary") == \
+                        "rescue.ControllerSummary"
+        finally:
+            client.close()
