@@ -25,6 +25,7 @@ from .cli_checks import PORT, SEED, UsageProblem, finite, finite_positive
 from .cli_checks import failures as _failures, host_port as _host_port, positive as _positive
 from .distributed import ClusterProblem, RayOptionCommand
 from .registry import NAMES, PolicyNameError, check_policy
+from .recover import recover_command
 from .sweep import sweep as sweep_command
 
 app = typer.Typer(
@@ -37,6 +38,7 @@ app = typer.Typer(
 scenario_app = typer.Typer(help="Inspect and check scenario files.", no_args_is_help=True)
 app.add_typer(scenario_app, name="scenario")
 app.command("sweep", cls=RayOptionCommand)(sweep_command)
+app.command("recover")(recover_command)
 
 # soft_wrap: a message is one line whatever the terminal width (or none, in a pipe),
 # so long paths never split a line that scripts and tests grep for.
@@ -467,7 +469,8 @@ def replay(
         sent = f"sent {n} {direction} frames to {target[0]}:{target[1]}"
     if not s["complete"]:  # one line: what was wrong, and what was done up to there
         raise UsageProblem(f"replay: {file}: {s['error'] or 'the recording is incomplete'} "
-                           f"(summarised{' and ' + sent if sent else ''} up to there)")
+                           f"(summarised{' and ' + sent if sent else ''} up to there; rescue-ctl recover {file} "
+                           "makes it whole)")
     if sent:
         err.print(f"replay: {sent}", markup=False, highlight=False)
 

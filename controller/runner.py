@@ -85,11 +85,12 @@ def run_episode(scenario: Scenario, scenario_arg: str, make_policy: Callable, po
     import sys
     import tempfile
 
-    from mavlink_bridge.recorder import Recorder
+    from mavlink_bridge.recorder import Recorder, summary_message
 
     recorder = (recorder_class or Recorder)(record, live_port=live_port, metadata={
         "scenario": scenario.name, "scenario_digest": scenario.digest(), "policy": policy_name,
-        "seed": str(seed), "speedup": f"{speedup:g}"})
+        "seed": str(seed), "speedup": f"{speedup:g}"},
+        vehicles=[f"uav{i}" for i in range(scenario.uav.count)])
     stats_path = Path(tempfile.mkdtemp(prefix="rescue-sitl-")) / "stats.json"
     proc = None
     summary = None
@@ -151,8 +152,12 @@ def run_episode(scenario: Scenario, scenario_arg: str, make_policy: Callable, po
             error = f"{sitl_error} ({error})" if error else sitl_error
             recorder.log("error", sitl_error)
         if summary is not None:
-            recorder.json("/controller/summary", summary.to_dict())
+            recorder.json("/controller/summary", summary_message(summary.to_dict()))
         recorder.close()
+        if error is not None or interrupted:
+            from .recover import recover_hint
+
+            log(recover_hint(record))
     stats = json.loads(stats_path.read_text()) if stats_path.exists() else {}
     model = slot_model_run(scenario, make_policy(), seed, len(summary.slots)) if summary and summary.slots else []
     return RunResult(summary, str(record), stats, model, error, interrupted)
