@@ -134,7 +134,7 @@ def test_kill_9_of_a_real_run_recovers_every_flushed_message(capsys, tmp_path):
     proc = subprocess.Popen(
         [sys.executable, "-m", "controller.cli", "run", "--sitl", "--scenario", "tiny", "--policy", "greedy",
          "--speedup", "20", "--base-port", str(base), "--gcs", "none", "--record", str(record)],
-        cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, start_new_session=True)
+        cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, process_group=0)
     try:
         deadline = time.monotonic() + 180
         while not (record.exists() and summarise(record)["decisions"] >= 1):
