@@ -189,7 +189,7 @@ class LiveController:
             gers=[(float(view.ger_xy[0, j, 0]), float(view.ger_xy[0, j, 1]),
                    float(view.ger_available_hz[0, j] / peak[j]) if peak.get(j) else 0.0)
                   for j in range(view.ger_xy.shape[1])],
-            trajectories={f"uav{i}": list(u.track) for i, u in enumerate(self.tel.uavs)})
+            airship=tuple(map(float, self.scn.airship_xyz)))
 
     # -- the episode ----------------------------------------------------------------------
     async def run(self) -> LiveSummary:
@@ -301,6 +301,9 @@ class LiveController:
             "slot": slot, "area": areas[0].tolist(), "target": target[0].tolist(), "target_name": names,
             "local_share": share[0].tolist(), "alive": self.alive.tolist()})
         self.recorder.log("info", f"slot {slot}: areas {areas[0].tolist()}, targets {names}")
+        lo, hi = self.grid.bounds()
+        self.tel.serving = {i: (*map(float, lo[areas[0, i]]), *map(float, hi[areas[0, i]])) for i in alive}
+        self.tel.record_fleet()
 
         # upload and start each leg
         legs = {}
@@ -379,6 +382,7 @@ class LiveController:
         msg = link.encoder.rescue_offload_command_encode(i + 1, 1, self._task_id, slot, int(area), kind,
                                                          int(target), ger, float(share))
         self.tel.expect(self._task_id, i, slot)
+        self.tel.offloading(i, self._task_id, kind, ger)
         self.relay.send(link, msg)
         return self._task_id, msg
 
@@ -433,6 +437,8 @@ class LiveController:
                                       for i in self._alive_idx()), "landing")
         for i in self._alive_idx():
             self._status(i, state="landed")
+        self.tel.serving = {}
+        self.tel.record_fleet()
         self.recorder.log("info", "all UAVs landed")
 
 

@@ -23,10 +23,14 @@ import numpy as np
 
 from mavlink_bridge.contract import AUTOPILOT_COMPID, GATEWAY_SYSID
 from mavlink_bridge.dialect import rescue as mavlink
+from mavlink_bridge.foxglove_scene import VehicleView
 from mavlink_bridge.relay import Link
 from sitl.model.scenario import Scenario
 from sitl.model.view import WorldView
 from sitl.model.world import cell_layout
+
+FLEET_EVERY_MS = 1000
+"""The 3D fleet scene is written at most once per this much simulated time (and at events)."""
 
 
 @dataclass
@@ -67,6 +71,11 @@ class Telemetry:
         self.on_reject = lambda link, reason: None
         self.sim_ms = 0  # the latest simulated time (time_boot_ms) any system reported
         self.counts = collections.Counter()
+        # what the 3D scene shows besides positions: the subarea each UAV serves, and where each
+        # UAV's task goes while it transmits (task id, target point), until its result is in
+        self.serving: dict[int, tuple] = {}
+        self.offloads: dict[int, tuple] = {}
+        self._fleet_ms = -FLEET_EVERY_MS
 
     def on_message(self, link: Link, m) -> None:
         t = m.get_type()
@@ -106,7 +115,8 @@ class Telemetry:
             z = s.rel_alt if math.isfinite(s.rel_alt) else 0.0
             if not s.track or math.dist(s.track[-1][:2], s.xy) > 5.0:
                 s.track.append((m.x, m.y, z))
-            self.recorder.transforms({f"uav{u}": (m.x, m.y, z, 0.0, 0.0, 0.0, 1.0)})
+            if self.sim_ms - self._fleet_ms >= FLEET_EVERY_MS:
+                self._record_fleet()
         elif t == "EXTENDED_SYS_STATE":
             s.landed_state = m.landed_state
         elif t == "HEARTBEAT":
@@ -116,6 +126,40 @@ class Telemetry:
         elif t == "MISSION_CURRENT":  # streamed: a lost MISSION_ITEM_REACHED still ends the leg
             if m.mission_state == mavlink.MISSION_STATE_COMPLETE:
                 s.mission_complete = True
+
+    def record_fleet(self) -> None:
+        """Write the fleet's scene and transforms now (slot starts, offloads, landing)."""
+        with self.lock:
+            self._record_fleet()
+
+    def _record_fleet(self) -> None:
+        # Throttled on simulated time, so the scene's rate is the same at any speed-up (bounded
+        # by the telemetry's own rate, which is per wall second).
+        self._fleet_ms = self.sim_ms
+        vehicles = {}
+        for u, s in enumerate(self.uavs):
+            if s.xy is None:
+                continue
+            z = s.rel_alt if math.isfinite(s.rel_alt) else 0.0
+            offload = self.offloads.get(u)
+            target = "" if offload is None else f" → {offload[2]}"
+            vehicles[f"uav{u}"] = VehicleView(position=(s.xy[0], s.xy[1], z), track=s.track,
+                                              area=self.serving.get(u), label=f"uav{u}{target}",
+                                              link_to=None if offload is None else offload[1])
+        if vehicles:
+            self.recorder.fleet(vehicles)
+
+    def offloading(self, uav: int, task_id: int, kind: int, ger: int) -> None:
+        """UAV index `uav` sent task `task_id` to a GER (`ger`), the airship or none (local), as in
+        its RESCUE_OFFLOAD_COMMAND: until its result is in, the scene draws the link."""
+        with self.lock:
+            g = self.gers.get(ger)
+            if kind == mavlink.RESCUE_TARGET_AIRSHIP:
+                self.offloads[uav] = (task_id, tuple(map(float, self.scenario.airship_xyz)), "airship")
+            elif kind == mavlink.RESCUE_TARGET_GER and g is not None:
+                self.offloads[uav] = (task_id, (float(g[1]), float(g[2]), float(self.scenario.ger.height_m)),
+                                      f"ger{ger}")
+            self._record_fleet()
 
     def expect(self, task_id: int, uav: int, slot: int) -> None:
         """The controller sent task `task_id` to UAV index `uav` in `slot`: its result may come in."""
@@ -129,6 +173,9 @@ class Telemetry:
             self.on_reject(link, "implausible offload result")
         else:
             self.results.setdefault(m.task_id, m)  # the first answer counts; repeats are copies
+            if self.offloads.get(u, (None,))[0] == m.task_id:
+                self.offloads.pop(u)
+                self._record_fleet()
 
     def ready(self, slot: int, alive_idx) -> bool:
         """Whether the telemetry of `slot` is complete: the gateway waits for commands, every GER,

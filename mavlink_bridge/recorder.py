@@ -43,8 +43,6 @@ from foxglove.channels import FrameTransformsChannel, LocationFixChannel, LogCha
 from foxglove.mcap import MCAPCompression, MCAPWriteOptions
 from foxglove.messages import (
     Color,
-    CubePrimitive,
-    CylinderPrimitive,
     FrameTransform,
     FrameTransforms,
     LinePrimitive,
@@ -60,13 +58,17 @@ from foxglove.messages import (
     Timestamp,
     Vector3,
 )
+
 from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
+
+from .foxglove_scene import (MAP_FRAME, PALETTE, VehicleView, extent, fleet_entities, heading, pose,
+                             world_entities, yaw_quaternion)
 
 RAW_TOPIC = "/mavlink/raw"
 SCENE_TOPIC = "/scene"
+FLEET_TOPIC = "/scene/fleet"
 TF_TOPIC = "/tf"
 EVENTS_TOPIC = "/events"
-MAP_FRAME = "map"
 FLUSH_S = 2.0
 """Default wall-clock interval between forced chunk flushes."""
 CHUNK_BYTES = 1 << 20
@@ -82,16 +84,6 @@ LOG_LEVELS = {
     "error": LogLevel.Error,
     "fatal": LogLevel.Fatal,
 }
-
-# Palette for per-vehicle trajectories and map fixes (matplotlib's tab10), in order of first sight.
-_PALETTE = [
-    (0.122, 0.467, 0.706), (1.000, 0.498, 0.055), (0.173, 0.627, 0.173), (0.839, 0.153, 0.157),
-    (0.580, 0.404, 0.741), (0.549, 0.337, 0.294), (0.890, 0.467, 0.761), (0.498, 0.498, 0.498),
-    (0.737, 0.741, 0.133), (0.090, 0.745, 0.812),
-]
-_OBSTACLE_COLOR = Color(r=0.45, g=0.45, b=0.50, a=0.6)
-_SUBAREA_COLOR = Color(r=0.2, g=0.5, b=1.0, a=0.9)
-
 
 class RecordingError(ValueError):
     """A recording cannot be written or read (bad argument, closed recorder, not an MCAP file)."""
@@ -215,12 +207,6 @@ def _stamp(t: float | None) -> tuple[int, Timestamp]:
     return ns, Timestamp(ns // 1_000_000_000, ns % 1_000_000_000)
 
 
-def _availability_color(fraction: float) -> Color:
-    """Red at 0 available compute, green at 1."""
-    f = min(max(float(fraction), 0.0), 1.0)
-    return Color(r=1.0 - f, g=f, b=0.0, a=1.0)
-
-
 class Recorder:
     """Writes one MCAP recording (and optionally serves it live); safe to call from several threads.
 
@@ -273,11 +259,14 @@ class Recorder:
         self._raw = foxglove.Channel(RAW_TOPIC, schema=schema, message_encoding="protobuf", context=ctx)
         self._scene = SceneUpdateChannel(SCENE_TOPIC, context=ctx)
         self._tf = FrameTransformsChannel(TF_TOPIC, context=ctx)
+        self._fleet = SceneUpdateChannel(FLEET_TOPIC, context=ctx)
+        self._extent = 0.0  # of the last world scene: the marker scale of `fleet`
         self._events = LogChannel(EVENTS_TOPIC, context=ctx)
         self._fixes: dict[str, LocationFixChannel] = {}
         self._json = {topic: foxglove.Channel(topic, schema=schema, context=ctx)
                       for topic, schema in JSON_SCHEMAS.items()}
         self._colors: dict[str, Color] = {}
+        self._rgb: dict[str, tuple[float, float, float]] = {}
         for vehicle in vehicles:
             self._fix_channel(vehicle)
 
@@ -334,51 +323,54 @@ class Recorder:
               subareas: list[tuple[float, float, float, float]] | None = None,
               gers: list[tuple[float, float, float]] | None = None,
               trajectories: dict[str, list[tuple[float, float, float]]] | None = None,
+              airship: tuple[float, float, float] | None = None,
               t: float | None = None) -> None:
-        """A `foxglove.SceneUpdate` on "/scene" in frame "map" (local ENU metres).
+        """The world as a `foxglove.SceneUpdate` on "/scene" in frame "map" (local ENU metres).
 
-        obstacles: (x, y, radius, height) → cylinders standing on z = 0.
-        subareas: (x0, y0, x1, y1) → outlines at z = 0.
-        gers: (x, y, available_fraction) → cubes, red at 0 available compute, green at 1.
+        obstacles: (x, y, radius, height) → cylinders standing on z = 0 (true size) in discs
+        legible at zone scale; subareas: (x0, y0, x1, y1) → outlines at z = 0; gers: (x, y,
+        available_fraction) → boxes, red at 0 available compute, green at 1; airship: (x, y, z);
         trajectories: vehicle → [(x, y, z), …] → one line strip per vehicle.
-        Each group is one entity ("obstacles", "subareas", "gers", "trajectory/<vehicle>"), which
-        replaces the previous one of the same id; a group left None keeps what was sent before.
-        Lines are a few pixels wide at any zoom; cube size scales with the scene (1/250 of its
-        extent, at least 2 m) so GERs stay visible over a 50 km zone.
+        Each group is one entity ("obstacles", "subareas", "gers", "airship", "trajectory/<vehicle>"),
+        which replaces the previous one of the same id; a group left None is not sent. Marker sizes
+        follow the zone's extent (`mavlink_bridge.foxglove_scene`), which `fleet` reuses.
         """
         ns, stamp = _stamp(t)
-        marker = max(_extent(obstacles, subareas, gers) / 250.0, 2.0)
-        entities = []
-
-        def entity(id_: str, **primitives: Any) -> None:
-            entities.append(SceneEntity(timestamp=stamp, frame_id=MAP_FRAME, id=id_, **primitives))
-
-        if obstacles is not None:
-            entity("obstacles", cylinders=[
-                CylinderPrimitive(pose=_pose(x, y, h / 2), size=Vector3(x=2 * r, y=2 * r, z=h),
-                                  bottom_scale=1.0, top_scale=1.0, color=_OBSTACLE_COLOR)
-                for x, y, r, h in obstacles])
-        if subareas is not None:
-            entity("subareas", lines=[
-                LinePrimitive(type=LinePrimitiveLineType.LineLoop, pose=_pose(0, 0, 0), thickness=2.0,
-                              scale_invariant=True, color=_SUBAREA_COLOR,
-                              points=[Point3(x=x0, y=y0), Point3(x=x1, y=y0),
-                                      Point3(x=x1, y=y1), Point3(x=x0, y=y1)])
-                for x0, y0, x1, y1 in subareas])
-        if gers is not None:
-            entity("gers", cubes=[
-                CubePrimitive(pose=_pose(x, y, marker / 2), size=Vector3(x=marker, y=marker, z=marker),
-                              color=_availability_color(f))
-                for x, y, f in gers])
+        if obstacles is not None or subareas is not None or gers is not None:
+            self._extent = _extent(obstacles, subareas, gers)
+        entities = world_entities(stamp, obstacles=obstacles, subareas=subareas, gers=gers, airship=airship,
+                                  zone_extent=self._extent)
         with self._lock:
             self._check_open()
             for vehicle, points in (trajectories or {}).items():
-                entity(f"trajectory/{vehicle}", lines=[LinePrimitive(
+                entities.append(SceneEntity(timestamp=stamp, frame_id=MAP_FRAME, id=f"trajectory/{vehicle}",
+                                            lines=[LinePrimitive(
                     type=LinePrimitiveLineType.LineStrip, pose=_pose(0, 0, 0), thickness=3.0,
                     scale_invariant=True, color=self._color(vehicle),
-                    points=[Point3(x=float(x), y=float(y), z=float(z)) for x, y, z in points])])
+                    points=[Point3(x=float(x), y=float(y), z=float(z)) for x, y, z in points])]))
             self._scene.log(SceneUpdate(entities=entities), log_time=ns)
             self._logged += 1
+
+    def fleet(self, vehicles: Mapping[str, VehicleView], t: float | None = None) -> None:
+        """Where the whole fleet is now: one `foxglove.SceneUpdate` on "/scene/fleet" (each UAV as a
+        labelled arrow, its trajectory, served subarea and offload line) and ONE
+        `foxglove.FrameTransforms` on "/tf" with map → <vehicle> for every vehicle, so that the
+        last message of each, which a viewer shows after a seek, holds every UAV."""
+        ns, stamp = _stamp(t)
+        with self._lock:
+            self._check_open()
+            for name in vehicles:
+                self._color(name)
+            colors = {name: self._rgb[name] for name in vehicles}
+            self._fleet.log(SceneUpdate(entities=fleet_entities(stamp, vehicles, colors, self._extent)),
+                            log_time=ns)
+            self._tf.log(FrameTransforms(transforms=[
+                FrameTransform(timestamp=stamp, parent_frame_id=MAP_FRAME, child_frame_id=name,
+                               translation=Vector3(x=float(v.position[0]), y=float(v.position[1]),
+                                                   z=float(v.position[2])),
+                               rotation=yaw_quaternion(heading(v.track, v.position)))
+                for name, v in vehicles.items()]), log_time=ns)
+            self._logged += 2
 
     def transforms(self, poses: Mapping[str, tuple[float, ...]], t: float | None = None) -> None:
         """`foxglove.FrameTransforms` map → <vehicle> on "/tf"; pose (x, y, z, qx, qy, qz, qw) in ENU."""
@@ -450,26 +442,13 @@ class Recorder:
     def _color(self, vehicle: str) -> Color:
         color = self._colors.get(vehicle)
         if color is None:
-            r, g, b = _PALETTE[len(self._colors) % len(_PALETTE)]
+            r, g, b = self._rgb[vehicle] = PALETTE[len(self._colors) % len(PALETTE)]
             color = self._colors[vehicle] = Color(r=r, g=g, b=b, a=1.0)
         return color
 
 
-def _pose(x: float, y: float, z: float) -> Pose:
-    return Pose(position=Vector3(x=float(x), y=float(y), z=float(z)),
-                orientation=Quaternion(x=0.0, y=0.0, z=0.0, w=1.0))
+def _pose(x: float, y: float, z: float, yaw: float = 0.0) -> Pose:
+    return pose(x, y, z, yaw)
 
 
-def _extent(obstacles: list | None, subareas: list | None, gers: list | None) -> float:
-    """The larger side of the bounding box of the scene's static parts, in metres (0 if empty)."""
-    xs: list[float] = []
-    ys: list[float] = []
-    for x0, y0, x1, y1 in subareas or []:
-        xs += [x0, x1]
-        ys += [y0, y1]
-    for x, y, *_ in list(obstacles or []) + list(gers or []):
-        xs.append(x)
-        ys.append(y)
-    if not xs:
-        return 0.0
-    return float(max(max(xs) - min(xs), max(ys) - min(ys)))
+_extent = extent

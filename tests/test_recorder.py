@@ -128,9 +128,11 @@ def test_round_trip_every_method(tmp_path):
     entities = {e.id: e for e in scene.entities}
     assert set(entities) == {"obstacles", "subareas", "gers", "trajectory/uav0"}
     assert all(e.frame_id == "map" for e in scene.entities)
-    (cyl,) = entities["obstacles"].cylinders
+    cyl, halo = entities["obstacles"].cylinders  # the true solid, and its disc legible at zone scale
     assert (cyl.pose.position.x, cyl.pose.position.y, cyl.pose.position.z) == (100.0, 200.0, 40.0)
     assert (cyl.size.x, cyl.size.y, cyl.size.z) == (60.0, 60.0, 80.0)
+    assert (halo.pose.position.x, halo.pose.position.y) == (100.0, 200.0) and halo.size.x >= 60.0
+    assert halo.color.a < cyl.color.a
     outlines = entities["subareas"].lines
     assert len(outlines) == 2
     assert [(p.x, p.y) for p in outlines[1].points] == [(500, 0), (1000, 0), (1000, 500), (500, 500)]
@@ -463,12 +465,17 @@ def _panels(node) -> list[str]:
     return _panels(node["first"]) + _panels(node["second"])
 
 
-def test_layout_file_is_consistent_with_foxglove_schema():
-    """docs/foxglove-layout.json: Foxglove's exported layout shape (configById + mosaic tree);
-    each panel config uses only keys the foxglove-sdk layout model knows for that panel."""
+@pytest.mark.parametrize("uavs", [3, 10])
+def test_layout_files_are_consistent_with_foxglove_schema(uavs):
+    """docs/foxglove-layout.json (3 UAVs) and -10.json: Foxglove's exported layout shape (configById +
+    mosaic tree), what `mavlink_bridge.foxglove_layout` builds; each panel config uses only keys the
+    foxglove-sdk layout model knows for that panel, plus both apps' title keys."""
     import foxglove.layouts as fl
 
-    layout = json.loads((REPO / "docs" / "foxglove-layout.json").read_text())
+    from mavlink_bridge.foxglove_layout import FILES, layout as build
+
+    layout = json.loads(FILES[uavs].read_text())
+    assert layout == build(uavs), "regenerate with: python -m mavlink_bridge.foxglove_layout"
     assert set(layout) == {"configById", "globalVariables", "userNodes", "playbackConfig", "layout"}
     configs = layout["configById"]
     in_tabs = [tab["layout"] for pid, cfg in configs.items() if pid.startswith("Tab!") for tab in cfg["tabs"]]
@@ -479,19 +486,31 @@ def test_layout_file_is_consistent_with_foxglove_schema():
     kinds = {pid.split("!")[0] for pid in configs}
     assert kinds == set(known) | {"Tab"}
     for pid, cfg in configs.items():
+        assert cfg["foxglovePanelTitle"] == cfg["lichtblickPanelTitle"], pid
         kind = pid.split("!")[0]
         if kind == "Tab":
             continue
         fields = {f.name for f in dataclasses.fields(known[kind])}
-        assert {_snake(k) for k in cfg} - {"foxglove_panel_title"} <= fields, pid
+        assert {_snake(k) for k in cfg} - {"foxglove_panel_title", "lichtblick_panel_title"} <= fields, pid
         for series in cfg.get("paths", []):
             assert {_snake(k) for k in series} <= {f.name for f in dataclasses.fields(fl.PlotSeries)}
 
     text = json.dumps(layout)
-    for topic in ("/uav0/fix", "/scene", "/controller/latency.latency_s", "/controller/queues.queue_wh",
-                  "/controller/decisions.local_share", "/events", "/mavlink/raw", "/mavlink/decoded"):
+    for topic in ("/uav0/fix", "/scene", "/scene/fleet", "/controller/latency.latency_s",
+                  "/controller/queues.queue_wh", "/controller/queues.energy_wh", "/controller/queues.budget_wh",
+                  "/controller/latency.completion", "/controller/decisions.local_share", "/events",
+                  "/mavlink/raw", "/mavlink/decoded", "/controller/summary"):
         assert topic in text
+    assert f"latency_s[{uavs - 1}]" in text and f"latency_s[{uavs}]" not in text
     assert configs["3D!scene"]["followTf"] == "map"
+    assert configs["RawMessages!decisions"]["diffEnabled"] is True  # each slot against the one before
+    # every JSON path the plots read is a field of the topic's schema
+    from mavlink_bridge.recorder import JSON_SCHEMAS
+
+    for pid, cfg in configs.items():
+        for series in cfg.get("paths", []):
+            topic, _, field = series["value"].partition(".")
+            assert field.split("[")[0] in JSON_SCHEMAS[topic]["properties"], series["value"]
 
 
 _VIEWER_TYPES = {"boolean", "string", "number", "integer", "object", "array"}
@@ -559,3 +578,47 @@ def test_every_channel_is_advertised_before_the_first_message(tmp_path):
                         "rescue.ControllerSummary"
         finally:
             client.close()
+
+
+def test_fleet_is_one_scene_and_one_transform_message_with_every_uav(tmp_path):
+    from mavlink_bridge.foxglove_scene import VehicleView, marker_size
+
+    path = tmp_path / "fleet.mcap"
+    with Recorder(path, vehicles=["uav0", "uav1"]) as rec:
+        rec.scene(subareas=[(0, 0, 25000, 50000), (25000, 0, 50000, 50000)], gers=[(100.0, 100.0, 0.5)],
+                  airship=(25000.0, 25000.0, 600.0))
+        rec.fleet({"uav0": VehicleView((1000.0, 0.0, 50.0), track=[(0.0, 0.0, 50.0)], area=(0, 0, 25000, 50000),
+                                       link_to=(100.0, 100.0, 0.5), label="uav0 → ger0"),
+                   "uav1": VehicleView((30000.0, 5000.0, 50.0), track=[(30000.0, 0.0, 50.0)])})
+    msgs = read_all(path)
+    (tf,) = [v for t, _, v in msgs if t == "/tf"]
+    assert [(x.child_frame_id, x.translation.x) for x in tf.transforms] == [("uav0", 1000.0), ("uav1", 30000.0)]
+    # heading along the motion: uav0 flew +x (yaw 0), uav1 +y (yaw 90°)
+    assert tf.transforms[0].rotation.w == pytest.approx(1.0)
+    assert tf.transforms[1].rotation.z == pytest.approx(math.sin(math.pi / 4))
+    (world,) = [v for t, _, v in msgs if t == "/scene"]
+    assert {e.id for e in world.entities} == {"subareas", "gers", "airship"}
+    (fleet,) = [v for t, _, v in msgs if t == "/scene/fleet"]
+    ents = {e.id: e for e in fleet.entities}
+    assert set(ents) == {"uav/uav0", "trajectory/uav0", "uav/uav1", "trajectory/uav1"}
+    m = marker_size(50000.0)
+    assert m == 500.0
+    (arrow,) = ents["uav/uav0"].arrows
+    assert arrow.shaft_length == 4 * m  # at zone scale
+    assert [t.text for t in ents["uav/uav0"].texts] == ["uav0 → ger0"]
+    assert ents["uav/uav0"].texts[0].scale_invariant and ents["uav/uav0"].texts[0].billboard
+    (link,) = ents["uav/uav0"].lines
+    assert [(p.x, p.y) for p in link.points] == [(1000.0, 0.0), (100.0, 100.0)]
+    (served,) = ents["uav/uav0"].cubes
+    assert (served.pose.position.x, served.size.y) == (12500.0, 50000.0) and served.color.a < 1
+    assert not ents["uav/uav1"].lines and not ents["uav/uav1"].cubes
+    assert [(p.x, p.y) for p in ents["trajectory/uav1"].lines[0].points] == [(30000.0, 0.0), (30000.0, 5000.0)]
+
+
+def test_trajectories_are_thinned_keeping_both_ends():
+    from mavlink_bridge.foxglove_scene import thin
+
+    pts = list(range(10_000))
+    out = thin(pts, keep=100)
+    assert len(out) == 100 and out[0] == 0 and out[-1] == 9_999 and out == sorted(out)
+    assert thin(pts[:5], keep=100) == pts[:5]
