@@ -1,0 +1,121 @@
+"""The Foxglove / Lichtblick layouts of a run's recording, built in code so that the per-UAV series
+follow the fleet size: `docs/foxglove-layout.json` (3 UAVs, the default scenario) and
+`docs/foxglove-layout-10.json` (10 UAVs, the `large` preset).
+
+    python -m mavlink_bridge.foxglove_layout        # rewrites both files
+
+The shape is what both apps' **Export layout** writes and **Import layout from file…** reads:
+`configById` (panel id `Type!name` → config), a react-mosaic `layout` tree, `globalVariables`,
+`userNodes`, `playbackConfig`. Each panel carries its title under both keys, because Foxglove
+reads `foxglovePanelTitle` and Lichtblick `lichtblickPanelTitle`.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+from .foxglove_scene import PALETTE
+
+DOCS = Path(__file__).resolve().parents[1] / "docs"
+FILES = {3: DOCS / "foxglove-layout.json", 10: DOCS / "foxglove-layout-10.json"}
+
+
+def _hex(i: int) -> str:
+    r, g, b = PALETTE[i % len(PALETTE)]
+    return "#{:02x}{:02x}{:02x}".format(*(round(c * 255) for c in (r, g, b)))
+
+
+def _title(text: str) -> dict:
+    return {"foxglovePanelTitle": text, "lichtblickPanelTitle": text}
+
+
+def _series(path: str, label: str, color: str) -> dict:
+    return {"value": path, "label": label, "color": color, "enabled": True, "timestampMethod": "receiveTime"}
+
+
+def _plot(title: str, series: list[dict], unit: str, **extra) -> dict:
+    return {**_title(title), "paths": series, "xAxisVal": "timestamp", "showLegend": True,
+            "legendDisplay": "floating", "showXAxisLabels": True, "showYAxisLabels": True, "isSynced": True,
+            "yAxisLabel": unit, "minYValue": 0, **extra}
+
+
+def _per_uav(topic: str, field: str, uavs: int, unit: str = "") -> list[dict]:
+    suffix = f" ({unit})" if unit else ""
+    return [_series(f"{topic}.{field}[{i}]", f"uav{i} {field}{suffix}", _hex(i)) for i in range(uavs)]
+
+
+def _raw(topic: str, diff: bool = False) -> dict:
+    return {"topicPath": topic, "diffEnabled": diff, "diffMethod": "previous message" if diff else "custom",
+            "diffTopicPath": "", "showFullMessageForDiff": False}
+
+
+def _split(direction: str, first, second, percent: float) -> dict:
+    return {"direction": direction, "first": first, "second": second, "splitPercentage": percent}
+
+
+def layout(uavs: int, zone_m: float = 50_000.0) -> dict:
+    """The layout for a fleet of `uavs` over a square zone of side `zone_m` (the camera's framing)."""
+    half = zone_m / 2
+    configs = {
+        "3D!scene": {
+            **_title("Scene (frame map, ENU m)"),
+            "followTf": "map",
+            "followMode": "follow-none",
+            "cameraState": {"distance": 1.3 * zone_m, "perspective": True, "phi": 35, "thetaOffset": 0,
+                            "target": [0, 0, 0], "targetOffset": [half, half, 0],
+                            "targetOrientation": [0, 0, 0, 1], "fovy": 45, "near": 1, "far": 20 * zone_m},
+            "scene": {"enableStats": False, "backgroundColor": "#15171c", "labelScaleFactor": 1,
+                      # preloading: a seek shows every frame at its time (and the app asks for it);
+                      # no connector lines from map to each UAV frame, whose arrows /scene/fleet draws
+                      "transforms": {"showLabel": False, "lineWidth": 0, "enablePreloading": True}},
+            "transforms": {"frame:map": {"visible": True}},
+            "topics": {"/scene": {"visible": True, "showOutlines": True},
+                       "/scene/fleet": {"visible": True, "showOutlines": False}},
+            "layers": {},
+        },
+        "map!uavs": {**_title("UAV fixes"), "layer": "map", "zoomLevel": 10 if uavs <= 3 else 9,
+                     "disabledTopics": [], "topicColors": {f"/uav{i}/fix": _hex(i) for i in range(uavs)}},
+        "Plot!latency": _plot("Task latency per UAV (s; 0 where no result)",
+                              _per_uav("/controller/latency", "latency_s", uavs, "s"), "s"),
+        "Plot!energy": _plot("Energy per slot vs budget Ē_u (Wh)",
+                             _per_uav("/controller/queues", "energy_wh", uavs, "Wh")
+                             + [_series("/controller/queues.budget_wh", "budget Ē_u (Wh)", "#ffffff")], "Wh"),
+        "Plot!queues": _plot("Energy queue per UAV (Wh)", _per_uav("/controller/queues", "queue_wh", uavs, "Wh"),
+                             "Wh"),
+        "Plot!completion": _plot("Task completion rate (so far)",
+                                 [_series("/controller/latency.completion", "completion", "#e8e8e8")], "share",
+                                 maxYValue=1.05),
+        "Plot!share": _plot("Local share ς per UAV", _per_uav("/controller/decisions", "local_share", uavs),
+                            "share", maxYValue=1),
+        "RosOut!events": {**_title("Events"), "topicToRender": "/events", "searchTerms": [], "minLogLevel": 1},
+        "Tab!mavlink": {**_title("Messages"), "activeTabIdx": 0, "tabs": [
+            {"title": "Decisions", "layout": "RawMessages!decisions"},
+            {"title": "Local share", "layout": "Plot!share"},
+            {"title": "MAVLink decoded", "layout": "RawMessages!decoded"},
+            {"title": "MAVLink raw", "layout": "RawMessages!raw"},
+            {"title": "Summary", "layout": "RawMessages!summary"},
+        ]},
+        "RawMessages!decisions": {**_title("Decisions (diff with the previous slot)"),
+                                  **_raw("/controller/decisions", diff=True)},
+        "RawMessages!decoded": {**_title("MAVLink decoded"), **_raw("/mavlink/decoded")},
+        "RawMessages!raw": {**_title("MAVLink raw"), **_raw("/mavlink/raw")},
+        "RawMessages!summary": {**_title("Run summary"), **_raw("/controller/summary")},
+    }
+    plots = _split("column", _split("column", "Plot!latency", "Plot!energy", 50),
+                   _split("column", "Plot!queues", "Plot!completion", 50), 50)
+    tree = _split("row", _split("column", "3D!scene", "map!uavs", 64),
+                  _split("column", plots, _split("row", "RosOut!events", "Tab!mavlink", 45), 62), 56)
+    return {"configById": configs, "globalVariables": {}, "userNodes": {}, "playbackConfig": {"speed": 1},
+            "layout": tree}
+
+
+def main(argv: list[str] | None = None) -> None:
+    for uavs, path in FILES.items():
+        path.write_text(json.dumps(layout(uavs), indent=2, ensure_ascii=False) + "\n")
+        print(path, file=sys.stderr)
+
+
+if __name__ == "__main__":
+    main()
