@@ -63,6 +63,7 @@ from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
 
 from .foxglove_scene import (MAP_FRAME, PALETTE, VehicleView, extent, fleet_entities, heading, pose,
                              world_entities, yaw_quaternion)
+from .live_view import SubprotocolBridge
 
 RAW_TOPIC = "/mavlink/raw"
 SCENE_TOPIC = "/scene"
@@ -243,15 +244,22 @@ class Recorder:
             self._writer.write_metadata("rescue-ctl", {str(k): str(v) for k, v in metadata.items()})
         self._writer.flush()  # header (and metadata) on disk at once: a file killed early is still MCAP
         self._server = None
+        self._bridge = None
         self.live_port: int | None = None
         if live_port is not None:
+            # The SDK's server on a private port, behind a bridge that also takes the protocol's
+            # original subprotocol name, which Lichtblick offers (mavlink_bridge.live_view).
             try:
-                self._server = foxglove.start_server(name="rescue-ctl", host="127.0.0.1",
-                                                     port=live_port, context=self._context)
-            except RuntimeError as exc:  # the SDK's error for a port it cannot bind
+                self._bridge = SubprotocolBridge("127.0.0.1", live_port, upstream=0)
+                self._server = foxglove.start_server(name="rescue-ctl", host="127.0.0.1", port=0,
+                                                     context=self._context)
+            except (OSError, RuntimeError) as exc:  # a port that cannot be bound
+                if self._bridge is not None:
+                    self._bridge.close()
                 self._writer.close()
                 raise RecordingError(f"live view on port {live_port}: {exc}") from exc
-            self.live_port = self._server.port
+            self._bridge.upstream = self._server.port
+            self.live_port = self._bridge.port
 
         ctx = self._context
         schema = foxglove.Schema(name=MAVLINK_FRAME_SCHEMA, encoding="protobuf",
@@ -406,6 +414,7 @@ class Recorder:
         self._stop.set()
         self._flusher.join()
         if self._server is not None:
+            self._bridge.close()
             self._server.stop()
         self._writer.close()
 

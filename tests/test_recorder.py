@@ -343,18 +343,20 @@ def test_resend_is_byte_identical(tmp_path):
 class _WsClient:
     """Just enough of RFC 6455 to speak the Foxglove WebSocket protocol: text and binary frames."""
 
-    def __init__(self, port: int):
+    def __init__(self, port: int, protocol: str = "foxglove.sdk.v1"):
         self.sock = socket.create_connection(("127.0.0.1", port), timeout=10)
         key = base64.b64encode(os.urandom(16)).decode()
         self.sock.sendall((
             f"GET / HTTP/1.1\r\nHost: 127.0.0.1:{port}\r\nUpgrade: websocket\r\nConnection: Upgrade\r\n"
             f"Sec-WebSocket-Key: {key}\r\nSec-WebSocket-Version: 13\r\n"
-            "Sec-WebSocket-Protocol: foxglove.sdk.v1\r\n\r\n").encode())
+            f"Sec-WebSocket-Protocol: {protocol}\r\n\r\n").encode())
         self.buf = b""
         while b"\r\n\r\n" not in self.buf:
             self.buf += self.sock.recv(4096)
         head, _, self.buf = self.buf.partition(b"\r\n\r\n")
         self.status = head.split(b"\r\n")[0].decode()
+        self.headers = {k.strip().lower(): v.strip() for k, _, v in
+                        (line.decode().partition(":") for line in head.split(b"\r\n")[1:])}
 
     def _read(self, n: int) -> bytes:
         while len(self.buf) < n:
@@ -622,3 +624,22 @@ def test_trajectories_are_thinned_keeping_both_ends():
     out = thin(pts, keep=100)
     assert len(out) == 100 and out[0] == 0 and out[-1] == 9_999 and out == sorted(out)
     assert thin(pts[:5], keep=100) == pts[:5]
+
+
+@pytest.mark.parametrize("offered, answered", [
+    ("foxglove.websocket.v1", "foxglove.websocket.v1"),  # Lichtblick, older Foxglove Studio
+    ("foxglove.sdk.v1", "foxglove.sdk.v1"),  # current Foxglove
+    ("foxglove.websocket.v1, foxglove.sdk.v1", "foxglove.sdk.v1"),
+])
+def test_live_view_takes_either_subprotocol_name(tmp_path, offered, answered):
+    port = _free_tcp_port()
+    with Recorder(tmp_path / "proto.mcap", live_port=port) as rec:
+        client = _WsClient(port, offered)
+        try:
+            assert client.status.startswith("HTTP/1.1 101"), client.status
+            assert client.headers["sec-websocket-protocol"] == answered
+            opcode, payload = client.recv()
+            assert opcode == 1 and json.loads(payload)["op"] == "serverInfo"
+            rec.log("info", "still writing")
+        finally:
+            client.close()
