@@ -36,9 +36,10 @@ def _series(path: str, label: str, color: str) -> dict:
 
 
 def _plot(title: str, series: list[dict], unit: str, **extra) -> dict:
-    return {**_title(title), "paths": series, "xAxisVal": "timestamp", "showLegend": True,
-            "legendDisplay": "floating", "showXAxisLabels": True, "showYAxisLabels": True, "isSynced": True,
-            "yAxisLabel": unit, "minYValue": 0, **extra}
+    config = {**_title(title), "paths": series, "xAxisVal": "timestamp", "showLegend": True,
+              "legendDisplay": "floating", "showPlotValuesInLegend": True, "showXAxisLabels": True,
+              "showYAxisLabels": True, "isSynced": True, "yAxisLabel": unit, "minYValue": 0, **extra}
+    return {k: v for k, v in config.items() if v is not None}
 
 
 def _per_uav(topic: str, field: str, uavs: int, unit: str = "") -> list[dict]:
@@ -81,11 +82,12 @@ def layout(uavs: int, zone_m: float = 50_000.0) -> dict:
                               _per_uav("/controller/latency", "latency_s", uavs, "s"), "s"),
         "Plot!energy": _plot("Energy per slot vs budget Ē_u (Wh)",
                              _per_uav("/controller/queues", "energy_wh", uavs, "Wh")
-                             + [_series("/controller/queues.budget_wh", "budget Ē_u (Wh)", "#ffffff")], "Wh"),
+                             + [_series("/controller/queues.budget_wh", "budget Ē_u (Wh)", "#000000")], "Wh"),
+        # no fixed y minimum: queues that stay at 0 (within budget) then draw mid-panel, not on the axis
         "Plot!queues": _plot("Energy queue per UAV (Wh)", _per_uav("/controller/queues", "queue_wh", uavs, "Wh"),
-                             "Wh"),
+                             "Wh", minYValue=None),
         "Plot!completion": _plot("Task completion rate (so far)",
-                                 [_series("/controller/latency.completion", "completion", "#e8e8e8")], "share",
+                                 [_series("/controller/latency.completion", "completion", "#9467bd")], "share",
                                  maxYValue=1.05),
         "Plot!share": _plot("Local share ς per UAV", _per_uav("/controller/decisions", "local_share", uavs),
                             "share", maxYValue=1),
