@@ -22,6 +22,7 @@ import time
 import urllib.parse
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from mavlink_bridge.replay import summarise
@@ -142,7 +143,8 @@ def test_every_plot_has_data_points(viewed):
         im = Image.open(viewed["out"] / f"panel-{pid.replace('!', '_')}.png").convert("RGB")
         rgb = [tuple(int(s["color"][k:k + 2], 16) for k in (1, 3, 5)) for s in series_colors]
         colors = [c for c in rgb if max(c) - min(c) > 60]  # the chromatic ones: black and grey are also text
-        drawn = sum(1 for px in im.getdata() if any(sum(abs(a - b) for a, b in zip(px, c)) < 40 for c in colors))
+        px = np.asarray(im, dtype=int).reshape(-1, 1, 3)
+        drawn = int((np.abs(px - np.array(colors)).sum(axis=2) < 40).any(axis=1).sum())
         # an empty plot shows only the legend's swatches, about 52 pixels per series
         assert drawn > 52 * len(colors) + 60, f"{pid}: only {drawn} pixels in its series' colours"
 
