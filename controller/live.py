@@ -437,7 +437,7 @@ class LiveController:
                                       for i in self._alive_idx()), "landing")
         for i in self._alive_idx():
             self._status(i, state="landed")
-        self.tel.serving = {}
+        self.tel.serving, self.tel.offloads = {}, {}  # landed: nothing served, nothing in flight
         self.tel.record_fleet()
         self.recorder.log("info", "all UAVs landed")
 
