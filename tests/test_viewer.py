@@ -104,8 +104,10 @@ def test_every_panel_of_the_layout_is_found(viewed):
     v = viewed["view"]
     assert v["rc"] == 0 and v["panels_missing"] == [], v["log"]
     layout = json.loads(LAYOUT.read_text())
-    assert sorted(v["panels_found"]) == sorted(v["expected_panels"])
-    assert set(v["expected_panels"]) <= set(layout["configById"])
+    # found may also hold the active tab's child panel, once it has rendered
+    assert set(v["expected_panels"]) <= set(v["panels_found"]) <= set(layout["configById"])
+    assert {"3D!scene", "map!uavs", "Plot!latency", "Plot!energy", "Plot!queues", "Plot!completion",
+            "RosOut!events", "Tab!mavlink"} <= set(v["expected_panels"])
 
 
 def test_no_alert_but_the_high_frequency_notice(viewed):
