@@ -189,7 +189,7 @@ class LiveController:
             gers=[(float(view.ger_xy[0, j, 0]), float(view.ger_xy[0, j, 1]),
                    float(view.ger_available_hz[0, j] / peak[j]) if peak.get(j) else 0.0)
                   for j in range(view.ger_xy.shape[1])],
-            trajectories={f"uav{i}": list(u.track) for i, u in enumerate(self.tel.uavs)})
+            airship=tuple(map(float, self.scn.airship_xyz)))
 
     # -- the episode ----------------------------------------------------------------------
     async def run(self) -> LiveSummary:
@@ -301,6 +301,9 @@ class LiveController:
             "slot": slot, "area": areas[0].tolist(), "target": target[0].tolist(), "target_name": names,
             "local_share": share[0].tolist(), "alive": self.alive.tolist()})
         self.recorder.log("info", f"slot {slot}: areas {areas[0].tolist()}, targets {names}")
+        lo, hi = self.grid.bounds()
+        self.tel.serving = {i: (*map(float, lo[areas[0, i]]), *map(float, hi[areas[0, i]])) for i in alive}
+        self.tel.record_fleet()
 
         # upload and start each leg
         legs = {}
@@ -379,6 +382,7 @@ class LiveController:
         msg = link.encoder.rescue_offload_command_encode(i + 1, 1, self._task_id, slot, int(area), kind,
                                                          int(target), ger, float(share))
         self.tel.expect(self._task_id, i, slot)
+        self.tel.offloading(i, self._task_id, kind, ger)
         self.relay.send(link, msg)
         return self._task_id, msg
 
@@ -403,9 +407,14 @@ class LiveController:
         rec = SlotRecord(slot, areas[0].tolist(), target[0].tolist(), names, share[0].tolist(), latency,
                          success, energy_wh[0].tolist(), self.queues.q[0].tolist(), self.alive.tolist())
         self.records.append(rec)
-        self.recorder.json("/controller/latency", {"slot": slot, "latency_s": latency, "success": success})
+        # one type per field (mavlink_bridge.recorder.JSON_SCHEMAS): no result is 0 s, answered false
+        tasks = [(v, ok) for r in self.records for v, ok, a in zip(r.latency_s, r.success, r.alive) if a]
+        self.recorder.json("/controller/latency", {
+            "slot": slot, "latency_s": [0.0 if v is None else v for v in latency],
+            "answered": [v is not None for v in latency], "success": success,
+            "completion": sum(ok for _, ok in tasks) / len(tasks) if tasks else 0.0})
         self.recorder.json("/controller/queues", {"slot": slot, "queue_wh": rec.queue_wh,
-                                                  "energy_wh": rec.energy_wh})
+                                                  "energy_wh": rec.energy_wh, "budget_wh": scn.energy_budget_wh})
         for i in sent:
             link = self.uav_links[i]
             self.relay.send(link, link.encoder.rescue_energy_queue_encode(
@@ -428,6 +437,8 @@ class LiveController:
                                       for i in self._alive_idx()), "landing")
         for i in self._alive_idx():
             self._status(i, state="landed")
+        self.tel.serving, self.tel.offloads = {}, {}  # landed: nothing served, nothing in flight
+        self.tel.record_fleet()
         self.recorder.log("info", "all UAVs landed")
 
 

@@ -128,9 +128,11 @@ def test_round_trip_every_method(tmp_path):
     entities = {e.id: e for e in scene.entities}
     assert set(entities) == {"obstacles", "subareas", "gers", "trajectory/uav0"}
     assert all(e.frame_id == "map" for e in scene.entities)
-    (cyl,) = entities["obstacles"].cylinders
+    cyl, halo = entities["obstacles"].cylinders  # the true solid, and its disc legible at zone scale
     assert (cyl.pose.position.x, cyl.pose.position.y, cyl.pose.position.z) == (100.0, 200.0, 40.0)
     assert (cyl.size.x, cyl.size.y, cyl.size.z) == (60.0, 60.0, 80.0)
+    assert (halo.pose.position.x, halo.pose.position.y) == (100.0, 200.0) and halo.size.x >= 60.0
+    assert halo.color.a < cyl.color.a
     outlines = entities["subareas"].lines
     assert len(outlines) == 2
     assert [(p.x, p.y) for p in outlines[1].points] == [(500, 0), (1000, 0), (1000, 500), (500, 500)]
@@ -341,18 +343,20 @@ def test_resend_is_byte_identical(tmp_path):
 class _WsClient:
     """Just enough of RFC 6455 to speak the Foxglove WebSocket protocol: text and binary frames."""
 
-    def __init__(self, port: int):
+    def __init__(self, port: int, protocol: str = "foxglove.sdk.v1"):
         self.sock = socket.create_connection(("127.0.0.1", port), timeout=10)
         key = base64.b64encode(os.urandom(16)).decode()
         self.sock.sendall((
             f"GET / HTTP/1.1\r\nHost: 127.0.0.1:{port}\r\nUpgrade: websocket\r\nConnection: Upgrade\r\n"
             f"Sec-WebSocket-Key: {key}\r\nSec-WebSocket-Version: 13\r\n"
-            "Sec-WebSocket-Protocol: foxglove.sdk.v1\r\n\r\n").encode())
+            f"Sec-WebSocket-Protocol: {protocol}\r\n\r\n").encode())
         self.buf = b""
         while b"\r\n\r\n" not in self.buf:
             self.buf += self.sock.recv(4096)
         head, _, self.buf = self.buf.partition(b"\r\n\r\n")
         self.status = head.split(b"\r\n")[0].decode()
+        self.headers = {k.strip().lower(): v.strip() for k, _, v in
+                        (line.decode().partition(":") for line in head.split(b"\r\n")[1:])}
 
     def _read(self, n: int) -> bytes:
         while len(self.buf) < n:
@@ -463,12 +467,17 @@ def _panels(node) -> list[str]:
     return _panels(node["first"]) + _panels(node["second"])
 
 
-def test_layout_file_is_consistent_with_foxglove_schema():
-    """docs/foxglove-layout.json: Foxglove's exported layout shape (configById + mosaic tree);
-    each panel config uses only keys the foxglove-sdk layout model knows for that panel."""
+@pytest.mark.parametrize("uavs", [3, 10])
+def test_layout_files_are_consistent_with_foxglove_schema(uavs):
+    """docs/foxglove-layout.json (3 UAVs) and -10.json: Foxglove's exported layout shape (configById +
+    mosaic tree), what `mavlink_bridge.foxglove_layout` builds; each panel config uses only keys the
+    foxglove-sdk layout model knows for that panel, plus both apps' title keys."""
     import foxglove.layouts as fl
 
-    layout = json.loads((REPO / "docs" / "foxglove-layout.json").read_text())
+    from mavlink_bridge.foxglove_layout import FILES, layout as build
+
+    layout = json.loads(FILES[uavs].read_text())
+    assert layout == build(uavs), "regenerate with: python -m mavlink_bridge.foxglove_layout"
     assert set(layout) == {"configById", "globalVariables", "userNodes", "playbackConfig", "layout"}
     configs = layout["configById"]
     in_tabs = [tab["layout"] for pid, cfg in configs.items() if pid.startswith("Tab!") for tab in cfg["tabs"]]
@@ -479,16 +488,28 @@ def test_layout_file_is_consistent_with_foxglove_schema():
     kinds = {pid.split("!")[0] for pid in configs}
     assert kinds == set(known) | {"Tab"}
     for pid, cfg in configs.items():
+        assert cfg["foxglovePanelTitle"] == cfg["lichtblickPanelTitle"], pid
         kind = pid.split("!")[0]
         if kind == "Tab":
             continue
         fields = {f.name for f in dataclasses.fields(known[kind])}
-        assert {_snake(k) for k in cfg} - {"foxglove_panel_title"} <= fields, pid
+        assert {_snake(k) for k in cfg} - {"foxglove_panel_title", "lichtblick_panel_title"} <= fields, pid
         for series in cfg.get("paths", []):
             assert {_snake(k) for k in series} <= {f.name for f in dataclasses.fields(fl.PlotSeries)}
 
     text = json.dumps(layout)
-    for topic in ("/uav0/fix", "/scene", "/controller/latency.latency_s", "/controller/queues.queue_wh",
-                  "/controller/decisions.local_share", "/events", "/mavlink/raw", "/mavlink/decoded"):
+    for topic in ("/uav0/fix", "/scene", "/scene/fleet", "/controller/latency.latency_s",
+                  "/controller/queues.queue_wh", "/controller/queues.energy_wh", "/controller/queues.budget_wh",
+                  "/controller/latency.completion", "/controller/decisions.local_share", "/events",
+                  "/mavlink/raw", "/mavlink/decoded", "/controller/summary"):
         assert topic in text
+    assert f"latency_s[{uavs - 1}]" in text and f"latency_s[{uavs}]" not in text
     assert configs["3D!scene"]["followTf"] == "map"
+    assert configs["RawMessages!decisions"]["diffEnabled"] is True  # each slot against the one before
+    # every JSON path the plots read is a field of the topic's schema
+    from mavlink_bridge.recorder import JSON_SCHEMAS
+
+    for pid, cfg in configs.items():
+        for series in cfg.get("paths", []):
+            topic, _, field = series["value"].partition(".")
+            assert field.split("[")[0] in JSON_SCHEMAS[topic]["properties"], series["value"]
