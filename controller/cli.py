@@ -22,6 +22,7 @@ from sitl.model.scenario import ScenarioError
 
 from .baselines import POLICIES
 from .cli_checks import PORT, SEED, UsageProblem, finite, finite_positive
+from .px4_cmd import check_autopilot, px4_autopilots, px4_instances
 from .cli_checks import failures as _failures, host_port as _host_port, positive as _positive
 from .distributed import ClusterProblem, RayOptionCommand
 from .registry import NAMES, PolicyNameError, check_policy
@@ -242,6 +243,8 @@ def sitl_command(
     lockstep: bool = typer.Option(False, help="Fixed physics steps (deterministic results for the same commands)."),
     physics_hz: float = typer.Option(20.0, help="Physics and flight-control rate, steps per simulated second."),
     bind: str = typer.Option("127.0.0.1", help="Address the systems bind; 0.0.0.0 exposes them to the network."),
+    autopilot: str = typer.Option("builtin", help="builtin, px4 (PX4 SITL per UAV) or px4-external (docs/px4.md)."),
+    px4: Optional[Path] = typer.Option(None, help="PX4 SITL build folder for --autopilot px4 ($RESCUE_PX4_DIR)."),
 ) -> None:
     """Run the SITL (UAVs, GER gateway, airship; MAVLink 2 over UDP, PX4 identities) until SIGINT or SIGTERM."""
     import signal
@@ -261,12 +264,13 @@ def sitl_command(
         new_file("--stats", stats)
     gcs_addr = _host_port("--gcs", gcs)
     failures = _failures(fail, scn.uav.count)
+    build = check_autopilot(autopilot, px4, scn, speedup, base_port, signing_key)
     z = scn.zone
     fleet = Fleet(scn.uav.count, speedup=speedup, base_port=base_port, gcs=gcs_addr,
                   origin=(z.origin_lat, z.origin_lon, z.origin_alt_m),
                   homes=[tuple(p) for p in uav_start_positions(scn)], scenario=scn, seed=seed,
                   failures=failures, signing_key=_signing(signing_key), lockstep=lockstep,
-                  physics_dt=1.0 / physics_hz, bind_host=bind)
+                  physics_dt=1.0 / physics_hz, bind_host=bind, px4_instances=px4_instances(autopilot, scn))
 
     def stop(signum, frame):  # SIGTERM ends the run as Ctrl-C does
         raise KeyboardInterrupt
@@ -274,12 +278,12 @@ def sitl_command(
     signal.signal(signal.SIGTERM, stop)
     to_gcs = f", GCS → udp {gcs_addr[0]}:{gcs_addr[1]}" if gcs_addr else ""
     try:
-        with fleet:
+        with px4_autopilots(build, scn, speedup), fleet:
             print(f"sitl: scenario {scn.name}, seed {seed}, {scn.uav.count} UAVs, {scn.ger.count} GERs, "
                   f"speed-up {speedup:g}", flush=True)
-            for i, v in enumerate(fleet.vehicles):
-                print(f"  uav{i}: sysid {i + 1} (PX4 quadrotor), API link → udp 127.0.0.1:{base_port + i}{to_gcs}",
-                      flush=True)
+            for i in range(scn.uav.count):
+                print(f"  uav{i}: sysid {i + 1} ({'PX4 quadrotor' if autopilot == 'builtin' else f'PX4 SITL instance {i}'}),"
+                      f" API link → udp 127.0.0.1:{base_port + i}{to_gcs}", flush=True)
             print(f"  airship: sysid {AIRSHIP_SYSID}, → udp 127.0.0.1:{base_port + AIRSHIP_PORT_OFFSET}{to_gcs}",
                   flush=True)
             print(f"  ger-gateway: sysid {GATEWAY_SYSID} ({scn.ger.count} GERs), "
@@ -327,6 +331,8 @@ def run(
     json_out: bool = typer.Option(False, "--json", help="Print the summary as JSON."),
     signing_key: Optional[str] = typer.Option(None, help="MAVLink 2 signing on the controller↔vehicle links "
                                               "(passphrase or 64 hex digits); passed to the SITL."),
+    autopilot: str = typer.Option("builtin", help="With --sitl: builtin, or px4 (a PX4 SITL per UAV, docs/px4.md)."),
+    px4: Optional[Path] = typer.Option(None, help="PX4 SITL build folder for --autopilot px4 ($RESCUE_PX4_DIR)."),
 ) -> None:
     """Fly one rescue episode through real MAVLink, record it to MCAP, print a summary."""
     import time as _time
@@ -352,6 +358,8 @@ def run(
     if fail and not sitl:
         raise UsageProblem("--fail needs --sitl (faults are injected in the SITL)")
     _signing(signing_key)
+    build = check_autopilot("builtin" if autopilot == "builtin" or not sitl else autopilot, px4, scn, speedup,
+                            base_port, signing_key)
     make = _policy_factory(policy, scn, seed)
     make()  # a bad checkpoint fails here, before anything starts
     record = new_file("--record", record or Path("logs") / _time.strftime("run-%Y%m%d-%H%M%S.mcap"),
@@ -378,7 +386,7 @@ def run(
         res = run_episode(scn, scenario, make, policy, seed=seed, slots=slots or None, speedup=speedup,
                           base_port=base_port, gcs=gcs_addr, record=record, failures=fail,
                           start_sitl=sitl, live_port=live_port if live else None, on_status=on_status, log=log,
-                          signing_secret=signing_key)
+                          signing_secret=signing_key, px4_build=build, autopilot=autopilot)
     finally:
         if display is not None:
             display.stop()

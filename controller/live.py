@@ -32,7 +32,7 @@ import numpy as np
 from mavlink_bridge.dialect import rescue as mavlink
 from mavlink_bridge.relay import Relay
 from mavlink_bridge.contract import (AIRSHIP_PORT_OFFSET, AIRSHIP_SYSID, GATEWAY_PORT_OFFSET, GATEWAY_SYSID,
-                                     digest64)
+                                     MODE_MISSION, PAYLOAD_COMPID, digest64)
 from sitl.model import energy
 from sitl.model.geodesy import Geodesy
 from sitl.model.legs import plan_legs
@@ -263,6 +263,9 @@ class LiveController:
         seen = {i: tel.uavs[i].positions for i in self._alive_idx()}  # positions may lag the landed state
         await self._until(lambda: all(tel.uavs[i].positions >= seen[i] + 2 for i in self._alive_idx()),
                           "positions after take-off")
+        # in the air is not at H: PX4 climbs at MPC_TKO_SPEED (1.5 m/s); a UAV holds once it stops climbing
+        await self._until(lambda: all(tel.uavs[i].rel_alt > alt - 0.5 or abs(tel.uavs[i].climb_rate) < 0.1
+                                      for i in self._alive_idx()), "the take-off climb")
         # MAVSDK sets MIS_TAKEOFF_ALT only once it has identified the autopilot as PX4; before that it keeps
         # the altitude to itself and may send it in NAV_TAKEOFF's param7, which PX4 reads as AMSL (seen in CI:
         # a UAV held at 0.5 m). A UAV holding below H is sent on up with a reposition (DO_REPOSITION).
@@ -312,6 +315,7 @@ class LiveController:
             await _retry(mis.start_mission, f"start the leg of uav{i}")
             # frames are relayed in order: every MISSION_CURRENT seen from here on is about this leg
             self.tel.uavs[i].mission_complete = False
+            await self._leg_started(i, mis)
             legs[i] = len(items) - 1
             self._status(i, area=str(int(areas[0, i])), target=names[i], share=f"{share[0, i]:.3f}",
                          state="flying")
@@ -345,6 +349,20 @@ class LiveController:
             await asyncio.sleep(0.02)
         self._finish_slot(slot, areas, target, names, share, sent)
 
+    async def _leg_started(self, i: int, mis) -> None:
+        """PX4 may acknowledge MISSION_START and still keep its mode ("Switching to Mission is currently not
+        available": it checks a new mission a cycle after the upload): start again until the UAV flies it."""
+        u = self.tel.uavs[i]
+        for _ in range(10):
+            t0 = time.monotonic()
+            while time.monotonic() - t0 < 1.0:
+                if u.mode == MODE_MISSION or u.reached >= 0 or u.mission_complete or not self.alive[i]:
+                    return
+                await asyncio.sleep(0.02)
+            self.recorder.log("warning", f"uav{i}: not in AUTO.MISSION 1 s after its leg started; starting again")
+            await _retry(mis.start_mission, f"start the leg of uav{i}")
+        raise LiveError(f"uav{i} did not switch to AUTO.MISSION for its leg")
+
     def _results_in(self, sent: dict) -> bool:
         return all(task in self.tel.results or not self.alive[i] for i, task in sent.items())
 
@@ -376,8 +394,8 @@ class LiveController:
         else:
             kind, ger = mavlink.RESCUE_TARGET_GER, int(self.cell_gers[area, target])
         link = self.uav_links[i]
-        msg = link.encoder.rescue_offload_command_encode(i + 1, 1, self._task_id, slot, int(area), kind,
-                                                         int(target), ger, float(share))
+        msg = link.encoder.rescue_offload_command_encode(i + 1, PAYLOAD_COMPID, self._task_id, slot, int(area),
+                                                         kind, int(target), ger, float(share))
         self.tel.expect(self._task_id, i, slot)
         self.relay.send(link, msg)
         return self._task_id, msg

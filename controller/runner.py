@@ -9,6 +9,7 @@ for comparison (evaluate's world 0 of the seed).
 from __future__ import annotations
 
 import asyncio
+import threading
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -73,10 +74,14 @@ def run_episode(scenario: Scenario, scenario_arg: str, make_policy: Callable, po
                 slots: Optional[int], speedup: float, base_port: int, gcs: Optional[tuple], record,
                 failures: list[str], start_sitl: bool = True, live_port: Optional[int] = None,
                 signing_secret: Optional[str] = None, recorder_class=None,
-                on_status: Optional[Callable] = None, log: Callable[[str], None] = print) -> RunResult:
+                on_status: Optional[Callable] = None, log: Callable[[str], None] = print,
+                px4_build: Optional[Path] = None, autopilot: str = "builtin") -> RunResult:
     """Start the SITL (a child process) and the controller, fly, record; always close the recording.
 
     `make_policy()` gives a fresh policy: one for the live run, one for the slot-model comparison.
+    With `px4_build`, PX4 SITL instances (`sitl.px4`) fly the UAVs: started here, before the
+    controller, and stopped after the SITL child (which runs the payloads, gateway and airship
+    beside them: `--autopilot px4-external`).
     """
     import json
     import os
@@ -87,15 +92,23 @@ def run_episode(scenario: Scenario, scenario_arg: str, make_policy: Callable, po
 
     from mavlink_bridge.recorder import Recorder
 
-    recorder = (recorder_class or Recorder)(record, live_port=live_port, metadata={
-        "scenario": scenario.name, "scenario_digest": scenario.digest(), "policy": policy_name,
-        "seed": str(seed), "speedup": f"{speedup:g}"})
+    px4 = _start_px4(px4_build, scenario, speedup)  # before the recording: a build that does not start is bad input
+    try:
+        recorder = (recorder_class or Recorder)(record, live_port=live_port, metadata={
+            "scenario": scenario.name, "scenario_digest": scenario.digest(), "policy": policy_name,
+            "seed": str(seed), "speedup": f"{speedup:g}", "autopilot": autopilot})
+    except BaseException:
+        if px4 is not None:
+            px4.stop()
+        raise
     stats_path = Path(tempfile.mkdtemp(prefix="rescue-sitl-")) / "stats.json"
     proc = None
     summary = None
     error = None
     interrupted = False
     controller = None
+    if px4 is not None:
+        recorder.log("info", f"PX4 SITL: {len(px4.procs)} instances from {px4_build}, speed factor {speedup:g}")
     try:
         from mavlink_bridge.signing import signing_key
 
@@ -111,9 +124,15 @@ def run_episode(scenario: Scenario, scenario_arg: str, make_policy: Callable, po
                 cmd += ["--fail", f]
             if signing_secret:
                 cmd += ["--signing-key", signing_secret]
+            if autopilot != "builtin":
+                cmd += ["--autopilot", "px4-external"]
             proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                                     env={**os.environ, "PYTHONUNBUFFERED": "1"})
-            sitl_output = _drain(proc)
+            ready = threading.Event()
+            sitl_output = _drain(proc, ready=ready)
+            if px4 is not None:  # PX4 answers MAVSDK at once: the controller starts once the payloads are up
+                while not ready.wait(0.25) and proc.poll() is None:
+                    pass
             recorder.log("info", f"SITL started (pid {proc.pid}): {' '.join(cmd[3:])}")
         summary = asyncio.run(_unless_sitl_exits(controller.run(), proc))
     except _SitlExited:  # the SITL's exit code and last error line become the run's error below
@@ -137,6 +156,8 @@ def run_episode(scenario: Scenario, scenario_arg: str, make_policy: Callable, po
                 proc.kill()
                 proc.wait()
             sitl_err = sitl_output()
+        if px4 is not None:
+            px4.stop()
         if controller is not None:
             controller.relay.drain()
             controller.relay.stop()
@@ -158,12 +179,29 @@ def run_episode(scenario: Scenario, scenario_arg: str, make_policy: Callable, po
     return RunResult(summary, str(record), stats, model, error, interrupted)
 
 
-def _drain(proc, keep: int = 200) -> Callable[[], str]:
+def _start_px4(build: Optional[Path], scenario: Scenario, speedup: float):
+    """PX4 SITL instances for the scenario's UAVs (`sitl.px4`), started; None without a build. A build that
+    does not start is the user's to fix: a UsageProblem (exit 2)."""
+    if build is None:
+        return None
+    from sitl.px4 import Px4Error, Px4Sitl
+
+    from .cli_checks import UsageProblem
+    from .px4_cmd import homes_geodetic
+
+    px4 = Px4Sitl(build, homes_geodetic(scenario), speed=speedup, v_max=scenario.uav.v_max)
+    try:
+        px4.start()
+    except Px4Error as exc:
+        raise UsageProblem(str(exc)) from None
+    return px4
+
+
+def _drain(proc, keep: int = 200, ready: Optional[threading.Event] = None) -> Callable[[], str]:
     """Read the child's stdout and stderr as they come (a full pipe would block the SITL's threads
     on their next log line); returns a function that waits for the pipes to close and gives the
-    last `keep` lines of stderr."""
+    last `keep` lines of stderr. `ready` is set when the SITL says where to connect (it serves)."""
     import collections
-    import threading
 
     tail: collections.deque = collections.deque(maxlen=keep)
 
@@ -171,6 +209,8 @@ def _drain(proc, keep: int = 200) -> Callable[[], str]:
         for line in stream:
             if lines is not None:
                 lines.append(line)
+            elif ready is not None and "connect MAVSDK" in line:
+                ready.set()
 
     threads = [threading.Thread(target=read, args=(proc.stdout, None), daemon=True),
                threading.Thread(target=read, args=(proc.stderr, tail), daemon=True)]

@@ -7,7 +7,7 @@ results). Once a slot's telemetry is complete (`ready`), `view` builds the
 same `WorldView` that training uses (one world, W = 1).
 
 An offload result counts only if it answers a command the controller sent (`expect`): the same
-task id, from that UAV's autopilot, for that slot, with a finite non-negative latency and
+task id, from that UAV's payload component, for that slot, with a finite non-negative latency and
 energies; any other is dropped and counted (`on_reject`).
 """
 
@@ -21,7 +21,7 @@ from typing import Optional
 
 import numpy as np
 
-from mavlink_bridge.contract import AUTOPILOT_COMPID, GATEWAY_SYSID
+from mavlink_bridge.contract import AUTOPILOT_COMPID, GATEWAY_SYSID, PAYLOAD_COMPID, px4_decode_custom_mode
 from mavlink_bridge.dialect import rescue as mavlink
 from mavlink_bridge.relay import Link
 from sitl.model.scenario import Scenario
@@ -45,6 +45,8 @@ class UavTelemetry:
     reached: int = -1
     mission_complete: bool = False
     positions: int = 0  # GLOBAL_POSITION_INT frames received
+    climb_rate: float = math.nan  # m/s up, from GLOBAL_POSITION_INT.vz
+    mode: tuple = (0, 0)  # PX4 (main, sub) mode of the autopilot's HEARTBEAT
     track: list = field(default_factory=list)
 
 
@@ -99,6 +101,7 @@ class Telemetry:
         if t == "GLOBAL_POSITION_INT":
             s.lat, s.lon, s.rel_alt, s.amsl = m.lat * 1e-7, m.lon * 1e-7, m.relative_alt * 1e-3, m.alt * 1e-3
             s.positions += 1
+            s.climb_rate = -m.vz * 1e-2
             self.recorder.location(f"uav{u}", s.lat, s.lon, m.alt * 1e-3)
         elif t == "RESCUE_UAV_STATE":
             s.xy, s.state_slot = (m.x, m.y), m.slot
@@ -109,8 +112,9 @@ class Telemetry:
             self.recorder.transforms({f"uav{u}": (m.x, m.y, z, 0.0, 0.0, 0.0, 1.0)})
         elif t == "EXTENDED_SYS_STATE":
             s.landed_state = m.landed_state
-        elif t == "HEARTBEAT":
+        elif t == "HEARTBEAT" and m.get_srcComponent() == AUTOPILOT_COMPID:  # not the payload's
             s.armed = bool(m.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
+            s.mode = px4_decode_custom_mode(m.custom_mode)
         elif t == "MISSION_ITEM_REACHED":
             s.reached = max(s.reached, m.seq)
         elif t == "MISSION_CURRENT":  # streamed: a lost MISSION_ITEM_REACHED still ends the leg
@@ -123,7 +127,7 @@ class Telemetry:
             self.expected[task_id] = (uav, slot)
 
     def _result(self, link: Link, u: int, m) -> None:
-        if self.expected.get(m.task_id) != (u, m.slot) or m.get_srcComponent() != AUTOPILOT_COMPID:
+        if self.expected.get(m.task_id) != (u, m.slot) or m.get_srcComponent() != PAYLOAD_COMPID:
             self.on_reject(link, "offload result for no task sent")
         elif not all(math.isfinite(v) and v >= 0.0 for v in (m.latency, m.e_tran, m.e_comp, m.e_prop, m.e_dete)):
             self.on_reject(link, "implausible offload result")
@@ -173,5 +177,16 @@ class Telemetry:
 def _fields(m) -> dict:
     d = m.to_dict()
     d.pop("mavpackettype", None)
-    return {k: (v if not isinstance(v, bytes) else v.hex()) if not isinstance(v, float) or math.isfinite(v)
-            else None for k, v in d.items()}
+    return {k: _json_value(v) for k, v in d.items()}
+
+
+def _json_value(v):
+    """A field as JSON holds it: bytes and byte arrays (PX4 sends char and uint8 arrays) as hex,
+    non-finite floats as null, arrays element by element."""
+    if isinstance(v, (bytes, bytearray)):
+        return bytes(v).hex()
+    if isinstance(v, float):
+        return v if math.isfinite(v) else None
+    if isinstance(v, (list, tuple)):
+        return [_json_value(x) for x in v]
+    return v

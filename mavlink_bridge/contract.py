@@ -16,6 +16,11 @@ from .dialect import rescue as mavlink
 AUTOPILOT_COMPID = mavlink.MAV_COMP_ID_AUTOPILOT1  # 1: every simulated system's autopilot
 CONTROLLER_SYSID = 246  # MAVSDK's own ground-station identity is 245
 CONTROLLER_COMPID = mavlink.MAV_COMP_ID_ONBOARD_COMPUTER  # 191: the mission controller
+# Each UAV's rescue payload is a companion computer beside its autopilot: component 191 of the UAV's
+# own system (MAVLink's id for an onboard computer; no collision with the controller's 191, which
+# belongs to system 246). Offload commands are addressed to it, its results and RESCUE_UAV_STATE come
+# from it, so the autopilot (component 1) can be any PX4.
+PAYLOAD_COMPID = mavlink.MAV_COMP_ID_ONBOARD_COMPUTER
 AIRSHIP_SYSID = 200
 GATEWAY_SYSID = 201
 
@@ -30,6 +35,14 @@ DEFAULT_BASE_PORT = 14540
 DEFAULT_GCS = ("127.0.0.1", 14550)
 AIRSHIP_PORT_OFFSET = -9  # the airship sends its API link to base_port − 9 (14531)
 GATEWAY_PORT_OFFSET = -10  # the GER gateway to base_port − 10 (14530)
+
+# -- PX4 SITL's own ports (etc/init.d-posix/px4-rc.mavlink), instance n -------------------
+PX4_OFFBOARD_REMOTE = 14540  # PX4 sends its API/offboard link to 14540 + n
+PX4_OFFBOARD_LOCAL = 14580  # and listens for it on 14580 + n
+PX4_PAYLOAD_REMOTE = 14030  # its onboard-payload link goes to 14030 + n (where the rescue payload listens)
+PX4_PAYLOAD_LOCAL = 14280
+PX4_GCS_LOCAL = 18570  # its GCS link listens on 18570 + n and sends to 14550
+PX4_MAX_INSTANCES = 10  # from instance 10 on, rcS sends every offboard link to 14549
 
 # -- PX4 modes (px4_custom_mode.h) ------------------------------------------------------
 PX4_MAIN_MANUAL = 1

@@ -11,10 +11,13 @@ and hands each message to a callback. With a signing key it signs the controller
 re-signs MAVSDK's on their way out.
 
 What the controller acts on (the callback and MAVSDK) is only what the relay trusts: frames from
-the link's system, from the link's peer, and, with a signing key, signed with it and new (replay
-protection per link id, system and component). The peer is the address of the first such frame;
-with a key, a signed frame from a new address moves the peer (an event in the recording), without
-one the peer stays. Everything else is still recorded raw, then dropped and counted per link and
+the link's system, from the peer of their component, and, with a signing key, signed with it and new
+(replay protection per link id, system and component). A system's components may sit on different
+sockets (the autopilot, PX4 or builtin, and the rescue payload beside it): each component's peer is
+the address of its first such frame; with a key, a signed frame from a new address moves that peer
+(an event in the recording), without one the peer stays. MAVSDK sees the autopilot component's
+frames only, and its frames go to the autopilot's peer; the controller's own frames go to the peer
+of the component they are addressed to. Everything else is still recorded raw, then dropped and counted per link and
 reason (`rejected`), with a rate-limited warning in the recording's /events.
 """
 
@@ -28,7 +31,7 @@ import time
 from dataclasses import dataclass, field
 from typing import Callable, Optional
 
-from .contract import CONTROLLER_COMPID, CONTROLLER_SYSID
+from .contract import AUTOPILOT_COMPID, CONTROLLER_COMPID, CONTROLLER_SYSID
 from .dialect import rescue as mavlink
 from .signing import SignedStreams, enable_signing, parse_datagram, verifying_parser
 
@@ -44,7 +47,7 @@ class Link:
     name: str
     sock: socket.socket
     sysid: int
-    peer: Optional[tuple] = None  # the system's address, fixed by its first trusted frame
+    peers: dict = field(default_factory=dict)  # component id -> its address, fixed by its first trusted frame
     mavsdk: Optional[socket.socket] = None  # our socket facing MAVSDK, for UAV links
     mavsdk_addr: Optional[tuple] = None
     mavsdk_port: int = 0
@@ -55,6 +58,15 @@ class Link:
     encoder: object = None
     rejected: collections.Counter = field(default_factory=collections.Counter)  # reason -> frames
     peer_changes: int = 0
+
+    @property
+    def peer(self) -> Optional[tuple]:
+        """The autopilot's address (or the first component heard from, for a system without one)."""
+        return self.peers.get(AUTOPILOT_COMPID) or next(iter(self.peers.values()), None)
+
+    def peer_of(self, compid: int) -> Optional[tuple]:
+        """Where a frame addressed to component `compid` goes (0: the autopilot's address)."""
+        return self.peers.get(compid) or self.peer
 
 
 class Relay:
@@ -122,15 +134,16 @@ class Relay:
 
     def send(self, link: Link, msg) -> bool:
         """Send a dialect message to the link's system (recorded as tx)."""
-        if link.peer is None:
+        peer = link.peer_of(getattr(msg, "target_component", 0) or 0)
+        if peer is None:
             return False
         with self._send_lock:
             data = msg.pack(link.encoder)
-        return self._to_system(link, data)
+        return self._to_system(link, data, peer)
 
-    def _to_system(self, link: Link, data: bytes) -> bool:
+    def _to_system(self, link: Link, data: bytes, peer: Optional[tuple] = None) -> bool:
         try:
-            link.sock.sendto(data, link.peer)
+            link.sock.sendto(data, peer or link.peer)
         except OSError:
             return False
         self.recorder.raw(link.name, "tx", data)
@@ -213,29 +226,35 @@ class Relay:
             if m.get_srcSystem() != link.sysid:
                 self.reject(link, "not from the link's system")
                 continue
-            if link.peer is None:
-                link.peer = addr
-                self.recorder.log("info", f"{link.name}: peer {addr[0]}:{addr[1]}", name="relay")
-            elif addr != link.peer:
+            comp = m.get_srcComponent()
+            peer = link.peers.get(comp)
+            if peer is None:
+                link.peers[comp] = addr
+                self.recorder.log("info", f"{link.name}: component {comp} at {addr[0]}:{addr[1]}", name="relay")
+            elif addr != peer:
                 if self.signing_key is None:  # anyone can claim a system id: the first peer stays
                     self.reject(link, "not from the link's peer")
                     continue
                 link.peer_changes += 1
-                self.recorder.log("warning", f"{link.name}: peer moved from {link.peer[0]}:{link.peer[1]} to "
+                self.recorder.log("warning", f"{link.name}: component {comp} moved from {peer[0]}:{peer[1]} to "
                                   f"{addr[0]}:{addr[1]} (signed frame)", name="relay")
-                link.peer = addr
+                link.peers[comp] = addr
             trusted.append(m)
         if not trusted:
             return
-        if link.mavsdk is not None and link.mavsdk_port:
+        to_mavsdk = [m for m in trusted if m.get_srcComponent() == AUTOPILOT_COMPID]
+        if link.mavsdk is not None and link.mavsdk_port and to_mavsdk:
             try:
-                link.mavsdk.sendto(b"".join(bytes(m.get_msgbuf()) for m in trusted),
+                link.mavsdk.sendto(b"".join(bytes(m.get_msgbuf()) for m in to_mavsdk),
                                    ("127.0.0.1", link.mavsdk_port))
             except OSError:
                 pass
         for m in trusted:
             link.rx_frames += 1
-            self.on_message(link, m)
+            try:
+                self.on_message(link, m)
+            except Exception as exc:  # a frame the controller cannot use must not stop the relay
+                self.reject(link, f"not decodable into state ({type(exc).__name__})")
 
 
 def _frame_count(data: bytes) -> int:

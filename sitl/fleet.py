@@ -8,10 +8,12 @@ import threading
 import time
 from typing import Optional
 
-from mavlink_bridge.contract import DEFAULT_BASE_PORT, DEFAULT_GCS
+from mavlink_bridge.contract import DEFAULT_BASE_PORT, DEFAULT_GCS, PX4_PAYLOAD_LOCAL, PX4_PAYLOAD_REMOTE
 from sitl.model.geodesy import DEFAULT_ORIGIN, Geodesy
 
 from .clock import SimClock
+from .payload import PayloadNode
+from .px4 import Px4Error
 from .vehicle import Vehicle
 
 log = logging.getLogger(__name__)
@@ -24,8 +26,12 @@ class Fleet:
     address too; its own socket is bound to (local_base_port + i), or to an
     ephemeral port when local_base_port is None (PX4 SITL uses 18570 + i). Homes
     are `homes` (ENU metres from the origin) or spaced `spacing` metres apart
-    along east. Use as a context manager or
-    call `start()` / `stop()`.
+    along east. With a scenario, each UAV also has its rescue payload component
+    (`sitl.payload.PayloadNode`, same sysid, its own socket). With `px4_instances`
+    (the PX4 SITL instance number of each UAV) the autopilots are PX4s started
+    elsewhere (`sitl.px4`): no builtin vehicles, and each payload listens where its
+    PX4 sends the onboard-payload link (14030 + instance) and takes its position from
+    there. Use as a context manager or call `start()` / `stop()`.
     """
 
     def __init__(
@@ -48,6 +54,7 @@ class Fleet:
         failures: Optional[dict[int, int]] = None,
         signing_key: Optional[bytes] = None,
         lockstep: bool = False,
+        px4_instances: Optional[list[int]] = None,
     ):
         if not 1 <= count <= 254:
             raise ValueError(f"count must be in 1..254, got {count}")
@@ -56,6 +63,7 @@ class Fleet:
         self.physics_dt = float(physics_dt)
         self.lockstep = lockstep
         self.rescue_world = None
+        self.px4_instances = px4_instances
         if scenario is not None:  # the rescue world: GER gateway, airship, offload execution
             from .rescue_world import MissionWorld
 
@@ -79,12 +87,25 @@ class Fleet:
                 params=params,
                 signing_key=signing_key,
             )
-            for i in range(count)
+            for i in range(count if px4_instances is None else 0)
         ]
         self.nodes = list(self.vehicles)
+        self.payloads: list[PayloadNode] = []
         if self.rescue_world is not None:
-            self.rescue_world.attach(self.vehicles)
-            self.nodes += self.rescue_world.nodes
+            for i in range(count):
+                home = tuple(homes[i]) if homes is not None else (i * spacing, 0.0)
+                kw = dict(clock=self.clock, targets=[(api_host, base_port + i), gcs], bind_host=bind_host,
+                          signing_key=signing_key)
+                if px4_instances is None:  # the builtin autopilot's state, in process
+                    node = PayloadNode(i + 1, position=lambda v=self.vehicles[i]: v.flight.pos, **kw)
+                else:
+                    n = px4_instances[i]
+                    node = PayloadNode(i + 1, geodesy=self.geodesy, home=(*home, 0.0),
+                                       local_port=PX4_PAYLOAD_REMOTE + n,
+                                       autopilot_addr=("127.0.0.1", PX4_PAYLOAD_LOCAL + n), **kw)
+                self.payloads.append(node)
+            self.rescue_world.attach(self.vehicles, self.payloads)
+            self.nodes += self.payloads + self.rescue_world.nodes
         self._stop = threading.Event()
         self._thread: Optional[threading.Thread] = None
 
@@ -103,13 +124,25 @@ class Fleet:
             for v in self.nodes:
                 v.start()
                 started.append(v)
-        except Exception:
+                if self.px4_instances is not None and self.payloads and v is self.payloads[-1]:
+                    self._wait_for_autopilots()  # the gateway announces slot 0 only once PX4 can fly it
+        except BaseException:
             for v in started:
                 v.stop()
             raise
         self._stop.clear()
         self._thread = threading.Thread(target=self._physics_loop, name="sitl-physics", daemon=True)
         self._thread.start()
+
+    def _wait_for_autopilots(self, timeout_s: float = 60.0) -> None:
+        """Until every PX4 has set its home (its estimator holds a global position: it can arm)."""
+        deadline = time.monotonic() + timeout_s
+        while not all(p.autopilot_position.home_seen for p in self.payloads):
+            if time.monotonic() > deadline:
+                late = [f"uav{i}" for i, p in enumerate(self.payloads) if not p.autopilot_position.home_seen]
+                raise Px4Error(f"no home position from the PX4 of {', '.join(late)} within {timeout_s:g} s "
+                                   f"on udp {PX4_PAYLOAD_REMOTE}+i")
+            time.sleep(0.1)
 
     def stop(self) -> None:
         self._stop.set()

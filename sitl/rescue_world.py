@@ -11,7 +11,7 @@ two MAVLink systems beside the UAVs (`sitl.stations`; DESIGN.md, MAVLink contrac
 * the **airship** (sysid 200, ``MAV_TYPE_AIRSHIP``) hovers at its station and
   streams its position.
 
-Each UAV's payload (`sitl.payload`) accepts RESCUE_OFFLOAD_COMMAND for the current slot. When every UAV
+Each UAV's payload component (`sitl.payload`) accepts RESCUE_OFFLOAD_COMMAND for the current slot. When every UAV
 still answering has sent its command (or `SLOT_GRACE_S` of wall time after the
 first), the slot's tasks start together, with the airship's bandwidth and
 compute shared among its users (S7, S13). Each task is executed with
@@ -99,7 +99,8 @@ class MissionWorld:
         self.world = World(scenario, 1, seed)
         self.failures = dict(failures or {})  # uav index -> slot at which it stops answering
         self.vehicles: list = []
-        self.payloads: list = []  # the vehicles' rescue payloads, index u
+        self.payloads: list = []  # the UAVs' rescue payloads, index u
+        self.payload_nodes: list = []  # their MAVLink components
         self.lock = threading.RLock()
         self.tasks: dict[int, Task] = {}  # uav index -> this slot's task
         self._first_command_wall: Optional[float] = None
@@ -115,13 +116,16 @@ class MissionWorld:
 
         self.scene = BulletScene(self.world)  # pybullet DIRECT: the solids, GERs, airship and UAVs
 
-    def attach(self, vehicles: list) -> None:
-        """Bind the fleet's UAVs (index u = sysid − 1) to this world: their payloads run its
-        tasks, its energies drive their batteries."""
+    def attach(self, vehicles: list, payloads: list) -> None:
+        """Bind the fleet's UAVs (index u = sysid − 1) to this world: their payload components
+        (`sitl.payload.PayloadNode`) run its tasks, its energies drive the builtin autopilots'
+        batteries (`vehicles`; empty when the autopilots are PX4s with batteries of their own)."""
         self.vehicles = vehicles
-        self.payloads = [v.payload for v in vehicles]
+        self.payloads = [p.payload for p in payloads]
+        self.payload_nodes = payloads
+        for p in self.payloads:
+            p.world = self
         for u, v in enumerate(vehicles):
-            v.payload.world = self
             v.energy_used_wh = functools.partial(self.energy_used_wh, u)
         self._apply_failures()
 
@@ -215,7 +219,7 @@ class MissionWorld:
             for p in self.payloads:
                 p.sample()
             if not self._running and self.tasks:
-                answering = [u for u, v in enumerate(self.vehicles) if v.answering]
+                answering = [u for u, n in enumerate(self.payload_nodes) if n.answering]
                 waited = time.monotonic() - (self._first_command_wall or time.monotonic())
                 if all(u in self.tasks for u in answering) or waited > SLOT_GRACE_S:
                     self._start_slot()  # at the end of this step: tasks run from the next one
@@ -347,7 +351,8 @@ class MissionWorld:
         self.scene.set_uav_positions(np.array([p.position() for p in self.payloads]))
         for u, v in enumerate(self.vehicles):
             v.flight.battery = self.battery_fraction(u)
-            self.payloads[u].new_leg()
+        for p in self.payloads:
+            p.new_leg()
         self.tasks = {}
         self._first_command_wall = None
         self._running = False
@@ -355,7 +360,9 @@ class MissionWorld:
 
     def _apply_failures(self) -> None:
         for u, slot in self.failures.items():
-            v = self.vehicles[u] if 0 <= u < len(self.vehicles) else None
-            if v is not None and self.world.slot >= slot and v.answering:
+            p = self.payload_nodes[u] if 0 <= u < len(self.payload_nodes) else None
+            if p is not None and self.world.slot >= slot and p.answering:
                 log.warning("uav%d: fault injected at slot %d: it stops answering", u, self.world.slot)
-                v.go_silent()
+                p.go_silent()  # the whole system: payload and (builtin) autopilot
+                if u < len(self.vehicles):
+                    self.vehicles[u].go_silent()

@@ -17,7 +17,8 @@ unmodified:
   mission, fence and rally lists;
 * a small parameter server (PX4 names; INT32 values byte-wise encoded as PX4
   does), PING and TIMESYNC;
-* the rescue payload (`sitl.payload`): RESCUE_OFFLOAD_COMMAND, RESCUE_UAV_STATE.
+* nothing of the rescue mission: the payload (`sitl.payload`) is a component of its
+  own beside the autopilot, as it is beside a PX4.
 
 Sockets (PX4 convention, see DESIGN.md "MAVLink contract"): UAV i (0-based) has
 sysid i+1 and a UDP socket bound to ``local_port`` (0 = ephemeral); it *sends* its
@@ -48,7 +49,6 @@ from sitl.model.geodesy import Geodesy
 
 from .clock import SimClock
 from .flight import FlightModel, normalise_mode
-from .payload import RescuePayload
 from .services import CommandServer, MavNode, MissionServer, ParamServer, Telemetry
 from .services.frames import GLOBAL_FRAMES_AMSL, finite
 from .services.link import answer_timesync
@@ -124,7 +124,7 @@ PARAM_BOUNDS: dict[str, tuple[float, float]] = {
     "MAV_SYS_ID": (1, 250),
     "SYS_AUTOSTART": (0, 9999999),
 }
-# default stream rates, Hz of wall-clock time (the rescue payload adds RESCUE_UAV_STATE)
+# default stream rates, Hz of wall-clock time
 DEFAULT_STREAMS: dict[int, float] = {
     mavlink.MAVLINK_MSG_ID_HEARTBEAT: 1.0,
     mavlink.MAVLINK_MSG_ID_SYS_STATUS: 2.0,
@@ -179,7 +179,6 @@ class Vehicle(MavNode):
         self.energy_used_wh: Optional[Callable[[], float]] = None
         """The mission energy (Wh, SPEC §6) when a rescue world accounts it; else a nominal battery drain."""
         self._provide_streams()
-        self.payload = RescuePayload(self, self.telemetry, position=lambda: self.flight.pos)
         self._serve_commands()
         self.on("TIMESYNC", answer_timesync(self))
         self.on("SET_MODE", self._h_set_mode)

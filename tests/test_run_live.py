@@ -129,11 +129,12 @@ def test_every_raw_frame_parses_with_a_valid_crc_and_counts_match_both_sides(tin
             "ger-gateway": ("ger-gateway201", base - 10), "airship": ("airship200", base - 9)}
     for link, (node, port) in addr.items():
         key = f"127.0.0.1:{port}"
+        nodes = [node, "payload" + node[3:]] if node.startswith("uav") else [node]  # a UAV: two components
         # what the SITL sent to the controller's link = what the recording holds as received …
-        assert counts[link]["rx"] == stats[node]["tx_frames"][key], link
+        assert counts[link]["rx"] == sum(stats[n]["tx_frames"].get(key, 0) for n in nodes), link
         # … and what the controller sent = what the SITL received from it
-        assert counts[link]["tx"] == stats[node]["rx_frames"].get(key, 0), link
-        assert stats[node]["rx_bad"] == 0
+        assert counts[link]["tx"] == sum(stats[n]["rx_frames"].get(key, 0) for n in nodes), link
+        assert all(stats[n]["rx_bad"] == 0 for n in nodes)
     assert counts["uav0"]["tx"] > 0 and counts["ger-gateway"]["rx"] > 0
     assert out["summary"]["frames"] == {k: v for k, v in counts.items()}
 
@@ -160,8 +161,10 @@ def test_decisions_channel_matches_the_summary_and_the_slot_model(tiny_run):
 
 def test_ground_station_sees_every_vehicle_and_the_current_mission(tiny_run):
     msgs = tiny_run["gcs"]
-    beats = {m.get_srcSystem(): m.type for m in msgs if m.get_type() == "HEARTBEAT"}
-    assert beats.get(1) == beats.get(2) == mavlink.MAV_TYPE_QUADROTOR
+    beats = {(m.get_srcSystem(), m.get_srcComponent()): m.type for m in msgs if m.get_type() == "HEARTBEAT"}
+    assert beats.get((1, 1)) == beats.get((2, 1)) == mavlink.MAV_TYPE_QUADROTOR
+    assert beats.get((1, 191)) == beats.get((2, 191)) == mavlink.MAV_TYPE_ONBOARD_CONTROLLER  # the payloads
+    beats = {s: t for (s, c), t in beats.items() if c == 1}
     assert beats.get(200) == mavlink.MAV_TYPE_AIRSHIP and beats.get(201) == mavlink.MAV_TYPE_GROUND_ROVER
     assert {m.get_srcSystem() for m in msgs if m.get_type() == "GLOBAL_POSITION_INT"} >= {1, 2}
     assert {m.get_srcSystem() for m in msgs if m.get_type() == "MISSION_CURRENT" and m.total > 0} == {1, 2}

@@ -17,7 +17,7 @@ import pytest
 
 from mavlink_bridge.dialect import rescue as mavlink
 from ports import free_port_block
-from mavlink_bridge.contract import AIRSHIP_SYSID, GATEWAY_SYSID
+from mavlink_bridge.contract import AIRSHIP_SYSID, GATEWAY_SYSID, PAYLOAD_COMPID
 from sitl.model import channel, latency
 from sitl.model import scenario as scenario_mod
 from sitl.model.world import World, link_gain, uav_start_positions
@@ -31,7 +31,8 @@ SCN = scenario_mod.load("tiny")
 
 
 class Client:
-    """One socket per system link, bound where the system sends; a pymavlink parser each."""
+    """One socket per system link, bound where the system sends; a pymavlink parser each. A frame
+    goes to the address of the component it is addressed to (a UAV's payload has its own socket)."""
 
     def __init__(self, base: int, key: bytes | None = None, src: int = 250):
         self.links = {}
@@ -42,7 +43,7 @@ class Client:
             s.setblocking(False)
             p = mavlink.MAVLink(None, src, 190)
             p.robust_parsing = True
-            self.links[name] = [s, p, None]
+            self.links[name] = [s, p, {}]
         self.enc = mavlink.MAVLink(None, src, 190)
         self.history: list = []
         if key is not None:
@@ -68,9 +69,9 @@ class Client:
                         data, addr = s.recvfrom(65535)
                     except (socket.timeout, BlockingIOError):
                         break
-                    entry[2] = addr
                     for m in entry[1].parse_buffer(data) or []:
                         if m.get_type() != "BAD_DATA":
+                            entry[2][m.get_srcComponent()] = addr
                             got.append((name, m))
                             self.history.append((name, m))
             if want is not None and want(got):
@@ -78,7 +79,8 @@ class Client:
         return got
 
     def send(self, link: str, msg) -> None:
-        s, _, addr = self.links[link]
+        s, _, addrs = self.links[link]
+        addr = addrs.get(getattr(msg, "target_component", 1) or 1)
         assert addr is not None, f"no frame from {link} yet"
         s.sendto(msg.pack(self.enc), addr)
 
@@ -113,7 +115,7 @@ def test_gateway_and_airship_identities_and_streams(sitl):
            >= {1, 2, GATEWAY_SYSID, AIRSHIP_SYSID}
            and sum(m.get_type() == "RESCUE_OBSTACLE" for _, m in c.history) >= SCN.obstacles.count)
     got = c.history
-    hb = {m.get_srcSystem(): m for _, m in got if m.get_type() == "HEARTBEAT"}
+    hb = {m.get_srcSystem(): m for _, m in got if m.get_type() == "HEARTBEAT" and m.get_srcComponent() == 1}
     assert hb[GATEWAY_SYSID].type == mavlink.MAV_TYPE_GROUND_ROVER
     assert hb[AIRSHIP_SYSID].type == mavlink.MAV_TYPE_AIRSHIP
     assert {hb[s].autopilot for s in (1, 2, GATEWAY_SYSID, AIRSHIP_SYSID)} == {mavlink.MAV_AUTOPILOT_PX4}
@@ -143,7 +145,8 @@ def test_gateway_and_airship_identities_and_streams(sitl):
 def _offload(c, uav: int, task: int, slot=0, area=0, kind=mavlink.RESCUE_TARGET_AIRSHIP, cand=None, ger=-1,
              share=0.0):
     cand = SCN.k_max if cand is None else cand
-    c.send(f"uav{uav}", c.enc.rescue_offload_command_encode(uav + 1, 1, task, slot, area, kind, cand, ger, share))
+    c.send(f"uav{uav}", c.enc.rescue_offload_command_encode(uav + 1, PAYLOAD_COMPID, task, slot, area, kind, cand,
+                                                            ger, share))
 
 
 def _results(c, n, seconds=20.0):
@@ -244,7 +247,7 @@ def test_signing_rejects_unsigned_and_wrongly_signed_commands(sitl):
     from mavlink_bridge.signing import enable_signing
 
     enable_signing(wrong, signing_key("wrong"), sign_outgoing=True)
-    c.links["uav0"][0].sendto(arm(wrong).pack(wrong), c.links["uav0"][2])
+    c.links["uav0"][0].sendto(arm(wrong).pack(wrong), c.links["uav0"][2][1])
     # an unsigned read-only request is still answered (a GCS without the key can watch)
     c.send("uav0", c.enc.param_request_read_encode(1, 1, b"MIS_TAKEOFF_ALT", -1))
     got = c.pump(2.0, lambda g: any(m.get_type() == "PARAM_VALUE" for _, m in g))
@@ -256,7 +259,7 @@ def test_signing_rejects_unsigned_and_wrongly_signed_commands(sitl):
     assert beats and all(m.get_msgbuf()[2] & mavlink.MAVLINK_IFLAG_SIGNED for m in beats)
     signed = mavlink.MAVLink(None, 250, 190)
     enable_signing(signed, key, sign_outgoing=True)
-    c.links["uav0"][0].sendto(arm(signed).pack(signed), c.links["uav0"][2])
+    c.links["uav0"][0].sendto(arm(signed).pack(signed), c.links["uav0"][2][1])
     got = c.pump(2.0, lambda g: any(m.get_type() == "COMMAND_ACK" for _, m in g))
     acks = [m for _, m in got if m.get_type() == "COMMAND_ACK"]
     assert [a.result for a in acks] == [mavlink.MAV_RESULT_ACCEPTED] and uav.armed

@@ -19,6 +19,7 @@ import pytest
 from mcap.reader import make_reader
 
 from ports import free_port_block
+from mavlink_bridge.contract import PAYLOAD_COMPID
 from mavlink_bridge.dialect import rescue as mavlink
 from mavlink_bridge.recorder import Recorder
 from mavlink_bridge.relay import Relay
@@ -441,7 +442,7 @@ def test_offload_results_count_only_for_the_command_sent(tmp_path):
         tel.expect(1, 0, 0)  # task 1 went to uav0 (system 1) in slot 0
         nan = float("nan")
 
-        def result(sysid, task, slot, latency=100.0, e=1.0, compid=1):
+        def result(sysid, task, slot, latency=100.0, e=1.0, compid=PAYLOAD_COMPID):
             mav = mavlink.MAVLink(None, sysid, compid)
             m = mav.rescue_offload_result_encode(task, slot, mavlink.RESCUE_RESULT_OK, 0, -1, 0, 1.0, 0.0,
                                                  latency, 0.0, 0.0, latency, e, e, e, e)
@@ -450,7 +451,7 @@ def test_offload_results_count_only_for_the_command_sent(tmp_path):
         for sysid, link, kw in ((2, links[1], {"task": 1, "slot": 0}),  # another UAV
                                 (1, links[0], {"task": 1, "slot": 1}),  # another slot
                                 (1, links[0], {"task": 2, "slot": 0}),  # a task never sent
-                                (1, links[0], {"task": 1, "slot": 0, "compid": 191}),  # not the autopilot
+                                (1, links[0], {"task": 1, "slot": 0, "compid": 1}),  # not the payload
                                 (1, links[0], {"task": 1, "slot": 0, "latency": nan}),
                                 (1, links[0], {"task": 1, "slot": 0, "latency": -1.0}),
                                 (1, links[0], {"task": 1, "slot": 0, "e": float("inf")})):

@@ -291,6 +291,8 @@ def _drop_none(obj):
 
 PRESETS = ("default", "paper-fig9", "fig10", "large", "tiny")
 
+PRESETS += ("px4-tiny",)  # `tiny` within a PX4 quadrotor's limits (docs/px4.md)
+
 
 def _deep_merge(base: dict, over: dict) -> dict:
     out = dict(base)
