@@ -215,7 +215,6 @@ class Relay:
     def _from_system(self, link: Link, data: bytes, addr) -> None:
         """One datagram on a system's socket: record it raw, keep the frames we trust (see the module
         docstring), hand those to MAVSDK and to the callback."""
-        link.last_rx = time.monotonic()
         self.recorder.raw(link.name, "rx", data)
         trusted = []
         for m in parse_datagram(link.parser, data):
@@ -242,6 +241,7 @@ class Relay:
             trusted.append(m)
         if not trusted:
             return
+        link.last_rx = time.monotonic()  # what a stranger sends keeps no system alive
         to_mavsdk = [m for m in trusted if m.get_srcComponent() == AUTOPILOT_COMPID]
         if link.mavsdk is not None and link.mavsdk_port and to_mavsdk:
             try:

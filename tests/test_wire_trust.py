@@ -13,6 +13,7 @@ import subprocess
 import sys
 import threading
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -178,9 +179,9 @@ def test_a_forged_signature_does_not_move_a_stream_timestamp(fleet_of):
 
 # --------------------------------------------------------------------------- forged results, signed run
 def _flood_results(ports: list[int], stop: threading.Event, sent: list) -> None:
-    """Unsigned RESCUE_OFFLOAD_RESULTs claiming to be each UAV's autopilot: every task a success
+    """Unsigned RESCUE_OFFLOAD_RESULTs claiming to be each UAV's payload: every task a success
     in 0.123 s for 0 Wh."""
-    peers = [Peer(sysid=u + 1, compid=1) for u in range(len(ports))]
+    peers = [Peer(sysid=u + 1, compid=PAYLOAD_COMPID) for u in range(len(ports))]
     try:
         while not stop.is_set():
             for u, port in enumerate(ports):
@@ -238,6 +239,106 @@ def test_forged_unsigned_results_change_no_figure_of_a_signed_run(tmp_path):
         summaries = [json.loads(m.data) for _, _, m in make_reader(f).iter_messages(topics=["/controller/summary"])]
     assert any("dropped" in e and "unsigned" in e for e in events)
     assert summaries and summaries[-1]["rejected"]["uav0"]["unsigned or badly signed"] > 100
+
+
+# --------------------------------------------------------------------------- anything on the wire, during a run
+PX4_STREAM = Path(__file__).parent / "data" / "px4-sih-stream.bin"
+"""Six seconds of a PX4 v1.16 SIH instance's API link (instance 8: system 9), as it came: every datagram
+as a 2-byte big-endian length and its bytes. Unknown ids (8, 380, 411, 436), uint8 arrays (OPEN_DRONE_ID)."""
+
+
+def _px4_datagrams() -> list[bytes]:
+    data, out, i = PX4_STREAM.read_bytes(), [], 0
+    while i < len(data):
+        n = int.from_bytes(data[i:i + 2], "big")
+        out.append(data[i + 2:i + 2 + n])
+        i += 2 + n
+    return out
+
+
+def _garbage(rng: np.random.Generator, px4: list[bytes]) -> list[bytes]:
+    """Datagrams no parser should trust: random bytes, truncated frames, PX4 frames with a flipped CRC or
+    payload byte, MAVLink 1 frames of unknown ids, a frame of another dialect's id, empty datagrams."""
+    out = [b"", TRUNCATED, b"\xfd", b"\xfe\x05"]
+    for _ in range(40):
+        out.append(b"GARBAGE!" + rng.bytes(int(rng.integers(1, 300))))
+        f = bytearray(px4[int(rng.integers(len(px4)))])
+        f[int(rng.integers(10, len(f)))] ^= 0xFF  # a CRC error somewhere in the frame
+        out.append(bytes(f))
+        out.append(px4[int(rng.integers(len(px4)))][: int(rng.integers(1, 12))])  # cut in its header
+        out.append(bytes([0xFE, 4, 0, 7, 1, int(rng.integers(200, 256))]) + rng.bytes(6))  # MAVLink 1, unknown id
+        hdr = bytes([0xFD, 3, 0, 0, 0, 9, 1]) + int(rng.integers(50000, 1 << 24)).to_bytes(3, "little")
+        out.append(hdr + rng.bytes(5))  # MAVLink 2, an id no dialect here knows
+    return out
+
+
+def _inject(ports: list[int], stop: threading.Event, sent: list, garbage_sent: list) -> None:
+    px4 = _px4_datagrams()
+    bad = _garbage(np.random.default_rng(12), px4)
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        k = 0
+        while not stop.is_set():
+            for port in ports:
+                for data in (px4[k % len(px4)], bad[k % len(bad)]):
+                    try:
+                        s.sendto(data, ("127.0.0.1", port))
+                        sent[0] += 1
+                        if data.startswith(b"GARBAGE!"):
+                            garbage_sent.append((port, data))
+                    except OSError:
+                        pass
+            k += 1
+            if k % 20 == 0:
+                time.sleep(0.01)
+    finally:
+        s.close()
+
+
+@pytest.mark.slow
+def test_a_px4_stream_and_garbage_on_every_controller_port_change_no_decision(tmp_path):
+    """A recorded PX4 stream (a foreign system) and garbage arrive on every socket the controller listens
+    on during a whole run: each datagram is recorded raw, foreign frames are counted and not decoded
+    into state, no thread dies (the run completes) and the decisions are the slot model's."""
+    base = free_port_block(above=4, below=10)
+    record = tmp_path / "run.mcap"
+    ports = [base, base + 1, base - 10, base - 9]
+    stop, sent, garbage = threading.Event(), [0], []
+    flood = threading.Thread(target=_inject, args=(ports, stop, sent, garbage), daemon=True)
+    flood.start()
+    try:
+        proc = subprocess.run(
+            [sys.executable, "-m", "controller.cli", "run", "--sitl", "--scenario", "tiny", "--policy", "greedy",
+             "--base-port", str(base), "--gcs", "none", "--record", str(record), "--slots", "2",
+             "--speedup", "100", "--json"], capture_output=True, text=True, timeout=240)
+    finally:
+        stop.set()
+        flood.join(5)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert "Traceback" not in proc.stderr
+    assert sent[0] > 2000
+    out = json.loads(proc.stdout)
+    s = out["summary"]
+    for live, model in zip(s["slots"], out["slot_model"], strict=True):
+        assert (live["areas"], live["target"], live["local_share"]) == (model["area"], model["target"],
+                                                                     model["local_share"])
+        np.testing.assert_allclose(live["latency_s"], model["latency_s"], rtol=5e-3)
+    for link in ("uav0", "uav1", "ger-gateway", "airship"):
+        assert s["rejected"][link]["not from the link's system"] > 100, s["rejected"]
+        assert s["rejected"][link]["malformed"] > 0, s["rejected"]
+    recorded = {}
+    from mavlink_bridge.replay import iter_raw
+
+    for fr in iter_raw(record, "rx"):
+        if fr.data.startswith(b"GARBAGE!"):
+            recorded.setdefault(fr.link, set()).add(fr.data)
+    assert set(recorded) == {"uav0", "uav1", "ger-gateway", "airship"}
+    by_port = {base: "uav0", base + 1: "uav1", base - 10: "ger-gateway", base - 9: "airship"}
+    sent_by_link = {}
+    for port, data in garbage:
+        sent_by_link.setdefault(by_port[port], set()).add(data)
+    for link, got in recorded.items():
+        assert got <= sent_by_link[link]  # byte for byte as it came
 
 
 # --------------------------------------------------------------------------- exposure and floods
