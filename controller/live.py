@@ -46,6 +46,7 @@ from .telemetry import Telemetry
 LOST_AFTER_S = 1.5  # wall: a UAV silent this long is lost (well inside the 3 s it must be noticed in)
 RESEND_S = 1.0  # wall: an offload command without a result is sent again after this long
 MIN_WAIT_S = 10.0  # wall: no wait gives up sooner, however fast the SITL runs
+LEG_END_M = 15.0  # a leg has ended once its last item is reached within this of its end (PX4's NAV_ACC_RAD is 10 m)
 TARGET_NAMES = {mavlink.RESCUE_TARGET_LOCAL: "local", mavlink.RESCUE_TARGET_GER: "ger",
                 mavlink.RESCUE_TARGET_AIRSHIP: "airship"}
 
@@ -306,7 +307,7 @@ class LiveController:
         self.recorder.log("info", f"slot {slot}: areas {areas[0].tolist()}, targets {names}")
 
         # upload and start each leg
-        legs = {}
+        legs, ends = {}, {}
         for n, i in enumerate(alive):
             items = self._leg_items(plan.path[0, n, 0], plan.speed[0, n, 0])
             self.tel.uavs[i].reached = -1
@@ -317,6 +318,7 @@ class LiveController:
             self.tel.uavs[i].mission_complete = False
             await self._leg_started(i, mis)
             legs[i] = len(items) - 1
+            ends[i] = plan.path[0, n, 0][-1]
             self._status(i, area=str(int(areas[0, i])), target=names[i], share=f"{share[0, i]:.3f}",
                          state="flying")
         self.log(f"slot {slot}: legs started, areas {areas[0].tolist()}, targets {names}")
@@ -332,7 +334,7 @@ class LiveController:
                 u = self.tel.uavs[i]
                 if not self.alive[i]:
                     legs.pop(i)
-                elif u.reached >= legs[i] or u.mission_complete:
+                elif (u.reached >= legs[i] or u.mission_complete) and self._near(i, ends[i]):
                     legs.pop(i)
                     sent[i], msg = self._offload(i, slot, areas[0, i], target[0, i], share[0, i], k_max)
                     commands[i] = [msg, now]
@@ -362,6 +364,16 @@ class LiveController:
             self.recorder.log("warning", f"uav{i}: not in AUTO.MISSION 1 s after its leg started; starting again")
             await _retry(mis.start_mission, f"start the leg of uav{i}")
         raise LiveError(f"uav{i} did not switch to AUTO.MISSION for its leg")
+
+    def _near(self, i: int, xy) -> bool:
+        """Whether UAV i is within LEG_END_M of `xy` (ENU). A leg's end is where the UAV is, not only what it
+        reported: PX4 repeats MISSION_ITEM_REACHED for a while, and a repeat about the previous leg's last
+        item can arrive after the next leg started."""
+        u = self.tel.uavs[i]
+        if not (math.isfinite(u.lat) and math.isfinite(u.lon)):
+            return False
+        e, n, _ = self.geodesy.to_enu(u.lat, u.lon, self.geodesy.h0)
+        return math.hypot(e - float(xy[0]), n - float(xy[1])) <= LEG_END_M
 
     def _results_in(self, sent: dict) -> bool:
         return all(task in self.tel.results or not self.alive[i] for i, task in sent.items())

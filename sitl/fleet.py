@@ -104,6 +104,8 @@ class Fleet:
                                        local_port=PX4_PAYLOAD_REMOTE + n,
                                        autopilot_addr=("127.0.0.1", PX4_PAYLOAD_LOCAL + n), **kw)
                 self.payloads.append(node)
+            if px4_instances is not None:
+                self.rescue_world.grace_sim_s = scenario.episode.slot_s
             self.rescue_world.attach(self.vehicles, self.payloads)
             self.nodes += self.payloads + self.rescue_world.nodes
         self._stop = threading.Event()

@@ -11,9 +11,9 @@ two MAVLink systems beside the UAVs (`sitl.stations`; DESIGN.md, MAVLink contrac
 * the **airship** (sysid 200, ``MAV_TYPE_AIRSHIP``) hovers at its station and
   streams its position.
 
-Each UAV's payload component (`sitl.payload`) accepts RESCUE_OFFLOAD_COMMAND for the current slot. When every UAV
-still answering has sent its command (or `SLOT_GRACE_S` of wall time after the
-first), the slot's tasks start together, with the airship's bandwidth and
+Each UAV's payload component (`sitl.payload`) accepts RESCUE_OFFLOAD_COMMAND for the current slot.
+When every UAV still answering has sent its command (or `SLOT_GRACE_S` of wall time after the
+first, and `grace_sim_s` of simulated time beside PX4s), the slot's tasks start together, with the airship's bandwidth and
 compute shared among its users (S7, S13). Each task is executed with
 `sitl.model`'s equations on the live geometry:
 
@@ -104,6 +104,10 @@ class MissionWorld:
         self.lock = threading.RLock()
         self.tasks: dict[int, Task] = {}  # uav index -> this slot's task
         self._first_command_wall: Optional[float] = None
+        self._first_command_sim: Optional[float] = None
+        self.grace_sim_s = 0.0
+        """Simulated seconds a slot also waits for late commands: PX4s fly their legs in different times
+        (acceleration, their own speed limits), the builtin autopilots all in exactly slot_s."""
         self._running = False
         self.results_sent = 0
         self._last_result: dict[int, tuple] = {}  # uav index -> (task_id, its result frame)
@@ -211,6 +215,7 @@ class MissionWorld:
                                  float(msg.local_share), addr)
             if self._first_command_wall is None:
                 self._first_command_wall = time.monotonic()
+                self._first_command_sim = self.clock.time
 
     # -- physics ------------------------------------------------------------------------
     def step(self, dt: float) -> None:
@@ -221,7 +226,9 @@ class MissionWorld:
             if not self._running and self.tasks:
                 answering = [u for u, n in enumerate(self.payload_nodes) if n.answering]
                 waited = time.monotonic() - (self._first_command_wall or time.monotonic())
-                if all(u in self.tasks for u in answering) or waited > SLOT_GRACE_S:
+                waited_sim = self.clock.time - (self._first_command_sim or self.clock.time)
+                if all(u in self.tasks for u in answering) or (waited > SLOT_GRACE_S
+                                                               and waited_sim >= self.grace_sim_s):
                     self._start_slot()  # at the end of this step: tasks run from the next one
                     return
             if self._running:
@@ -355,6 +362,7 @@ class MissionWorld:
             p.new_leg()
         self.tasks = {}
         self._first_command_wall = None
+        self._first_command_sim = None
         self._running = False
         self._apply_failures()
 
