@@ -116,13 +116,15 @@ def _command_links_work(bin_dir: Path) -> bool:
 
 
 class Px4Sitl:
-    """`count` PX4 SIH instances (0 … count − 1), homes in geodetic coordinates; see the module docstring."""
+    """One PX4 SIH instance per home (geodetic), numbered from `first_instance` (UAV i of a run is instance i;
+    a test of one autopilot may take another number); see the module docstring."""
 
     def __init__(self, build: Path, homes: list[tuple[float, float, float]], *, speed: float,
-                 airframe: int = SIH_QUAD_AIRFRAME, keep_workdir: bool = False, v_max: Optional[float] = None):
+                 airframe: int = SIH_QUAD_AIRFRAME, keep_workdir: bool = False, v_max: Optional[float] = None,
+                 first_instance: int = 0):
         self.build = Path(build).resolve()
         self.homes = homes
-        self.instances = list(range(len(homes)))
+        self.instances = list(range(first_instance, first_instance + len(homes)))
         self.speed = float(speed)
         self.airframe = airframe
         self.keep_workdir = keep_workdir
@@ -158,7 +160,7 @@ class Px4Sitl:
         return own
 
     def _env(self, n: int) -> dict:
-        lat, lon, alt = self.homes[n]
+        lat, lon, alt = self.homes[self.instances.index(n)]
         env = {k: v for k, v in os.environ.items() if not k.startswith("PX4_")}
         env.update(PX4_SIMULATOR="sihsim", PX4_SYS_AUTOSTART=str(self.airframe),
                    PX4_SIM_SPEED_FACTOR=f"{self.speed:g}", PX4_HOME_LAT=f"{lat:.8f}", PX4_HOME_LON=f"{lon:.8f}",
@@ -190,7 +192,7 @@ class Px4Sitl:
             for n in self.instances:
                 self._wait_ready(n)
                 self._configure(n)
-                vel_max = self.limits[n]["MPC_XY_VEL_MAX"]
+                vel_max = self.limits[-1]["MPC_XY_VEL_MAX"]
                 if self.v_max is not None and self.v_max > vel_max:
                     raise Px4Error(f"uav.v_max = {self.v_max:g} m/s: PX4 instance {n} flies at most MPC_XY_VEL_MAX "
                                    f"= {vel_max:g} m/s; use a scenario within it (px4-tiny, docs/px4.md)")
@@ -200,7 +202,8 @@ class Px4Sitl:
 
     def _wait_ready(self, n: int) -> None:
         deadline = time.monotonic() + START_TIMEOUT_S
-        proc, log = self.procs[n], self.logs[n]
+        k = self.instances.index(n)
+        proc, log = self.procs[k], self.logs[k]
         while True:
             text = log.read_text(errors="replace") if log.exists() else ""
             if READY_LINE in text:
@@ -244,7 +247,7 @@ class Px4Sitl:
 
     def log_tail(self, n: int, lines: int = 5) -> str:
         try:
-            return "\n".join(self.logs[n].read_text(errors="replace").splitlines()[-lines:])
+            return "\n".join(self.logs[self.instances.index(n)].read_text(errors="replace").splitlines()[-lines:])
         except (OSError, IndexError):
             return ""
 
