@@ -187,7 +187,7 @@ class Px4Sitl:
                     self.procs.append(subprocess.Popen(
                         [str(px4), "-d", "-i", str(n), "-w", str(wd), str(self.build / "etc")], cwd=wd,
                         env=self._env(n), stdin=subprocess.DEVNULL, stdout=out, stderr=subprocess.STDOUT,
-                        start_new_session=True))
+                        process_group=0))  # its own group: stop() ends PX4 and its children together
                 self.logs.append(log)
             for n in self.instances:
                 self._wait_ready(n)
