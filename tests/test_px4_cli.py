@@ -74,8 +74,10 @@ def test_a_build_that_does_not_start_is_refused_and_leaves_nothing(tmp_path):
                            "--px4", str(build), "--scenario", "px4-tiny", "--policy", "greedy", "--gcs", "none",
                            "--speedup", "5", "--record", str(record)], capture_output=True, text=True, timeout=120)
     lines = [ln for ln in proc.stderr.splitlines() if ln.strip()]
-    assert proc.returncode == 2, proc.stderr[-2000:]
-    assert len(lines) == 1 and "did not start" in lines[0] and "cannot run here" in lines[0], proc.stderr
+    assert proc.returncode == 2 and "Traceback" not in proc.stderr, proc.stderr[-2000:]
+    # `run` announces itself first; the refusal is then one line: PX4 itself was the thing that could not start
+    errors = [ln for ln in lines if not ln.startswith("run: ")]
+    assert len(errors) == 1 and "did not start" in errors[0] and "cannot run here" in errors[0], proc.stderr
     assert not record.exists()  # nothing recorded: refused before the recording opened
 
 
