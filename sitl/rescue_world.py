@@ -13,8 +13,8 @@ two MAVLink systems beside the UAVs (`sitl.stations`; DESIGN.md, MAVLink contrac
 
 Each UAV's payload component (`sitl.payload`) accepts RESCUE_OFFLOAD_COMMAND for the current slot.
 When every UAV still answering has sent its command (or `SLOT_GRACE_S` of wall time after the
-first, and `grace_sim_s` of simulated time beside PX4s), the slot's tasks start together, with the airship's bandwidth and
-compute shared among its users (S7, S13). Each task is executed with
+first, and `grace_sim_s` of simulated time beside PX4s), the slot's tasks start together, with
+the airship's bandwidth and compute shared among its users (S7, S13). Each task is executed with
 `sitl.model`'s equations on the live geometry:
 
 * T^loc = ς D C / f_u (S10);

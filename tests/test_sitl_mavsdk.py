@@ -474,7 +474,9 @@ def test_rescue_ctl_sitl_subprocess_serves_every_uav_and_stops_on_sigterm():
         # UAV 1 (sysid 2) on its own port, through a bare pymavlink link.
         link = mavutil.mavlink_connection(f"udpin:0.0.0.0:{base + 1}", source_system=250)
         try:
-            hb = link.recv_match(type="HEARTBEAT", blocking=True, timeout=10)
+            # the autopilot's heartbeat (component 1; the rescue payload beside it is component 191)
+            hb = link.recv_match(type="HEARTBEAT", blocking=True, timeout=10,
+                                 condition="HEARTBEAT.get_srcComponent() == 1")
             assert hb is not None and hb.get_srcSystem() == 2
             assert hb.autopilot == mavlink.MAV_AUTOPILOT_PX4
         finally:
