@@ -32,7 +32,7 @@ import numpy as np
 from mavlink_bridge.dialect import rescue as mavlink
 from mavlink_bridge.relay import Relay
 from mavlink_bridge.contract import (AIRSHIP_PORT_OFFSET, AIRSHIP_SYSID, GATEWAY_PORT_OFFSET, GATEWAY_SYSID,
-                                     digest64)
+                                     MODE_MISSION, PAYLOAD_COMPID, digest64)
 from sitl.model import energy
 from sitl.model.geodesy import Geodesy
 from sitl.model.legs import plan_legs
@@ -46,6 +46,7 @@ from .telemetry import Telemetry
 LOST_AFTER_S = 1.5  # wall: a UAV silent this long is lost (well inside the 3 s it must be noticed in)
 RESEND_S = 1.0  # wall: an offload command without a result is sent again after this long
 MIN_WAIT_S = 10.0  # wall: no wait gives up sooner, however fast the SITL runs
+LEG_END_M = 15.0  # a leg has ended once its last item is reached within this of its end (PX4's NAV_ACC_RAD is 10 m)
 TARGET_NAMES = {mavlink.RESCUE_TARGET_LOCAL: "local", mavlink.RESCUE_TARGET_GER: "ger",
                 mavlink.RESCUE_TARGET_AIRSHIP: "airship"}
 
@@ -263,6 +264,9 @@ class LiveController:
         seen = {i: tel.uavs[i].positions for i in self._alive_idx()}  # positions may lag the landed state
         await self._until(lambda: all(tel.uavs[i].positions >= seen[i] + 2 for i in self._alive_idx()),
                           "positions after take-off")
+        # in the air is not at H: PX4 climbs at MPC_TKO_SPEED (1.5 m/s); a UAV holds once it stops climbing
+        await self._until(lambda: all(tel.uavs[i].rel_alt > alt - 0.5 or abs(tel.uavs[i].climb_rate) < 0.1
+                                      for i in self._alive_idx()), "the take-off climb")
         # MAVSDK sets MIS_TAKEOFF_ALT only once it has identified the autopilot as PX4; before that it keeps
         # the altitude to itself and may send it in NAV_TAKEOFF's param7, which PX4 reads as AMSL (seen in CI:
         # a UAV held at 0.5 m). A UAV holding below H is sent on up with a reposition (DO_REPOSITION).
@@ -306,7 +310,7 @@ class LiveController:
         self.tel.record_fleet()
 
         # upload and start each leg
-        legs = {}
+        legs, ends = {}, {}
         for n, i in enumerate(alive):
             items = self._leg_items(plan.path[0, n, 0], plan.speed[0, n, 0])
             self.tel.uavs[i].reached = -1
@@ -315,7 +319,9 @@ class LiveController:
             await _retry(mis.start_mission, f"start the leg of uav{i}")
             # frames are relayed in order: every MISSION_CURRENT seen from here on is about this leg
             self.tel.uavs[i].mission_complete = False
+            await self._leg_started(i, mis)
             legs[i] = len(items) - 1
+            ends[i] = plan.path[0, n, 0][-1]
             self._status(i, area=str(int(areas[0, i])), target=names[i], share=f"{share[0, i]:.3f}",
                          state="flying")
         self.log(f"slot {slot}: legs started, areas {areas[0].tolist()}, targets {names}")
@@ -331,7 +337,7 @@ class LiveController:
                 u = self.tel.uavs[i]
                 if not self.alive[i]:
                     legs.pop(i)
-                elif u.reached >= legs[i] or u.mission_complete:
+                elif (u.reached >= legs[i] or u.mission_complete) and self._near(i, ends[i]):
                     legs.pop(i)
                     sent[i], msg = self._offload(i, slot, areas[0, i], target[0, i], share[0, i], k_max)
                     commands[i] = [msg, now]
@@ -347,6 +353,30 @@ class LiveController:
                                 f"waiting for the {'legs' if legs else 'offload results'} of {names}")
             await asyncio.sleep(0.02)
         self._finish_slot(slot, areas, target, names, share, sent)
+
+    async def _leg_started(self, i: int, mis) -> None:
+        """PX4 may acknowledge MISSION_START and still keep its mode ("Switching to Mission is currently not
+        available": it checks a new mission a cycle after the upload): start again until the UAV flies it."""
+        u = self.tel.uavs[i]
+        for _ in range(10):
+            t0 = time.monotonic()
+            while time.monotonic() - t0 < 1.0:
+                if u.mode == MODE_MISSION or u.reached >= 0 or u.mission_complete or not self.alive[i]:
+                    return
+                await asyncio.sleep(0.02)
+            self.recorder.log("warning", f"uav{i}: not in AUTO.MISSION 1 s after its leg started; starting again")
+            await _retry(mis.start_mission, f"start the leg of uav{i}")
+        raise LiveError(f"uav{i} did not switch to AUTO.MISSION for its leg")
+
+    def _near(self, i: int, xy) -> bool:
+        """Whether UAV i is within LEG_END_M of `xy` (ENU). A leg's end is where the UAV is, not only what it
+        reported: PX4 repeats MISSION_ITEM_REACHED for a while, and a repeat about the previous leg's last
+        item can arrive after the next leg started."""
+        u = self.tel.uavs[i]
+        if not (math.isfinite(u.lat) and math.isfinite(u.lon)):
+            return False
+        e, n, _ = self.geodesy.to_enu(u.lat, u.lon, self.geodesy.h0)
+        return math.hypot(e - float(xy[0]), n - float(xy[1])) <= LEG_END_M
 
     def _results_in(self, sent: dict) -> bool:
         return all(task in self.tel.results or not self.alive[i] for i, task in sent.items())
@@ -379,8 +409,8 @@ class LiveController:
         else:
             kind, ger = mavlink.RESCUE_TARGET_GER, int(self.cell_gers[area, target])
         link = self.uav_links[i]
-        msg = link.encoder.rescue_offload_command_encode(i + 1, 1, self._task_id, slot, int(area), kind,
-                                                         int(target), ger, float(share))
+        msg = link.encoder.rescue_offload_command_encode(i + 1, PAYLOAD_COMPID, self._task_id, slot, int(area),
+                                                         kind, int(target), ger, float(share))
         self.tel.expect(self._task_id, i, slot)
         self.tel.offloading(i, self._task_id, kind, ger)
         self.relay.send(link, msg)

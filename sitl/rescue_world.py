@@ -11,10 +11,10 @@ two MAVLink systems beside the UAVs (`sitl.stations`; DESIGN.md, MAVLink contrac
 * the **airship** (sysid 200, ``MAV_TYPE_AIRSHIP``) hovers at its station and
   streams its position.
 
-Each UAV's payload (`sitl.payload`) accepts RESCUE_OFFLOAD_COMMAND for the current slot. When every UAV
-still answering has sent its command (or `SLOT_GRACE_S` of wall time after the
-first), the slot's tasks start together, with the airship's bandwidth and
-compute shared among its users (S7, S13). Each task is executed with
+Each UAV's payload component (`sitl.payload`) accepts RESCUE_OFFLOAD_COMMAND for the current slot.
+When every UAV still answering has sent its command (or `SLOT_GRACE_S` of wall time after the
+first, and `grace_sim_s` of simulated time beside PX4s), the slot's tasks start together, with
+the airship's bandwidth and compute shared among its users (S7, S13). Each task is executed with
 `sitl.model`'s equations on the live geometry:
 
 * T^loc = ς D C / f_u (S10);
@@ -99,10 +99,15 @@ class MissionWorld:
         self.world = World(scenario, 1, seed)
         self.failures = dict(failures or {})  # uav index -> slot at which it stops answering
         self.vehicles: list = []
-        self.payloads: list = []  # the vehicles' rescue payloads, index u
+        self.payloads: list = []  # the UAVs' rescue payloads, index u
+        self.payload_nodes: list = []  # their MAVLink components
         self.lock = threading.RLock()
         self.tasks: dict[int, Task] = {}  # uav index -> this slot's task
         self._first_command_wall: Optional[float] = None
+        self._first_command_sim: Optional[float] = None
+        self.grace_sim_s = 0.0
+        """Simulated seconds a slot also waits for late commands: PX4s fly their legs in different times
+        (acceleration, their own speed limits), the builtin autopilots all in exactly slot_s."""
         self._running = False
         self.results_sent = 0
         self._last_result: dict[int, tuple] = {}  # uav index -> (task_id, its result frame)
@@ -115,13 +120,16 @@ class MissionWorld:
 
         self.scene = BulletScene(self.world)  # pybullet DIRECT: the solids, GERs, airship and UAVs
 
-    def attach(self, vehicles: list) -> None:
-        """Bind the fleet's UAVs (index u = sysid − 1) to this world: their payloads run its
-        tasks, its energies drive their batteries."""
+    def attach(self, vehicles: list, payloads: list) -> None:
+        """Bind the fleet's UAVs (index u = sysid − 1) to this world: their payload components
+        (`sitl.payload.PayloadNode`) run its tasks, its energies drive the builtin autopilots'
+        batteries (`vehicles`; empty when the autopilots are PX4s with batteries of their own)."""
         self.vehicles = vehicles
-        self.payloads = [v.payload for v in vehicles]
+        self.payloads = [p.payload for p in payloads]
+        self.payload_nodes = payloads
+        for p in self.payloads:
+            p.world = self
         for u, v in enumerate(vehicles):
-            v.payload.world = self
             v.energy_used_wh = functools.partial(self.energy_used_wh, u)
         self._apply_failures()
 
@@ -207,6 +215,7 @@ class MissionWorld:
                                  float(msg.local_share), addr)
             if self._first_command_wall is None:
                 self._first_command_wall = time.monotonic()
+                self._first_command_sim = self.clock.time
 
     # -- physics ------------------------------------------------------------------------
     def step(self, dt: float) -> None:
@@ -215,9 +224,11 @@ class MissionWorld:
             for p in self.payloads:
                 p.sample()
             if not self._running and self.tasks:
-                answering = [u for u, v in enumerate(self.vehicles) if v.answering]
+                answering = [u for u, n in enumerate(self.payload_nodes) if n.answering]
                 waited = time.monotonic() - (self._first_command_wall or time.monotonic())
-                if all(u in self.tasks for u in answering) or waited > SLOT_GRACE_S:
+                waited_sim = self.clock.time - (self._first_command_sim or self.clock.time)
+                if all(u in self.tasks for u in answering) or (waited > SLOT_GRACE_S
+                                                               and waited_sim >= self.grace_sim_s):
                     self._start_slot()  # at the end of this step: tasks run from the next one
                     return
             if self._running:
@@ -347,15 +358,19 @@ class MissionWorld:
         self.scene.set_uav_positions(np.array([p.position() for p in self.payloads]))
         for u, v in enumerate(self.vehicles):
             v.flight.battery = self.battery_fraction(u)
-            self.payloads[u].new_leg()
+        for p in self.payloads:
+            p.new_leg()
         self.tasks = {}
         self._first_command_wall = None
+        self._first_command_sim = None
         self._running = False
         self._apply_failures()
 
     def _apply_failures(self) -> None:
         for u, slot in self.failures.items():
-            v = self.vehicles[u] if 0 <= u < len(self.vehicles) else None
-            if v is not None and self.world.slot >= slot and v.answering:
+            p = self.payload_nodes[u] if 0 <= u < len(self.payload_nodes) else None
+            if p is not None and self.world.slot >= slot and p.answering:
                 log.warning("uav%d: fault injected at slot %d: it stops answering", u, self.world.slot)
-                v.go_silent()
+                p.go_silent()  # the whole system: payload and (builtin) autopilot
+                if u < len(self.vehicles):
+                    self.vehicles[u].go_silent()
