@@ -246,7 +246,8 @@ def sitl_command(
     """Run the SITL (UAVs, GER gateway, airship; MAVLink 2 over UDP, PX4 identities) until SIGINT or SIGTERM."""
     import signal
 
-    from mavlink_bridge.contract import AIRSHIP_PORT_OFFSET, AIRSHIP_SYSID, GATEWAY_PORT_OFFSET, GATEWAY_SYSID
+    from mavlink_bridge.contract import (AIRSHIP_PORT_OFFSET, AIRSHIP_SYSID, GATEWAY_PORT_OFFSET, GATEWAY_SYSID,
+                                         uav_port)
     from sitl.model.world import uav_start_positions
     from sitl.fleet import Fleet
 
@@ -256,10 +257,10 @@ def sitl_command(
     if not 1.0 <= physics_hz <= 1000.0:
         raise UsageProblem(f"--physics-hz = {physics_hz}: must be in 1…1000")
     scn = scenario_mod.load(scenario)
-    base_port_room(base_port, scn.uav.count)
     if stats is not None:
         new_file("--stats", stats)
     gcs_addr = _host_port("--gcs", gcs)
+    base_port_room(base_port, scn.uav.count, gcs_addr)
     failures = _failures(fail, scn.uav.count)
     z = scn.zone
     fleet = Fleet(scn.uav.count, speedup=speedup, base_port=base_port, gcs=gcs_addr,
@@ -278,8 +279,8 @@ def sitl_command(
             print(f"sitl: scenario {scn.name}, seed {seed}, {scn.uav.count} UAVs, {scn.ger.count} GERs, "
                   f"speed-up {speedup:g}", flush=True)
             for i, v in enumerate(fleet.vehicles):
-                print(f"  uav{i}: sysid {i + 1} (PX4 quadrotor), API link → udp 127.0.0.1:{base_port + i}{to_gcs}",
-                      flush=True)
+                print(f"  uav{i}: sysid {i + 1} (PX4 quadrotor), API link → udp "
+                      f"127.0.0.1:{uav_port(base_port, i)}{to_gcs}", flush=True)
             print(f"  airship: sysid {AIRSHIP_SYSID}, → udp 127.0.0.1:{base_port + AIRSHIP_PORT_OFFSET}{to_gcs}",
                   flush=True)
             print(f"  ger-gateway: sysid {GATEWAY_SYSID} ({scn.ger.count} GERs), "
@@ -333,7 +334,7 @@ def run(
 
     from rich.live import Live
 
-    from .cli_checks import base_port_room, connect_port, new_file
+    from .cli_checks import base_port_room, connect_port, new_file, ports_free
     from .runner import run_episode
 
     if sitl == (connect is not None):
@@ -346,8 +347,9 @@ def run(
     scn = scenario_mod.load(scenario)
     if connect is not None:
         base_port = connect_port(connect)
-    base_port_room(base_port, scn.uav.count)
     gcs_addr = _host_port("--gcs", gcs)
+    base_port_room(base_port, scn.uav.count, gcs_addr)
+    ports_free(base_port, scn.uav.count)
     _failures(fail, scn.uav.count)
     if fail and not sitl:
         raise UsageProblem("--fail needs --sitl (faults are injected in the SITL)")
@@ -369,7 +371,8 @@ def run(
     def log(msg: str) -> None:
         err.print(f"run: {msg}", markup=False, highlight=False)
 
-    err.print(f"run: scenario {scn.name}, policy {policy}, seed {seed}, speed-up {speedup:g}; "
+    speed = f"speed-up {speedup:g}" if sitl else "speed-up as the SITL runs"
+    err.print(f"run: scenario {scn.name}, policy {policy}, seed {seed}, {speed}; "
               f"recording to {record}" + (f"; Foxglove live view ws://localhost:{live_port}" if live else ""),
               markup=False, highlight=False)
     if display is not None:
@@ -415,9 +418,12 @@ def _print_run(res, json_out: bool) -> None:
                           "\n".join(f"{x:.3f}" for x in rec.local_share), fmt(rec.latency_s),
                           fmt(m["latency_s"]) if m else "", fmt(rec.energy_wh), fmt(rec.queue_wh))
         out.print(table)
-        out.print(f"mean latency {s.mean_latency_s:.3f} s over {len(s.slots)} slots; wall {s.wall_s:.1f} s"
-                  + (f"; lost: {', '.join(s.lost)}" if s.lost else ""), markup=False, highlight=False)
-    print(f"recording: {res.record}")
+        tasks = ", ".join(f"{n} {k}" for k, n in sorted(s.task_counts().items()))
+        out.print(f"mean latency {s.mean_latency_s:.3f} s over {len(s.slots)} slots; tasks: {tasks}; wall "
+                  f"{s.wall_s:.1f} s at {s.sim_speed:.3g}×" + (f"; lost: {', '.join(s.lost)}" if s.lost else ""),
+                  markup=False, highlight=False)
+    print(f"recording{' (kept)' if res.error else ''}: {res.record}" if res.record else
+          "no recording kept: the run ended before any MAVLink frame")
 
 
 @app.command()

@@ -13,6 +13,7 @@ import os
 import re
 import socket
 from pathlib import Path
+from typing import Optional
 
 import typer
 
@@ -93,12 +94,36 @@ def connect_port(value: str) -> int:
     return int(m.group(2))
 
 
-def base_port_room(base_port: int, uavs: int) -> int:
-    """UAV i at base+i, the GER gateway at base−10, the airship at base−9 (mavlink_bridge/contract.py)."""
-    if not 1034 <= base_port <= 65535 - uavs:
-        raise UsageProblem(f"--base-port = {base_port}: must leave room for {uavs} ports above it "
-                           "and 10 below it, in 1024…65535")
+def base_port_room(base_port: int, uavs: int, gcs: Optional[tuple] = None) -> int:
+    """The run's port plan (`mavlink_bridge.contract.port_plan`) fits in 1024…65535 and stays off the
+    ground-station port."""
+    from mavlink_bridge.contract import port_plan
+
+    plan = port_plan(base_port, uavs)
+    if not (1024 <= min(plan.values()) and max(plan.values()) <= 65535):
+        raise UsageProblem(f"--base-port = {base_port}: its ports {min(plan.values())}…{max(plan.values())} "
+                           "(docs/mavlink.md, Ports) must lie in 1024…65535")
+    if gcs is not None and gcs[0] in ("127.0.0.1", "localhost", "0.0.0.0"):
+        clash = [name for name, port in plan.items() if port == gcs[1]]
+        if clash:
+            raise UsageProblem(f"--base-port = {base_port}: {clash[0]}'s port {gcs[1]} is the ground-station "
+                               "port (--gcs); choose another base port")
     return base_port
+
+
+def ports_free(base_port: int, uavs: int, host: str = "127.0.0.1") -> None:
+    """Every UDP port the controller listens on is free on `host`; else exit 2 naming the first taken."""
+    from mavlink_bridge.contract import port_plan
+
+    for name, port in port_plan(base_port, uavs).items():
+        s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        try:
+            s.bind((host, port))
+        except OSError as exc:
+            raise UsageProblem(f"udp {host}:{port}, {name}'s link, is taken ({exc.strerror}): another run or "
+                               "ground station uses it; choose another --base-port") from None
+        finally:
+            s.close()
 
 
 def failures(specs: list[str], uav_count: int) -> dict[int, int]:

@@ -72,7 +72,8 @@ def select_live_areas(view: WorldView, alive: np.ndarray | None = None,
     if placeholder is not None:
         areas[:, lost] = np.asarray(placeholder)[:, lost]
     live = np.nonzero(~lost)[0]
-    areas[:, live] = select_areas(view.for_uavs(live))
+    if live.size:
+        areas[:, live] = select_areas(view.for_uavs(live))
     return areas
 
 

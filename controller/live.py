@@ -13,9 +13,14 @@ telemetry (`controller.telemetry`), makes the slot's decision with
 `controller.decision.decide` (S24 over the UAVs still answering, S25, the
 policy, S26), plans each leg with `sitl.model.legs.plan_legs` and uploads it as
 a mission, and, when a UAV reaches its leg end, sends its offload command. The
-energies of the offload results update the queues (S20). A UAV silent for
-`LOST_AFTER_S` of wall time is declared lost: the remaining slots are planned
-over the others with the same Hungarian step.
+energies of the offload results update the queues (S20).
+
+A watchdog beside the episode judges the links (`controller.liveness`): a UAV
+silent while the others are heard is lost, its task fails, its subarea goes
+back to the unvisited pool, and the remaining slots are planned over the others
+with the same Hungarian step; a lost UAV heard again is re-admitted at the next
+slot. Every peer silent at once (the SITL gone), the GER gateway silent, or no
+UAV left ends the run with a `LiveError` that names the silent systems.
 """
 
 from __future__ import annotations
@@ -32,7 +37,7 @@ import numpy as np
 from mavlink_bridge.dialect import rescue as mavlink
 from mavlink_bridge.relay import Relay
 from mavlink_bridge.contract import (AIRSHIP_PORT_OFFSET, AIRSHIP_SYSID, GATEWAY_PORT_OFFSET, GATEWAY_SYSID,
-                                     digest64)
+                                     digest64, uav_port)
 from sitl.model import energy
 from sitl.model.geodesy import Geodesy
 from sitl.model.legs import plan_legs
@@ -41,9 +46,9 @@ from sitl.model.view import WorldView
 
 from . import queues as q
 from .decision import decide
+from .liveness import LossSettings, StallClock, all_silent, silent_uavs
 from .telemetry import Telemetry
 
-LOST_AFTER_S = 1.5  # wall: a UAV silent this long is lost (well inside the 3 s it must be noticed in)
 RESEND_S = 1.0  # wall: an offload command without a result is sent again after this long
 MIN_WAIT_S = 10.0  # wall: no wait gives up sooner, however fast the SITL runs
 TARGET_NAMES = {mavlink.RESCUE_TARGET_LOCAL: "local", mavlink.RESCUE_TARGET_GER: "ger",
@@ -67,6 +72,10 @@ class SlotRecord:
     energy_wh: list
     queue_wh: list
     alive: list
+    status: list = field(default_factory=list)
+    """Per UAV: "completed", "late", "failed", or "none" (no task: the UAV was lost before the slot)."""
+    reason: list = field(default_factory=list)
+    """Per UAV: why a task failed ("uav lost", "link lost during transfer", "rejected"), else ""."""
 
 
 @dataclass
@@ -80,17 +89,27 @@ class LiveSummary:
     frames: dict
     rejected: dict = field(default_factory=dict)
     """Frames dropped per link and reason (untrusted, or offload results for no task sent)."""
+    sim_speed: float = math.nan
+    """Simulated seconds per wall second, as the SITL's clock (time_boot_ms) ran during the episode."""
 
     @property
     def mean_latency_s(self) -> float:
-        vals = [v for s in self.slots for v, a in zip(s.latency_s, s.alive) if a and v is not None]
+        """Over the tasks that finished (completed or late): a failed task has no latency."""
+        vals = [v for s in self.slots for v in s.latency_s if v is not None]
         return float(np.mean(vals)) if vals else math.nan
+
+    def task_counts(self) -> dict:
+        counts: dict[str, int] = {}
+        for s in self.slots:
+            for st in s.status:
+                counts[st] = counts.get(st, 0) + 1
+        return counts
 
     def to_dict(self) -> dict:
         return {"scenario": self.scenario, "policy": self.policy, "seed": self.seed,
                 "slots": [vars(s) for s in self.slots], "lost": self.lost,
-                "mean_latency_s": self.mean_latency_s, "wall_s": self.wall_s, "frames": self.frames,
-                "rejected": self.rejected}
+                "mean_latency_s": self.mean_latency_s, "tasks": self.task_counts(), "wall_s": self.wall_s,
+                "sim_speed": self.sim_speed, "frames": self.frames, "rejected": self.rejected}
 
 
 class LiveController:
@@ -98,7 +117,8 @@ class LiveController:
 
     def __init__(self, scenario: Scenario, policy, policy_name: str, *, seed: int, base_port: int,
                  recorder, slots: Optional[int] = None, on_status: Optional[Callable] = None,
-                 log: Callable[[str], None] = print, signing_key: Optional[bytes] = None):
+                 log: Callable[[str], None] = print, signing_key: Optional[bytes] = None,
+                 loss: LossSettings = LossSettings()):
         self.scn = scenario
         self.policy = policy
         self.policy_name = policy_name
@@ -115,13 +135,18 @@ class LiveController:
         self.relay = Relay(recorder, self.tel.on_message, signing_key)
         self.tel.on_reject = self.relay.reject
         u = scenario.uav.count
-        self.uav_links = [self.relay.add(f"uav{i}", base_port + i, i + 1, mavsdk=True) for i in range(u)]
+        self.uav_links = [self.relay.add(f"uav{i}", uav_port(base_port, i), i + 1, mavsdk=True) for i in range(u)]
         self.gateway = self.relay.add("ger-gateway", base_port + GATEWAY_PORT_OFFSET, GATEWAY_SYSID)
         self.airship = self.relay.add("airship", base_port + AIRSHIP_PORT_OFFSET, AIRSHIP_SYSID)
         self.grid, self.cell_gers = self.tel.grid, self.tel.cell_gers
         self.queues = q.EnergyQueues(1, u, scenario.energy_budget_wh)
         self.alive = np.ones(u, dtype=bool)
         self.lost: dict[str, dict] = {}
+        self.loss = loss
+        self.stalls = StallClock(loss.stall_s)
+        self._watching = False  # the dead-peer rule applies once every system has been found
+        self._rx_at_loss: dict[int, float] = {}
+        self._clock0: Optional[tuple[float, int]] = None  # (wall, simulated ms) when the world was checked
         self.visited = np.zeros((1, self.grid.count), dtype=bool)
         self.records: list[SlotRecord] = []
         self._task_id = 0
@@ -143,12 +168,10 @@ class LiveController:
             return (sim > sim_s and wall > MIN_WAIT_S) or wall > sim_s + 60.0
         return expired
 
-    async def _until(self, pred, what: str, sim_s: Optional[float] = None, check_lost: bool = True):
+    async def _until(self, pred, what: str, sim_s: Optional[float] = None):
         sim_s = self.sim_budget_s if sim_s is None else sim_s
         expired = self._deadline(sim_s)
         while True:
-            if check_lost:
-                self._check_lost()
             v = pred()
             if v:
                 return v
@@ -157,18 +180,64 @@ class LiveController:
             await asyncio.sleep(0.02)
 
     def _check_lost(self) -> None:
+        """Apply the rules of `controller.liveness`; raises `LiveError` when the run cannot go on."""
+        now = time.monotonic()
+        awake = self.stalls.note()
+        others = [self.gateway.last_rx, self.airship.last_rx]
+        for i, silent in silent_uavs([l.last_rx for l in self.uav_links], others, self.alive, now, awake,
+                                     self.loss.lost_after_s):
+            self.alive[i] = False
+            self._rx_at_loss[i] = self.uav_links[i].last_rx
+            self.lost[f"uav{i}"] = {"slot": len(self.records), "silent_s": round(silent, 3)}
+            msg = (f"uav{i} lost: silent for {silent:.2f} s wall while the other links were heard, at slot "
+                   f"{len(self.records)}; re-planning over {int(self.alive.sum())} UAVs")
+            self.recorder.log("warning", msg)
+            self.log(msg)
+            self.status_rows[i]["state"] = "LOST"
+            self.on_status(self.status_rows)
+        if not self.alive.any():
+            raise LiveError("every UAV is lost: " + ", ".join(
+                f"{n} (slot {v['slot']}, silent {v['silent_s']:.1f} s)" for n, v in self.lost.items()))
+        if not self._watching:
+            return
+        links = [l for i, l in enumerate(self.uav_links) if self.alive[i]] + [self.gateway, self.airship]
+        dead = self.loss.dead_after_s
+        if all_silent([l.last_rx for l in links], now, awake, dead):
+            raise LiveError(f"no frame for {dead:g} s of wall time from {', '.join(l.name for l in links)}: "
+                            "the SITL or the network is gone")
+        others = [l.last_rx for l in links if l is not self.gateway]
+        if all_silent([self.gateway.last_rx], now, awake, dead) and \
+                not all_silent(others, now, awake, self.loss.lost_after_s):  # the gateway alone went silent
+            raise LiveError(f"no frame for {dead:g} s of wall time from the GER gateway (system {GATEWAY_SYSID})")
+
+    def _readmit(self, slot: int) -> None:
+        """A lost UAV heard again (within `lost_after_s`, after its loss) that reports its state for this
+        slot takes part from this slot on."""
         now = time.monotonic()
         for i, link in enumerate(self.uav_links):
-            if self.alive[i] and link.last_rx > 0 and now - link.last_rx > LOST_AFTER_S:
-                self.alive[i] = False
-                silent = now - link.last_rx
-                self.lost[f"uav{i}"] = {"slot": len(self.records), "silent_s": round(silent, 3)}
-                msg = (f"uav{i} lost: silent for {silent:.2f} s wall at slot {len(self.records)}; "
-                       f"re-planning over {int(self.alive.sum())} UAVs")
-                self.recorder.log("warning", msg)
+            name = f"uav{i}"
+            if not self.alive[i] and link.last_rx > self._rx_at_loss.get(i, math.inf) \
+                    and now - link.last_rx < self.loss.lost_after_s and self.tel.uavs[i].state_slot == slot:
+                self.alive[i] = True
+                self.lost[name]["readmitted_slot"] = slot
+                msg = f"{name} heard again: re-admitted at slot {slot}"
+                self.recorder.log("info", msg)
                 self.log(msg)
-                self.status_rows[i]["state"] = "LOST"
-                self.on_status(self.status_rows)
+
+    async def _watch(self, episode):
+        """Run `episode`, judging the links every 50 ms beside it (MAVSDK calls may block the episode for
+        seconds); a `LiveError` from the judge cancels the episode."""
+        task = asyncio.ensure_future(episode)
+        try:
+            while not task.done():
+                await asyncio.wait({task}, timeout=0.05)
+                if not task.done():
+                    self._check_lost()
+        except LiveError:
+            task.cancel()
+            await asyncio.gather(task, return_exceptions=True)
+            raise
+        return await task
 
     def _alive_idx(self) -> np.ndarray:
         return np.nonzero(self.alive)[0]
@@ -198,27 +267,43 @@ class LiveController:
         t0 = time.monotonic()
         _route_mavsdk_logs(self.recorder)
         self.relay.start()
+        self.stalls.start()
         config = Configuration.create_with_component_type(ComponentType.GROUND_STATION)
         sdk = Mavsdk(config)
         try:
-            for link in self.uav_links:
-                port = _free_udp_port()
-                link.mavsdk_port = port
-                await sdk.add_any_connection(f"udpin://127.0.0.1:{port}")
-            systems = await self._discover(sdk)
-            await self._check_world()
-            await self._take_off(systems)
-            for slot in range(self.slots):
-                await self._slot(slot, systems)
-            await self._land(systems)
+            await self._watch(self._episode(sdk))
         finally:
+            self.stalls.stop()
             self.relay.forward_to_vehicles = False
             try:
                 sdk.destroy()
             except Exception:
                 pass
+        speed = self.sim_speed()
+        self.recorder.log("info", f"the SITL's clock ran at {speed:.3g} simulated s per wall s")
         return LiveSummary(self.scn.name, self.policy_name, self.seed, self.records, self.lost,
-                           time.monotonic() - t0, {}, self.relay.rejected)
+                           time.monotonic() - t0, {}, self.relay.rejected, speed)
+
+    def sim_speed(self) -> float:
+        """The SITL's speed-up as its clock ran so far (NaN before the world was checked)."""
+        if self._clock0 is None:
+            return math.nan
+        wall = time.monotonic() - self._clock0[0]
+        return (self.tel.sim_ms - self._clock0[1]) / 1000.0 / wall if wall > 0 else math.nan
+
+    async def _episode(self, sdk) -> None:
+        for link in self.uav_links:
+            port = _free_udp_port()
+            link.mavsdk_port = port
+            await sdk.add_any_connection(f"udpin://127.0.0.1:{port}")
+        systems = await self._discover(sdk)
+        await self._check_world()
+        self._clock0 = (time.monotonic(), self.tel.sim_ms)
+        self._watching = True
+        await self._take_off(systems)
+        for slot in range(self.slots):
+            await self._slot(slot, systems)
+        await self._land(systems)
 
     async def _discover(self, sdk) -> dict:
         want = {i + 1 for i in range(self.scn.uav.count)}
@@ -237,8 +322,7 @@ class LiveController:
         return {sid - 1: s for sid, s in found.items()}
 
     async def _check_world(self) -> None:
-        await self._until(lambda: self.tel.slot_status is not None, "the GER gateway's slot status", 20.0,
-                          check_lost=False)
+        await self._until(lambda: self.tel.slot_status is not None, "the GER gateway's slot status", 20.0)
         st = self.tel.slot_status
         if st.scenario_digest != digest64(self.scn.digest()):
             raise LiveError("the SITL runs a different scenario than the controller (digest mismatch)")
@@ -283,6 +367,7 @@ class LiveController:
 
         scn = self.scn
         await self._until(lambda: self.tel.ready(slot, self._alive_idx()), f"the view of slot {slot}")
+        self._readmit(slot)
         alive = self._alive_idx()
         view = self.tel.view(slot, self.visited)
         self._scene(view)
@@ -302,9 +387,10 @@ class LiveController:
             "local_share": share[0].tolist(), "alive": self.alive.tolist()})
         self.recorder.log("info", f"slot {slot}: areas {areas[0].tolist()}, targets {names}")
 
-        # upload and start each leg
+        # upload and start every leg at once, so that one UAV's MAVSDK retries do not delay the others
         legs = {}
-        for n, i in enumerate(alive):
+
+        async def start_leg(n: int, i: int) -> None:
             items = self._leg_items(plan.path[0, n, 0], plan.speed[0, n, 0])
             self.tel.uavs[i].reached = -1
             mis = MissionRawAsync(systems[i])
@@ -315,6 +401,8 @@ class LiveController:
             legs[i] = len(items) - 1
             self._status(i, area=str(int(areas[0, i])), target=names[i], share=f"{share[0, i]:.3f}",
                          state="flying")
+
+        await asyncio.gather(*(start_leg(n, int(i)) for n, i in enumerate(alive)))
         self.log(f"slot {slot}: legs started, areas {areas[0].tolist()}, targets {names}")
         # at each leg end, the offload command; repeated every RESEND_S until its result is in (the SITL
         # answers a repeat with the same result, so a lost frame either way costs one resend)
@@ -322,7 +410,6 @@ class LiveController:
         commands: dict[int, list] = {}
         expired = self._deadline(self.sim_budget_s)
         while legs or not self._results_in(sent):
-            self._check_lost()
             now = time.monotonic()
             for i in list(legs):
                 u = self.tel.uavs[i]
@@ -343,7 +430,7 @@ class LiveController:
                 raise LiveError(f"slot {slot}: timed out after {self.sim_budget_s:g} s of simulated time "
                                 f"waiting for the {'legs' if legs else 'offload results'} of {names}")
             await asyncio.sleep(0.02)
-        self._finish_slot(slot, areas, target, names, share, sent)
+        self._finish_slot(slot, areas, target, names, share, sent, alive)
 
     def _results_in(self, sent: dict) -> bool:
         return all(task in self.tel.results or not self.alive[i] for i, task in sent.items())
@@ -382,35 +469,49 @@ class LiveController:
         self.relay.send(link, msg)
         return self._task_id, msg
 
-    def _finish_slot(self, slot, areas, target, names, share, sent) -> None:
+    def _finish_slot(self, slot, areas, target, names, share, sent, flying) -> None:
+        """Account for every task of the slot: `completed` or `late` with the result's latency and energy,
+        `failed` with a reason and no latency, or `none` for a UAV lost before the slot began."""
         scn = self.scn
         u = scn.uav.count
         latency = [None] * u
         success = [False] * u
+        status = ["none"] * u
+        reason = [""] * u
         energy_wh = np.zeros((1, u))
-        for i, task in sent.items():
-            r = self.tel.results.get(task)
+        for i in flying:
+            task = sent.get(i)
+            r = self.tel.results.get(task) if task is not None else None
             if r is None:
+                status[i], reason[i] = "failed", "uav lost" if task is None else "link lost during transfer"
+                continue
+            energy_wh[0, i] = (r.e_tran + r.e_comp + r.e_prop + r.e_dete) / energy.J_PER_WH
+            if r.result == mavlink.RESCUE_RESULT_REJECTED:
+                status[i], reason[i] = "failed", "rejected"
                 continue
             latency[i] = r.latency
             success[i] = r.result == mavlink.RESCUE_RESULT_OK
-            energy_wh[0, i] = (r.e_tran + r.e_comp + r.e_prop + r.e_dete) / energy.J_PER_WH
+            status[i] = "completed" if success[i] else "late"
+            self.visited[0, areas[0, i]] = True  # a failed task's subarea stays in the unvisited pool
         before = self.queues.q.copy()
         self.queues.update(energy_wh)
         self.queues.q[:, ~self.alive] = before[:, ~self.alive]  # a lost UAV's queue stays where it was
-        for i in sent:
-            self.visited[0, areas[0, i]] = True
+        for i in np.nonzero(~self.alive)[0]:
+            if status[i] == "none":
+                reason[i] = "uav lost"
         rec = SlotRecord(slot, areas[0].tolist(), target[0].tolist(), names, share[0].tolist(), latency,
-                         success, energy_wh[0].tolist(), self.queues.q[0].tolist(), self.alive.tolist())
+                         success, energy_wh[0].tolist(), self.queues.q[0].tolist(), self.alive.tolist(),
+                         status, reason)
         self.records.append(rec)
-        self.recorder.json("/controller/latency", {"slot": slot, "latency_s": latency, "success": success})
+        self.recorder.json("/controller/latency", {"slot": slot, "latency_s": latency, "success": success,
+                                                   "status": status, "reason": reason})
         self.recorder.json("/controller/queues", {"slot": slot, "queue_wh": rec.queue_wh,
                                                   "energy_wh": rec.energy_wh})
         for i in sent:
             link = self.uav_links[i]
             self.relay.send(link, link.encoder.rescue_energy_queue_encode(
                 slot, i + 1, float(self.queues.q[0, i]), float(energy_wh[0, i]), float(scn.energy_budget_wh)))
-            lat = "—" if latency[i] is None else f"{latency[i]:.2f} s"
+            lat = f"failed: {reason[i]}" if status[i] == "failed" else f"{latency[i]:.2f} s"
             self._status(i, latency=lat, energy=f"{energy_wh[0, i]:.2f} Wh",
                          queue=f"{self.queues.q[0, i]:.2f} Wh", state=f"slot {slot} done")
         self.recorder.log("info", f"slot {slot} done: latency {latency}")

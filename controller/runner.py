@@ -62,7 +62,8 @@ async def _unless_sitl_exits(flight, proc) -> LiveSummary:
 @dataclass
 class RunResult:
     summary: Optional[LiveSummary]
-    record: str
+    record: Optional[str]
+    """The recording, or None when the run failed before any MAVLink frame (no file is left)."""
     sitl_stats: dict
     model: list
     error: Optional[str] = None
@@ -89,7 +90,7 @@ def run_episode(scenario: Scenario, scenario_arg: str, make_policy: Callable, po
 
     recorder = (recorder_class or Recorder)(record, live_port=live_port, metadata={
         "scenario": scenario.name, "scenario_digest": scenario.digest(), "policy": policy_name,
-        "seed": str(seed), "speedup": f"{speedup:g}"})
+        "seed": str(seed), "speedup": f"{speedup:g}" if start_sitl else "the SITL's own (sim_speed in /controller/summary)"})
     stats_path = Path(tempfile.mkdtemp(prefix="rescue-sitl-")) / "stats.json"
     proc = None
     summary = None
@@ -143,7 +144,7 @@ def run_episode(scenario: Scenario, scenario_arg: str, make_policy: Callable, po
             frames = {l.name: {"rx": l.rx_frames, "tx": l.tx_frames} for l in controller.relay.links.values()}
             if summary is None:  # failed or interrupted: keep what was flown
                 summary = LiveSummary(scenario.name, policy_name, seed, controller.records, controller.lost,
-                                      0.0, frames)
+                                      0.0, frames, controller.relay.rejected, controller.sim_speed())
             summary.frames = frames
         if proc is not None and proc.returncode not in (0, -signal.SIGTERM) and not interrupted:
             last = next((ln for ln in reversed((sitl_err or "").splitlines()) if ln.strip()), "")
@@ -153,9 +154,12 @@ def run_episode(scenario: Scenario, scenario_arg: str, make_policy: Callable, po
         if summary is not None:
             recorder.json("/controller/summary", summary.to_dict())
         recorder.close()
+        if (error is not None or interrupted) and not recorder.counts:
+            Path(record).unlink(missing_ok=True)  # nothing was heard or sent: no stub file
+            record = None
     stats = json.loads(stats_path.read_text()) if stats_path.exists() else {}
     model = slot_model_run(scenario, make_policy(), seed, len(summary.slots)) if summary and summary.slots else []
-    return RunResult(summary, str(record), stats, model, error, interrupted)
+    return RunResult(summary, None if record is None else str(record), stats, model, error, interrupted)
 
 
 def _drain(proc, keep: int = 200) -> Callable[[], str]:

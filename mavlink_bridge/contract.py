@@ -4,8 +4,9 @@ System and component ids, UDP port layout and PX4's ``custom_mode`` encoding,
 in one place for both sides (docs/mavlink.md documents the same table).
 
 Ports follow PX4's SITL convention: UAV i (0-based) has system id i + 1 and
-sends its API link to 127.0.0.1:(base_port + i), where MAVSDK listens with
-``udpin://0.0.0.0:14540``; every system also sends to the ground-station port.
+sends its API link to 127.0.0.1:`uav_port(base_port, i)` (base_port + i for the
+first ten, where MAVSDK listens with ``udpin://0.0.0.0:14540``); every system
+also sends to the ground-station port.
 """
 
 from __future__ import annotations
@@ -30,6 +31,22 @@ DEFAULT_BASE_PORT = 14540
 DEFAULT_GCS = ("127.0.0.1", 14550)
 AIRSHIP_PORT_OFFSET = -9  # the airship sends its API link to base_port − 9 (14531)
 GATEWAY_PORT_OFFSET = -10  # the GER gateway to base_port − 10 (14530)
+FIRST_BLOCK = 10  # UAVs 0…9 at base + i, as PX4's SITL numbers its offboard links (14540…14549)
+SECOND_BLOCK_OFFSET = 20  # UAVs 10 and up at base + 20 + i (14570…): clear of base + 10 = 14550, the GCS port
+
+
+def uav_port(base_port: int, index: int) -> int:
+    """UAV i's API link port: base + i for i < 10, then base + 20 + i, so that no fleet size reaches
+    the ground-station port 14550 (= the default base + 10) or MAVProxy's and QGC's 14551…14559."""
+    return base_port + index + (SECOND_BLOCK_OFFSET if index >= FIRST_BLOCK else 0)
+
+
+def port_plan(base_port: int, uavs: int) -> dict[str, int]:
+    """Every API link port of a run, by system name (docs/mavlink.md, "Ports")."""
+    plan = {f"uav{i}": uav_port(base_port, i) for i in range(uavs)}
+    plan["ger-gateway"] = base_port + GATEWAY_PORT_OFFSET
+    plan["airship"] = base_port + AIRSHIP_PORT_OFFSET
+    return plan
 
 # -- PX4 modes (px4_custom_mode.h) ------------------------------------------------------
 PX4_MAIN_MANUAL = 1

@@ -8,7 +8,7 @@ import threading
 import time
 from typing import Optional
 
-from mavlink_bridge.contract import DEFAULT_BASE_PORT, DEFAULT_GCS
+from mavlink_bridge.contract import DEFAULT_BASE_PORT, DEFAULT_GCS, uav_port
 from sitl.model.geodesy import DEFAULT_ORIGIN, Geodesy
 
 from .clock import SimClock
@@ -72,7 +72,7 @@ class Fleet:
                 clock=self.clock,
                 geodesy=self.geodesy,
                 home_enu=tuple(homes[i]) if homes is not None else (i * spacing, 0.0),
-                api_addr=(api_host, base_port + i),
+                api_addr=(api_host, uav_port(base_port, i)),
                 gcs_addr=gcs,
                 bind_host=bind_host,
                 local_port=0 if local_base_port is None else local_base_port + i,

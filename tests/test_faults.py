@@ -1,0 +1,223 @@
+"""The live controller when things go wrong: a stalled controller, every UAV lost, a dead SITL,
+a run that never hears a frame, ports that clash. Real `rescue-ctl` processes over real UDP.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import pytest
+from mcap.reader import make_reader
+
+from controller.liveness import StallClock, all_silent, silent_uavs
+from mavlink_bridge.contract import DEFAULT_BASE_PORT, DEFAULT_GCS, port_plan, uav_port
+from mavlink_bridge.replay import summarise
+from ports import free_port_block
+
+CLI = [sys.executable, "-m", "controller.cli"]
+
+
+# --------------------------------------------------------------------------- the rules, alone
+def test_one_silent_link_among_heard_ones_is_lost():
+    now = 100.0
+    # uav1 silent 2 s while uav0 and the gateway were heard just now; awake for a long time
+    assert silent_uavs([99.9, 98.0], [99.95], [True, True], now, awake_since=0.0, lost_after_s=1.5) == [(1, 2.0)]
+    # the same silence right after a stall of this process: not (yet) a loss
+    assert silent_uavs([99.9, 98.0], [99.95], [True, True], now, awake_since=99.0, lost_after_s=1.5) == []
+    # every link silent at once: a stall or a dead peer, never a loss of one UAV
+    assert silent_uavs([95.0, 95.1], [95.05], [True, True], now, awake_since=0.0, lost_after_s=1.5) == []
+    # never heard (0) and already lost UAVs are not judged
+    assert silent_uavs([0.0, 90.0], [99.9], [True, False], now, awake_since=0.0, lost_after_s=1.5) == []
+
+
+def test_all_silent_waits_for_this_process_to_be_awake():
+    assert all_silent([90.0, 91.0], now=100.0, awake_since=0.0, dead_after_s=5.0)
+    assert not all_silent([90.0, 91.0], now=100.0, awake_since=97.0, dead_after_s=5.0)
+    assert not all_silent([0.0, 0.0], now=100.0, awake_since=0.0, dead_after_s=5.0)
+
+
+def test_stall_clock_notices_a_gap_between_ticks():
+    t = [10.0]
+    clock = StallClock(stall_s=0.5, clock=lambda: t[0])
+    t[0] = 10.3
+    assert clock.note() == 10.0 and clock.stalls == 0
+    t[0] = 13.3  # three seconds without a tick: the process was stopped
+    assert clock.note() == 13.3 and clock.stalls == 1
+
+
+def test_the_port_plan_stays_off_the_ground_station_port_for_any_fleet():
+    for uavs in (1, 10, 11, 30, 60):
+        ports = list(port_plan(DEFAULT_BASE_PORT, uavs).values())
+        assert len(set(ports)) == len(ports) and DEFAULT_GCS[1] not in ports
+        assert not any(14551 <= p <= 14559 for p in ports)
+    assert [uav_port(DEFAULT_BASE_PORT, i) for i in (0, 9, 10)] == [14540, 14549, 14570]
+
+
+@pytest.mark.parametrize("args, needle", [
+    (["--base-port", "14545"], "uav5's port 14550 is the ground-station port"),
+    (["--base-port", "65530"], "must lie in 1024…65535"),
+])
+def test_a_port_plan_that_clashes_is_exit_2(args, needle, tmp_path):
+    proc = subprocess.run([*CLI, "run", "--sitl", "--scenario", "large", "--policy", "greedy",
+                           "--record", str(tmp_path / "r.mcap"), *args], capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 2 and needle in proc.stderr, proc.stderr
+    assert len(proc.stderr.strip().splitlines()) == 1 and not (tmp_path / "r.mcap").exists()
+
+
+def test_a_port_in_use_is_exit_2_naming_it(tmp_path):
+    base = free_port_block(above=4, below=10)
+    taken = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    taken.bind(("127.0.0.1", base + 1))
+    try:
+        proc = subprocess.run([*CLI, "run", "--sitl", "--scenario", "tiny", "--policy", "greedy", "--gcs", "none",
+                               "--base-port", str(base), "--record", str(tmp_path / "r.mcap")],
+                              capture_output=True, text=True, timeout=60)
+    finally:
+        taken.close()
+    assert proc.returncode == 2, proc.stderr
+    assert f"udp 127.0.0.1:{base + 1}, uav1's link, is taken" in proc.stderr
+    assert len(proc.stderr.strip().splitlines()) == 1
+
+
+# --------------------------------------------------------------------------- live runs
+def _run(tmp: Path, *extra: str, base: int, record: str = "run.mcap") -> list[str]:
+    return [*CLI, "run", "--sitl", "--scenario", "tiny", "--policy", "greedy", "--base-port", str(base),
+            "--gcs", "none", "--record", str(tmp / record), *extra]
+
+
+class _Lines(threading.Thread):
+    """Collects a stream's lines as they come."""
+
+    def __init__(self, stream):
+        super().__init__(daemon=True)
+        self.stream, self.lines = stream, []
+        self.start()
+
+    def run(self):
+        for line in self.stream:
+            self.lines.append(line)
+
+    def wait_for(self, text: str, timeout: float) -> bool:
+        end = time.monotonic() + timeout
+        while time.monotonic() < end:
+            if any(text in ln for ln in self.lines):
+                return True
+            time.sleep(0.05)
+        return False
+
+
+def _events(record: Path) -> list[bytes]:
+    with open(record, "rb") as f:
+        return [m.data for _, _, m in make_reader(f).iter_messages(topics=["/events"])]
+
+
+@pytest.mark.slow
+@pytest.mark.interop
+def test_a_stalled_controller_declares_no_uav_lost(tmp_path):
+    """SIGSTOP of the controller for 3 s (twice LOST_AFTER_S) while its legs fly: every link falls
+    silent at once and the sockets queue up; nothing is lost and the decisions stay the slot model's."""
+    base = free_port_block(above=4, below=10)
+    proc = subprocess.Popen(_run(tmp_path, "--speedup", "50", "--slots", "2", "--json", base=base), stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+    err = _Lines(proc.stderr)
+    try:
+        assert err.wait_for("slot 0: legs started", 120), "".join(err.lines)[-3000:]
+        os.kill(proc.pid, signal.SIGSTOP)  # the controller only: its SITL child flies on
+        time.sleep(3.0)
+        os.kill(proc.pid, signal.SIGCONT)
+        out, _ = proc.communicate(timeout=300)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    err.join(5)
+    assert proc.returncode == 0, "".join(err.lines)[-3000:]
+    res = json.loads(out)
+    s = res["summary"]
+    assert s["lost"] == {}, s["lost"]
+    assert [r["areas"] for r in s["slots"]] == [m["area"] for m in res["slot_model"]]
+    assert [r["target"] for r in s["slots"]] == [m["target"] for m in res["slot_model"]]
+    assert all(st == "completed" for r in s["slots"] for st in r["status"])
+
+
+@pytest.mark.slow
+@pytest.mark.interop
+def test_every_uav_lost_is_one_line_exit_1_and_a_complete_recording(tmp_path):
+    base = free_port_block(above=4, below=10)
+    proc = subprocess.run(_run(tmp_path, "--speedup", "200", "--fail", "uav0@slot1", "--fail", "uav1@slot1",
+                               base=base), capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 1, proc.stderr[-3000:]
+    assert "Traceback" not in proc.stderr
+    last = proc.stderr.strip().splitlines()[-1]
+    assert last.startswith("rescue-ctl: run failed: every UAV is lost: ") and "uav0" in last and "uav1" in last
+    s = summarise(tmp_path / "run.mcap")
+    assert s["complete"], s
+    assert any(b"every UAV is lost" in e for e in _events(tmp_path / "run.mcap"))
+    assert f"recording (kept): {tmp_path / 'run.mcap'}" in proc.stdout
+
+
+@pytest.mark.slow
+@pytest.mark.interop
+def test_a_lost_uavs_task_fails_with_a_reason_and_its_area_returns_to_the_pool(tmp_path):
+    base = free_port_block(above=4, below=10)
+    proc = subprocess.run(_run(tmp_path, "--speedup", "100", "--fail", "uav1@slot1", "--json", base=base),
+                          capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    s = json.loads(proc.stdout)["summary"]
+    statuses = [list(zip(r["status"], r["reason"])) for r in s["slots"]]
+    assert statuses[0] == [("completed", ""), ("completed", "")]
+    assert all(st[1] in (("failed", "uav lost"), ("none", "uav lost")) for st in statuses[1:])
+    assert all(st[0] == ("completed", "") for st in statuses)
+    assert s["tasks"]["completed"] == len(s["slots"]) + 1
+    # mean latency over the finished tasks only (a failed task has none)
+    lat = [v for r in s["slots"] for v in r["latency_s"] if v is not None]
+    assert s["mean_latency_s"] == pytest.approx(sum(lat) / len(lat))
+
+
+@pytest.mark.slow
+@pytest.mark.interop
+def test_a_killed_sitl_ends_connect_promptly_naming_the_silent_systems(tmp_path):
+    base = free_port_block(above=4, below=10)
+    sitl = subprocess.Popen([*CLI, "sitl", "--scenario", "tiny", "--speedup", "20", "--base-port", str(base),
+                             "--gcs", "none"], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    run = subprocess.Popen([*CLI, "run", "--connect", f"udpin://127.0.0.1:{base}", "--scenario", "tiny",
+                            "--policy", "greedy", "--record", str(tmp_path / "c.mcap")],
+                           stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    err = _Lines(run.stderr)
+    try:
+        assert err.wait_for("slot 0: legs started", 120), "".join(err.lines)[-3000:]
+        sitl.kill()
+        t0 = time.monotonic()
+        run.wait(timeout=120)  # the slot's own wait would be 3 slots + τ of simulated time (minutes)
+        took = time.monotonic() - t0
+    finally:
+        for p in (sitl, run):
+            if p.poll() is None:
+                p.kill()
+    err.join(5)
+    text = "".join(err.lines)
+    assert run.returncode == 1, text[-3000:]
+    last = text.strip().splitlines()[-1]
+    assert "no frame for 4 s of wall time from uav0, uav1, ger-gateway, airship" in last, last
+    print(f"the controller exited {took:.1f} s after the SITL was killed")
+    assert took < 60, took  # 4 s of silence plus the shutdown; a generous bound for a busy machine
+    assert summarise(tmp_path / "c.mcap")["complete"]
+
+
+@pytest.mark.slow
+@pytest.mark.interop
+def test_a_run_that_hears_nothing_leaves_no_stub(tmp_path):
+    base = free_port_block(above=4, below=10)
+    proc = subprocess.run([*CLI, "run", "--connect", f"udpin://127.0.0.1:{base}", "--scenario", "tiny",
+                           "--policy", "greedy", "--record", str(tmp_path / "n.mcap")],
+                          capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 1, proc.stderr[-2000:]
+    assert not (tmp_path / "n.mcap").exists()
+    assert "recording:" not in proc.stdout and "no recording kept" in proc.stdout
