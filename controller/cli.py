@@ -242,6 +242,10 @@ def sitl_command(
     lockstep: bool = typer.Option(False, help="Fixed physics steps (deterministic results for the same commands)."),
     physics_hz: float = typer.Option(20.0, help="Physics and flight-control rate, steps per simulated second."),
     bind: str = typer.Option("127.0.0.1", help="Address the systems bind; 0.0.0.0 exposes them to the network."),
+    link_loss: float = typer.Option(0.0, help="Bad radio: drop each datagram, each way, with this probability."),
+    link_dup: float = typer.Option(0.0, help="Bad radio: send a datagram twice with this probability."),
+    link_reorder: float = typer.Option(0.0, help="Bad radio: swap a datagram with the next with this probability."),
+    link_seed: int = typer.Option(0, help="Seed of the bad radio's random streams (per system and direction).", **SEED),
 ) -> None:
     """Run the SITL (UAVs, GER gateway, airship; MAVLink 2 over UDP, PX4 identities) until SIGINT or SIGTERM."""
     import signal
@@ -251,7 +255,7 @@ def sitl_command(
     from sitl.model.world import uav_start_positions
     from sitl.fleet import Fleet
 
-    from .cli_checks import base_port_room, bind_host, new_file
+    from .cli_checks import base_port_room, bind_host, link_faults, new_file
 
     bind_host(bind)
     if not 1.0 <= physics_hz <= 1000.0:
@@ -262,12 +266,13 @@ def sitl_command(
     gcs_addr = _host_port("--gcs", gcs)
     base_port_room(base_port, scn.uav.count, gcs_addr)
     failures = _failures(fail, scn.uav.count)
+    faults = link_faults(link_loss, link_dup, link_reorder, link_seed)
     z = scn.zone
     fleet = Fleet(scn.uav.count, speedup=speedup, base_port=base_port, gcs=gcs_addr,
                   origin=(z.origin_lat, z.origin_lon, z.origin_alt_m),
                   homes=[tuple(p) for p in uav_start_positions(scn)], scenario=scn, seed=seed,
                   failures=failures, signing_key=_signing(signing_key), lockstep=lockstep,
-                  physics_dt=1.0 / physics_hz, bind_host=bind)
+                  physics_dt=1.0 / physics_hz, bind_host=bind, link_faults=faults)
 
     def stop(signum, frame):  # SIGTERM ends the run as Ctrl-C does
         raise KeyboardInterrupt
@@ -349,7 +354,6 @@ def run(
         base_port = connect_port(connect)
     gcs_addr = _host_port("--gcs", gcs)
     base_port_room(base_port, scn.uav.count, gcs_addr)
-    ports_free(base_port, scn.uav.count)
     _failures(fail, scn.uav.count)
     if fail and not sitl:
         raise UsageProblem("--fail needs --sitl (faults are injected in the SITL)")
@@ -358,6 +362,7 @@ def run(
     make()  # a bad checkpoint fails here, before anything starts
     record = new_file("--record", record or Path("logs") / _time.strftime("run-%Y%m%d-%H%M%S.mcap"),
                       "recordings")
+    ports_free(base_port, scn.uav.count)
 
     use_live = err.is_terminal and not json_out
     display = Live(console=err, refresh_per_second=4, transient=False) if use_live else None

@@ -126,6 +126,17 @@ def ports_free(base_port: int, uavs: int, host: str = "127.0.0.1") -> None:
             s.close()
 
 
+def link_faults(loss: float, dup: float, reorder: float, seed: int):
+    """--link-loss/--link-dup/--link-reorder, each in [0, 1): the SITL's bad radio, or None."""
+    from sitl.services.faults import LinkFaultSpec
+
+    for name, v in (("--link-loss", loss), ("--link-dup", dup), ("--link-reorder", reorder)):
+        if not (math.isfinite(v) and 0.0 <= v < 1.0):
+            raise UsageProblem(f"{name} = {v}: a probability per datagram, in [0, 1)")
+    spec = LinkFaultSpec(loss, dup, reorder, seed)
+    return spec if spec.active else None
+
+
 def failures(specs: list[str], uav_count: int) -> dict[int, int]:
     """--fail uavN@slotK (N 0-based, as the status table names UAVs) → {N: K}."""
     out = {}

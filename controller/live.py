@@ -27,7 +27,6 @@ from __future__ import annotations
 
 import asyncio
 import math
-import socket
 import time
 from dataclasses import dataclass, field
 from typing import Callable, Optional
@@ -47,16 +46,13 @@ from sitl.model.view import WorldView
 from . import queues as q
 from .decision import decide
 from .liveness import LossSettings, StallClock, all_silent, silent_uavs
+from .mavsdk_calls import LiveError, free_udp_port, retry, route_mavsdk_logs
 from .telemetry import Telemetry
 
 RESEND_S = 1.0  # wall: an offload command without a result is sent again after this long
-MIN_WAIT_S = 10.0  # wall: no wait gives up sooner, however fast the SITL runs
+MIN_WAIT_S = 20.0  # wall: no wait gives up sooner, however fast the SITL runs (twice the SITL's slot grace)
 TARGET_NAMES = {mavlink.RESCUE_TARGET_LOCAL: "local", mavlink.RESCUE_TARGET_GER: "ger",
                 mavlink.RESCUE_TARGET_AIRSHIP: "airship"}
-
-
-class LiveError(RuntimeError):
-    """The live run could not go on (a system never appeared, a slot timed out)."""
 
 
 # --------------------------------------------------------------------------- the run
@@ -146,6 +142,7 @@ class LiveController:
         self.stalls = StallClock(loss.stall_s)
         self._watching = False  # the dead-peer rule applies once every system has been found
         self._rx_at_loss: dict[int, float] = {}
+        self._crowded: set[str] = set()  # links on which a second address sends the link's system
         self._clock0: Optional[tuple[float, int]] = None  # (wall, simulated ms) when the world was checked
         self.visited = np.zeros((1, self.grid.count), dtype=bool)
         self.records: list[SlotRecord] = []
@@ -195,6 +192,12 @@ class LiveController:
             self.log(msg)
             self.status_rows[i]["state"] = "LOST"
             self.on_status(self.status_rows)
+        for link in self.relay.links.values():
+            if link.others and link.name not in self._crowded:
+                self._crowded.add(link.name)
+                msg = self.crowded()
+                self.recorder.log("warning", msg)
+                self.log(msg)
         if not self.alive.any():
             raise LiveError("every UAV is lost: " + ", ".join(
                 f"{n} (slot {v['slot']}, silent {v['silent_s']:.1f} s)" for n, v in self.lost.items()))
@@ -209,6 +212,15 @@ class LiveController:
         if all_silent([self.gateway.last_rx], now, awake, dead) and \
                 not all_silent(others, now, awake, self.loss.lost_after_s):  # the gateway alone went silent
             raise LiveError(f"no frame for {dead:g} s of wall time from the GER gateway (system {GATEWAY_SYSID})")
+
+    def crowded(self) -> str:
+        """A line naming the links on which another address sends frames of the link's system (two SITLs on
+        one base port, or a spoofer), or ""."""
+        parts = [f"{l.name} (system {l.sysid} from {l.peer[0]}:{l.peer[1]} and also from "
+                 f"{', '.join(f'{a[0]}:{a[1]}' for a in sorted(l.others))})"
+                 for l in self.relay.links.values() if l.others and l.peer]
+        return ("two senders on one link, only the first is heard: " + "; ".join(parts)
+                + " (two SITLs on one base port?)") if parts else ""
 
     def _readmit(self, slot: int) -> None:
         """A lost UAV heard again (within `lost_after_s`, after its loss) that reports its state for this
@@ -265,7 +277,7 @@ class LiveController:
         from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
 
         t0 = time.monotonic()
-        _route_mavsdk_logs(self.recorder)
+        route_mavsdk_logs(self.recorder)
         self.relay.start()
         self.stalls.start()
         config = Configuration.create_with_component_type(ComponentType.GROUND_STATION)
@@ -293,7 +305,7 @@ class LiveController:
 
     async def _episode(self, sdk) -> None:
         for link in self.uav_links:
-            port = _free_udp_port()
+            port = free_udp_port()
             link.mavsdk_port = port
             await sdk.add_any_connection(f"udpin://127.0.0.1:{port}")
         systems = await self._discover(sdk)
@@ -335,9 +347,9 @@ class LiveController:
         alt = self.scn.uav.altitude_m
         for i, s in systems.items():
             act = ActionAsync(s)
-            await _retry(lambda: act.set_takeoff_altitude(alt), f"set the take-off altitude of uav{i}")
-            await _retry(act.arm, f"arm uav{i}")
-            await _retry(act.takeoff, f"take off uav{i}")
+            await retry(lambda: act.set_takeoff_altitude(alt), f"set the take-off altitude of uav{i}")
+            await retry(act.arm, f"arm uav{i}")
+            await retry(act.takeoff, f"take off uav{i}")
             self._status(i, state="take-off")
             self.recorder.log("info", f"uav{i}: armed, taking off to {alt:g} m")
         self.log(f"armed and taking off to {alt:g} m: {', '.join(f'uav{i}' for i in systems)}")
@@ -357,7 +369,7 @@ class LiveController:
                 self.recorder.log("warning", msg)
                 self.log(msg)
                 home_amsl = u.amsl - u.rel_alt
-                await _retry(lambda: ActionAsync(systems[i]).goto_location(u.lat, u.lon, home_amsl + alt, math.nan),
+                await retry(lambda: ActionAsync(systems[i]).goto_location(u.lat, u.lon, home_amsl + alt, math.nan),
                              f"climb uav{i} to {alt:g} m")
         await self._until(lambda: all(tel.uavs[i].rel_alt > alt - 0.5 for i in self._alive_idx()),
                           f"the climb to {alt:g} m")
@@ -394,8 +406,8 @@ class LiveController:
             items = self._leg_items(plan.path[0, n, 0], plan.speed[0, n, 0])
             self.tel.uavs[i].reached = -1
             mis = MissionRawAsync(systems[i])
-            await _retry(lambda: mis.upload_mission(items), f"upload the leg of uav{i}")
-            await _retry(mis.start_mission, f"start the leg of uav{i}")
+            await retry(lambda: mis.upload_mission(items), f"upload the leg of uav{i}")
+            await retry(mis.start_mission, f"start the leg of uav{i}")
             # frames are relayed in order: every MISSION_CURRENT seen from here on is about this leg
             self.tel.uavs[i].mission_complete = False
             legs[i] = len(items) - 1
@@ -520,7 +532,7 @@ class LiveController:
         from mavsdk.asyncio.plugins.action import ActionAsync
 
         for i in self._alive_idx():
-            await _retry(ActionAsync(systems[i]).land, f"land uav{i}")
+            await retry(ActionAsync(systems[i]).land, f"land uav{i}")
             self._status(i, state="landing")
         self.recorder.log("info", "landing")
         self.log("landing")
@@ -530,43 +542,3 @@ class LiveController:
         for i in self._alive_idx():
             self._status(i, state="landed")
         self.recorder.log("info", "all UAVs landed")
-
-
-def _route_mavsdk_logs(recorder) -> None:
-    """MAVSDK's own log lines go to the recording's /events (name "mavsdk"), not to the terminal."""
-    from mavsdk.logging import LogLevel, log_subscribe
-
-    levels = {LogLevel.WARN: "warning", LogLevel.ERROR: "error"}
-
-    def handler(level, message, file, line) -> bool:
-        recorder.log(levels.get(level, "info"), message, name="mavsdk")
-        return True
-
-    log_subscribe(handler)
-
-
-async def _retry(call, what: str, tries: int = 3):
-    last = None
-    for _ in range(tries):
-        try:
-            return await asyncio.wait_for(call(), 10.0)
-        except Exception as exc:  # MAVSDK raises its own error types per plugin
-            last = exc
-            await asyncio.sleep(0.2)
-    raise LiveError(f"could not {what}: {_reason(last)}")
-
-
-def _reason(exc: Exception) -> str:
-    """A MAVSDK error's result and the call that failed, without its parameters (raw item reprs)."""
-    result, origin = getattr(exc, "result", None), getattr(exc, "origin", None)
-    if result is not None and origin is not None:
-        return f"{getattr(result, 'name', result)} ({origin})"
-    return str(exc) or type(exc).__name__
-
-
-def _free_udp_port() -> int:
-    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    s.bind(("127.0.0.1", 0))
-    port = s.getsockname()[1]
-    s.close()
-    return port

@@ -73,7 +73,7 @@ class RunResult:
 def run_episode(scenario: Scenario, scenario_arg: str, make_policy: Callable, policy_name: str, *, seed: int,
                 slots: Optional[int], speedup: float, base_port: int, gcs: Optional[tuple], record,
                 failures: list[str], start_sitl: bool = True, live_port: Optional[int] = None,
-                signing_secret: Optional[str] = None, recorder_class=None,
+                signing_secret: Optional[str] = None, recorder_class=None, sitl_args: tuple = (),
                 on_status: Optional[Callable] = None, log: Callable[[str], None] = print) -> RunResult:
     """Start the SITL (a child process) and the controller, fly, record; always close the recording.
 
@@ -110,6 +110,7 @@ def run_episode(scenario: Scenario, scenario_arg: str, make_policy: Callable, po
                    "--gcs", f"{gcs[0]}:{gcs[1]}" if gcs else "none", "--stats", str(stats_path)]
             for f in failures:
                 cmd += ["--fail", f]
+            cmd += list(sitl_args)  # e.g. the SITL's bad radio (--link-loss …)
             if signing_secret:
                 cmd += ["--signing-key", signing_secret]
             proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
@@ -124,6 +125,8 @@ def run_episode(scenario: Scenario, scenario_arg: str, make_policy: Callable, po
         recorder.log("warning", "interrupted by the user")
     except (LiveError, RelayError) as exc:
         error = str(exc)
+        if controller is not None and controller.crowded():
+            error += f"; {controller.crowded()}"
         recorder.log("error", error)
     finally:
         if controller is not None:

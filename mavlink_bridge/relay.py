@@ -55,6 +55,7 @@ class Link:
     encoder: object = None
     rejected: collections.Counter = field(default_factory=collections.Counter)  # reason -> frames
     peer_changes: int = 0
+    others: set = field(default_factory=set)  # other addresses that sent well-formed frames of this system
 
 
 class Relay:
@@ -202,7 +203,6 @@ class Relay:
     def _from_system(self, link: Link, data: bytes, addr) -> None:
         """One datagram on a system's socket: record it raw, keep the frames we trust (see the module
         docstring), hand those to MAVSDK and to the callback."""
-        link.last_rx = time.monotonic()
         self.recorder.raw(link.name, "rx", data)
         trusted = []
         for m in parse_datagram(link.parser, data):
@@ -219,6 +219,8 @@ class Relay:
             elif addr != link.peer:
                 if self.signing_key is None:  # anyone can claim a system id: the first peer stays
                     self.reject(link, "not from the link's peer")
+                    if len(link.others) < 4:
+                        link.others.add(addr)
                     continue
                 link.peer_changes += 1
                 self.recorder.log("warning", f"{link.name}: peer moved from {link.peer[0]}:{link.peer[1]} to "
@@ -227,6 +229,7 @@ class Relay:
             trusted.append(m)
         if not trusted:
             return
+        link.last_rx = time.monotonic()  # only the link's own system keeps it alive (not garbage, not strangers)
         if link.mavsdk is not None and link.mavsdk_port:
             try:
                 link.mavsdk.sendto(b"".join(bytes(m.get_msgbuf()) for m in trusted),

@@ -48,6 +48,7 @@ class Fleet:
         failures: Optional[dict[int, int]] = None,
         signing_key: Optional[bytes] = None,
         lockstep: bool = False,
+        link_faults=None,
     ):
         if not 1 <= count <= 254:
             raise ValueError(f"count must be in 1..254, got {count}")
@@ -85,6 +86,8 @@ class Fleet:
         if self.rescue_world is not None:
             self.rescue_world.attach(self.vehicles)
             self.nodes += self.rescue_world.nodes
+        for node in self.nodes:  # a bad radio on every link (sitl.services.faults), if asked for
+            node.set_link_faults(link_faults)
         self._stop = threading.Event()
         self._thread: Optional[threading.Thread] = None
 

@@ -12,8 +12,12 @@ two MAVLink systems beside the UAVs (`sitl.stations`; DESIGN.md, MAVLink contrac
   streams its position.
 
 Each UAV's payload (`sitl.payload`) accepts RESCUE_OFFLOAD_COMMAND for the current slot. When every UAV
-still answering has sent its command (or `SLOT_GRACE_S` of wall time after the
-first), the slot's tasks start together, with the airship's bandwidth and
+still answering has sent its command, the slot's tasks start together (a UAV
+the controller gave up on is waited for until `SLOT_GRACE_SIM_S` of simulated
+and `SLOT_GRACE_WALL_S` of wall time have both passed since the first command:
+a slow or lossy link delays a command by wall seconds, a fast simulation
+covers many simulated seconds meanwhile, and a command after the start is
+answered RESCUE_RESULT_REJECTED), with the airship's bandwidth and
 compute shared among its users (S7, S13). Each task is executed with
 `sitl.model`'s equations on the live geometry:
 
@@ -55,7 +59,8 @@ from .stations import Airship, GerGateway
 
 log = logging.getLogger(__name__)
 
-SLOT_GRACE_S = 2.0  # wall: start a slot this long after its first command even if some UAV is silent
+SLOT_GRACE_SIM_S = 60.0  # simulated, and
+SLOT_GRACE_WALL_S = 10.0  # wall: a slot starts once both have passed since its first command, whoever is missing
 LOCAL, GER, AIRSHIP = (mavlink.RESCUE_TARGET_LOCAL, mavlink.RESCUE_TARGET_GER, mavlink.RESCUE_TARGET_AIRSHIP)
 
 
@@ -102,7 +107,7 @@ class MissionWorld:
         self.payloads: list = []  # the vehicles' rescue payloads, index u
         self.lock = threading.RLock()
         self.tasks: dict[int, Task] = {}  # uav index -> this slot's task
-        self._first_command_wall: Optional[float] = None
+        self._first_command: Optional[tuple[float, float]] = None  # (simulated, wall) time of the slot's first
         self._running = False
         self.results_sent = 0
         self._last_result: dict[int, tuple] = {}  # uav index -> (task_id, its result frame)
@@ -205,8 +210,8 @@ class MissionWorld:
                 return
             self.tasks[u] = Task(u, msg.task_id, msg.slot, msg.subarea, msg.candidate,
                                  float(msg.local_share), addr)
-            if self._first_command_wall is None:
-                self._first_command_wall = time.monotonic()
+            if self._first_command is None:
+                self._first_command = (self.clock.time, time.monotonic())
 
     # -- physics ------------------------------------------------------------------------
     def step(self, dt: float) -> None:
@@ -216,8 +221,9 @@ class MissionWorld:
                 p.sample()
             if not self._running and self.tasks:
                 answering = [u for u, v in enumerate(self.vehicles) if v.answering]
-                waited = time.monotonic() - (self._first_command_wall or time.monotonic())
-                if all(u in self.tasks for u in answering) or waited > SLOT_GRACE_S:
+                sim0, wall0 = self._first_command or (self.clock.time, time.monotonic())
+                waited = (self.clock.time - sim0 > SLOT_GRACE_SIM_S and time.monotonic() - wall0 > SLOT_GRACE_WALL_S)
+                if all(u in self.tasks for u in answering) or waited:
                     self._start_slot()  # at the end of this step: tasks run from the next one
                     return
             if self._running:
@@ -349,7 +355,7 @@ class MissionWorld:
             v.flight.battery = self.battery_fraction(u)
             self.payloads[u].new_leg()
         self.tasks = {}
-        self._first_command_wall = None
+        self._first_command = None
         self._running = False
         self._apply_failures()
 

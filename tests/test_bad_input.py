@@ -219,9 +219,7 @@ def test_a_sitl_child_that_exits_ends_the_flight_at_once():
 def test_run_reports_the_sitl_childs_own_error(tmp_path):
     """A SITL child that refuses its command line (here a scenario path it cannot read, while the
     parent holds the resolved scenario) ends the run with the child's one line, not with MAVSDK's
-    discovery time-out, and the recording is closed with that error in it."""
-    from mcap.reader import make_reader
-
+    discovery time-out; nothing was heard or sent, so no stub recording is left."""
     from controller.registry import resolve_policy
     from controller.runner import run_episode
     from sitl.model.scenario import load
@@ -234,6 +232,4 @@ def test_run_reports_the_sitl_childs_own_error(tmp_path):
                       gcs=None, record=record, failures=[], log=lambda m: None)
     assert res.error.startswith("the SITL exited with code 2: rescue-ctl: scenario "), res.error
     assert "gone.toml': no such file" in res.error and "MAVSDK found" not in res.error
-    with open(record, "rb") as f:
-        events = [m.data for _, _, m in make_reader(f).iter_messages(topics=["/events"])]
-    assert any(b"the SITL exited with code 2" in e for e in events)
+    assert res.record is None and not record.exists()

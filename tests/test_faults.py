@@ -221,3 +221,116 @@ def test_a_run_that_hears_nothing_leaves_no_stub(tmp_path):
     assert proc.returncode == 1, proc.stderr[-2000:]
     assert not (tmp_path / "n.mcap").exists()
     assert "recording:" not in proc.stdout and "no recording kept" in proc.stdout
+
+
+# --------------------------------------------------------------------------- lossy links
+class LossyProxy(threading.Thread):
+    """An external bad radio between the SITL and `run --connect`, independent of the SITL's own
+    injector: for every link of the port plan it listens where the SITL sends (base `inner`) and
+    forwards to the controller (base `outer`), and back; each datagram, each way, is dropped,
+    duplicated or held back behind the next one with the given probabilities."""
+
+    def __init__(self, inner: int, outer: int, uavs: int, loss: float, dup: float, reorder: float, seed: int):
+        super().__init__(daemon=True)
+        import random
+
+        self.rng = random.Random(seed)
+        self.loss, self.dup, self.reorder = loss, dup, reorder
+        self.pairs = {}  # socket -> (other socket, destination or None: the SITL's last source address)
+        self.sitl_addr = {}
+        outer_plan = port_plan(outer, uavs)
+        for name, port in port_plan(inner, uavs).items():
+            a = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+            a.bind(("127.0.0.1", port))
+            b = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+            b.bind(("127.0.0.1", 0))
+            self.pairs[a] = (b, ("127.0.0.1", outer_plan[name]))
+            self.pairs[b] = (a, None)
+        self.held = {}
+        self.stop = threading.Event()
+        self.counts = {"lost": 0, "dup": 0, "reordered": 0, "passed": 0}
+        self.start()
+
+    def _deliver(self, sock, data, dest):
+        r = self.rng.random
+        if r() < self.loss:
+            self.counts["lost"] += 1
+            return
+        if sock not in self.held and r() < self.reorder:
+            self.held[sock] = (data, dest)
+            self.counts["reordered"] += 1
+            return
+        out = [(data, dest)] * (2 if r() < self.dup else 1)
+        self.counts["dup"] += len(out) - 1
+        if sock in self.held:
+            out.append(self.held.pop(sock))
+        for d, to in out:
+            sock.sendto(d, to)
+            self.counts["passed"] += 1
+
+    def run(self):
+        import select
+
+        while not self.stop.is_set():
+            ready, _, _ = select.select(list(self.pairs), [], [], 0.05)
+            for s in ready:
+                data, addr = s.recvfrom(65535)
+                other, dest = self.pairs[s]
+                if dest is not None:  # from the SITL: remember where it listens
+                    self.sitl_addr[other] = addr
+                    self._deliver(other, data, dest)
+                elif s in self.sitl_addr:
+                    self._deliver(other, data, self.sitl_addr[s])
+
+    def close(self):
+        self.stop.set()
+        self.join(2)
+        for s in self.pairs:
+            s.close()
+
+
+def _connect_run(tmp: Path, name: str, sitl_args: list[str], proxy: dict | None = None) -> dict:
+    base = free_port_block(above=4, below=10)
+    outer = free_port_block(above=4, below=10) if proxy else base
+    sitl = subprocess.Popen([*CLI, "sitl", "--scenario", "tiny", "--speedup", "100", "--base-port", str(base),
+                             "--gcs", "none", *sitl_args], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    px = LossyProxy(base, outer, 2, **proxy) if proxy else None
+    try:
+        run = subprocess.run([*CLI, "run", "--connect", f"udpin://127.0.0.1:{outer}", "--scenario", "tiny",
+                              "--policy", "nearest", "--record", str(tmp / f"{name}.mcap"), "--json"],
+                             capture_output=True, text=True, timeout=400)
+    finally:
+        sitl.terminate()
+        sitl.wait(20)
+        if px is not None:
+            px.close()
+    assert "Traceback" not in run.stderr, run.stderr[-3000:]
+    out = json.loads(run.stdout) if run.stdout.strip() else {}
+    out.update(returncode=run.returncode, stderr=run.stderr, proxy=px.counts if px else None)
+    return out
+
+
+def _figures(out: dict) -> list:
+    return [(r["areas"], r["target"], r["local_share"], r["status"]) for r in out["summary"]["slots"]]
+
+
+@pytest.mark.slow
+@pytest.mark.interop
+def test_twenty_percent_loss_dup_and_reorder_give_the_loss_free_figures(tmp_path):
+    """The SITL's own bad radio and an external proxy, each at 20 % loss, 5 % duplication and 5 %
+    reordering per datagram and direction: decisions and statuses equal the loss-free run's, and
+    per-task latencies and energies equal them to 1e-3 relative: two loss-free runs differ by as
+    much (wall-clock physics ticks; measured 3.4e-4 on a 2 Wh transmission energy at speed-up 100)."""
+    clean = _connect_run(tmp_path, "clean", [])
+    assert clean["returncode"] == 0, clean["stderr"][-3000:]
+    bad = {"loss": 0.2, "dup": 0.05, "reorder": 0.05}
+    runs = {"injector": _connect_run(tmp_path, "injector", ["--link-loss", "0.2", "--link-dup", "0.05",
+                                                            "--link-reorder", "0.05", "--link-seed", "7"]),
+            "proxy": _connect_run(tmp_path, "proxy", [], proxy={**bad, "seed": 7})}
+    assert runs["proxy"]["proxy"]["lost"] > 100  # the proxy did drop what it should
+    for name, out in runs.items():
+        assert out["returncode"] == 0, (name, out["stderr"][-3000:])
+        assert _figures(out) == _figures(clean), name
+        for r, c in zip(out["summary"]["slots"], clean["summary"]["slots"]):
+            assert r["latency_s"] == pytest.approx(c["latency_s"], rel=1e-3), name
+            assert r["energy_wh"] == pytest.approx(c["energy_wh"], rel=1e-3), name

@@ -24,7 +24,7 @@ import numpy as np
 import pytest
 from mcap.reader import make_reader
 
-from controller.live import LOST_AFTER_S
+from controller.liveness import LOST_AFTER_S
 from mavlink_bridge.dialect import rescue as mavlink
 from ports import free_port_block
 from mavlink_bridge.replay import iter_raw, summarise

@@ -108,6 +108,16 @@ class MavNode:
         self._events: collections.deque = collections.deque()  # (msg, addr or None) from other threads
         self.handlers: dict[str, Callable] = {}  # message type -> handler(msg, addr)
         self._services: list = []
+        self.rx_faults = self.tx_faults = None
+        """`sitl.services.faults.LinkFaults` per direction when a bad radio is injected, else None."""
+
+    def set_link_faults(self, spec) -> None:
+        """Inject datagram loss, duplication and reordering (`sitl.services.faults`) in both directions."""
+        from .faults import LinkFaults
+
+        if spec is not None and spec.active:
+            self.rx_faults = LinkFaults(spec, self.sysid, "rx")
+            self.tx_faults = LinkFaults(spec, self.sysid, "tx")
 
     # ------------------------------------------------------------------ composition
     def on(self, msg_type: str, handler: Callable) -> None:
@@ -152,9 +162,10 @@ class MavNode:
         return int(self.clock.time * 1000) & 0xFFFFFFFF
 
     def link_stats(self) -> dict:
+        injected = {d: f.stats() for d, f in (("rx", self.rx_faults), ("tx", self.tx_faults)) if f is not None}
         return {"rx_datagrams": self.rx_datagrams, "rx_messages": self.rx_messages, "rx_bad": self.rx_bad,
                 "rx_rejected_unsigned": self.rx_rejected_unsigned, "rx_shed": self.rx_shed,
-                "faults": dict(self.faults),
+                "faults": dict(self.faults), **({"injected": injected} if injected else {}),
                 "rx_frames": {f"{a[0]}:{a[1]}": n for a, n in self.rx_frames.items()},
                 "tx_frames": {f"{a[0]}:{a[1]}": n for a, n in self.tx_frames.items()}}
 
@@ -190,10 +201,16 @@ class MavNode:
                     if self.silent:
                         continue
                     if self._admit(addr, t):
-                        self.on_datagram(data, addr)
+                        for data, addr in self.rx_faults.apply((data, addr)) if self.rx_faults else [(data, addr)]:
+                            self.on_datagram(data, addr)
                     else:
                         self.rx_shed += 1
             try:
+                if self.rx_faults is not None:
+                    for data, addr in self.rx_faults.due():
+                        self.on_datagram(data, addr)
+                    for buf, a in self.tx_faults.due():
+                        self._sendto(buf, a)
                 self._drain_events()
                 if self._silence_pending:  # what was queued before the fault still went out
                     self.silent, self._silence_pending = True, False
@@ -298,11 +315,21 @@ class MavNode:
                 credit = self._credit.get(a)
                 if credit is not None:
                     self._credit[a] = credit - 1
-            try:
-                sock.sendto(buf, a)
-                _count(self.tx_frames, a)
-            except OSError:
-                pass
+            if self.tx_faults is None:
+                self._sendto(buf, a)
+            else:
+                for buf_, a_ in self.tx_faults.apply((buf, a)):
+                    self._sendto(buf_, a_)
+
+    def _sendto(self, buf: bytes, addr) -> None:
+        sock = self.sock
+        if sock is None:
+            return
+        try:
+            sock.sendto(buf, addr)
+            _count(self.tx_frames, addr)
+        except OSError:
+            pass
 
     def _drain_events(self) -> None:
         while self._events:
