@@ -133,13 +133,16 @@ def run_episode(scenario: Scenario, scenario_arg: str, make_policy: Callable, po
             controller.relay.forward_to_vehicles = False
             time.sleep(0.3)  # frames in flight reach the SITL before it stops counting
         sitl_err = ""
+        killed = False
         if proc is not None:
             proc.send_signal(signal.SIGTERM)
             try:
-                proc.wait(timeout=10)
-            except subprocess.TimeoutExpired:
+                proc.wait(timeout=20)
+            except subprocess.TimeoutExpired:  # a loaded machine: our kill, not the SITL's failure
                 proc.kill()
                 proc.wait()
+                killed = True
+                recorder.log("warning", "the SITL did not stop within 20 s of SIGTERM: killed")
             sitl_err = sitl_output()
         if controller is not None:
             controller.relay.drain()
@@ -149,7 +152,7 @@ def run_episode(scenario: Scenario, scenario_arg: str, make_policy: Callable, po
                 summary = LiveSummary(scenario.name, policy_name, seed, controller.records, controller.lost,
                                       0.0, frames, controller.relay.rejected, controller.sim_speed())
             summary.frames = frames
-        if proc is not None and proc.returncode not in (0, -signal.SIGTERM) and not interrupted:
+        if proc is not None and proc.returncode not in (0, -signal.SIGTERM) and not (interrupted or killed):
             last = next((ln for ln in reversed((sitl_err or "").splitlines()) if ln.strip()), "")
             sitl_error = f"the SITL exited with code {proc.returncode}: {last.strip()[-300:]}"
             error = f"{sitl_error} ({error})" if error else sitl_error

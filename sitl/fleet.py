@@ -119,6 +119,8 @@ class Fleet:
         if self._thread is not None:
             self._thread.join(2.0)
             self._thread = None
+        for v in self.nodes:  # every I/O thread told first, then joined: the joins overlap
+            v.request_stop()
         for v in self.nodes:
             v.stop()
         if self.rescue_world is not None:

@@ -13,11 +13,13 @@ two MAVLink systems beside the UAVs (`sitl.stations`; DESIGN.md, MAVLink contrac
 
 Each UAV's payload (`sitl.payload`) accepts RESCUE_OFFLOAD_COMMAND for the current slot. When every UAV
 still answering has sent its command, the slot's tasks start together (a UAV
-the controller gave up on is waited for until `SLOT_GRACE_SIM_S` of simulated
-and `SLOT_GRACE_WALL_S` of wall time have both passed since the first command:
-a slow or lossy link delays a command by wall seconds, a fast simulation
-covers many simulated seconds meanwhile, and a command after the start is
-answered RESCUE_RESULT_REJECTED), with the airship's bandwidth and
+the controller gave up on is waited for until a slot's flight time plus
+`SLOT_GRACE_SIM_S` of simulated time and `SLOT_GRACE_WALL_S` of wall time
+have both passed since the first command: a leg lasts up to a slot's flight
+time, so one UAV may send its command that much later than another; a slow or
+lossy link delays a command by wall seconds, while a fast simulation covers
+many simulated seconds meanwhile; a command after the start is answered
+RESCUE_RESULT_REJECTED), with the airship's bandwidth and
 compute shared among its users (S7, S13). Each task is executed with
 `sitl.model`'s equations on the live geometry:
 
@@ -59,7 +61,7 @@ from .stations import Airship, GerGateway
 
 log = logging.getLogger(__name__)
 
-SLOT_GRACE_SIM_S = 60.0  # simulated, and
+SLOT_GRACE_SIM_S = 60.0  # simulated, beyond a slot's flight time, and
 SLOT_GRACE_WALL_S = 10.0  # wall: a slot starts once both have passed since its first command, whoever is missing
 LOCAL, GER, AIRSHIP = (mavlink.RESCUE_TARGET_LOCAL, mavlink.RESCUE_TARGET_GER, mavlink.RESCUE_TARGET_AIRSHIP)
 
@@ -222,7 +224,8 @@ class MissionWorld:
             if not self._running and self.tasks:
                 answering = [u for u, v in enumerate(self.vehicles) if v.answering]
                 sim0, wall0 = self._first_command or (self.clock.time, time.monotonic())
-                waited = (self.clock.time - sim0 > SLOT_GRACE_SIM_S and time.monotonic() - wall0 > SLOT_GRACE_WALL_S)
+                grace_sim = self.scenario.episode.slot_s + SLOT_GRACE_SIM_S
+                waited = self.clock.time - sim0 > grace_sim and time.monotonic() - wall0 > SLOT_GRACE_WALL_S
                 if all(u in self.tasks for u in answering) or waited:
                     self._start_slot()  # at the end of this step: tasks run from the next one
                     return

@@ -127,17 +127,19 @@ def test_a_stalled_controller_declares_no_uav_lost(tmp_path):
     base = free_port_block(above=4, below=10)
     proc = subprocess.Popen(_run(tmp_path, "--speedup", "50", "--slots", "2", "--json", base=base), stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True)
-    err = _Lines(proc.stderr)
+    err, stdout = _Lines(proc.stderr), _Lines(proc.stdout)
     try:
         assert err.wait_for("slot 0: legs started", 120), "".join(err.lines)[-3000:]
         os.kill(proc.pid, signal.SIGSTOP)  # the controller only: its SITL child flies on
         time.sleep(3.0)
         os.kill(proc.pid, signal.SIGCONT)
-        out, _ = proc.communicate(timeout=300)
+        proc.wait(timeout=300)
     finally:
         if proc.poll() is None:
             proc.kill()
     err.join(5)
+    stdout.join(5)
+    out = "".join(stdout.lines)
     assert proc.returncode == 0, "".join(err.lines)[-3000:]
     res = json.loads(out)
     s = res["summary"]
@@ -244,8 +246,9 @@ class LossyProxy(threading.Thread):
             a.bind(("127.0.0.1", port))
             b = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
             b.bind(("127.0.0.1", 0))
-            self.pairs[a] = (b, ("127.0.0.1", outer_plan[name]))
-            self.pairs[b] = (a, None)
+            self.pairs[a] = (b, ("127.0.0.1", outer_plan[name]), name)
+            self.pairs[b] = (a, None, name)
+        self.blackout: dict[str, float] = {}  # link name -> monotonic time until which it drops everything
         self.held = {}
         self.stop = threading.Event()
         self.counts = {"lost": 0, "dup": 0, "reordered": 0, "passed": 0}
@@ -275,7 +278,9 @@ class LossyProxy(threading.Thread):
             ready, _, _ = select.select(list(self.pairs), [], [], 0.05)
             for s in ready:
                 data, addr = s.recvfrom(65535)
-                other, dest = self.pairs[s]
+                other, dest, name = self.pairs[s]
+                if time.monotonic() < self.blackout.get(name, 0.0):
+                    continue
                 if dest is not None:  # from the SITL: remember where it listens
                     self.sitl_addr[other] = addr
                     self._deliver(other, data, dest)
@@ -334,3 +339,39 @@ def test_twenty_percent_loss_dup_and_reorder_give_the_loss_free_figures(tmp_path
         for r, c in zip(out["summary"]["slots"], clean["summary"]["slots"]):
             assert r["latency_s"] == pytest.approx(c["latency_s"], rel=1e-3), name
             assert r["energy_wh"] == pytest.approx(c["energy_wh"], rel=1e-3), name
+
+
+@pytest.mark.slow
+@pytest.mark.interop
+def test_a_uav_silent_for_a_while_is_lost_then_readmitted(tmp_path):
+    """uav1's link blacked out for 3 s during slot 0's legs (an external proxy drops everything
+    both ways): uav1 is lost, its task fails and its subarea stays unvisited; heard again, it is
+    re-admitted at slot 1 and flies the rest of the episode."""
+    base, outer = free_port_block(above=4, below=10), free_port_block(above=4, below=10)
+    sitl = subprocess.Popen([*CLI, "sitl", "--scenario", "tiny", "--speedup", "50", "--base-port", str(base),
+                             "--gcs", "none"], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    px = LossyProxy(base, outer, 2, loss=0.0, dup=0.0, reorder=0.0, seed=0)
+    run = subprocess.Popen([*CLI, "run", "--connect", f"udpin://127.0.0.1:{outer}", "--scenario", "tiny",
+                            "--policy", "greedy", "--record", str(tmp_path / "b.mcap"), "--json"],
+                           stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    err, stdout = _Lines(run.stderr), _Lines(run.stdout)
+    try:
+        assert err.wait_for("slot 0: legs started", 120), "".join(err.lines)[-3000:]
+        px.blackout["uav1"] = time.monotonic() + 3.0
+        run.wait(timeout=300)
+    finally:
+        for p in (sitl, run):
+            if p.poll() is None:
+                p.kill()
+        px.close()
+    err.join(5)
+    stdout.join(5)
+    out = "".join(stdout.lines)
+    text = "".join(err.lines)
+    assert run.returncode == 0, text[-3000:]
+    s = json.loads(out)["summary"]
+    assert s["lost"]["uav1"]["slot"] == 0 and s["lost"]["uav1"].get("readmitted_slot") == 1, (s["lost"], [(r["alive"], r["status"], r["reason"]) for r in s["slots"]], text[-2000:])
+    first, rest = s["slots"][0], s["slots"][1:]
+    assert (first["status"][1], first["reason"][1]) == ("failed", "uav lost")
+    assert all(r["alive"] == [True, True] and "failed" not in r["status"] for r in rest), [(r["alive"], r["status"], r["reason"]) for r in s["slots"]]
+    assert "uav1 heard again: re-admitted at slot 1" in text, text

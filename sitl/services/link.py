@@ -142,6 +142,10 @@ class MavNode:
                                         daemon=True)
         self._thread.start()
 
+    def request_stop(self) -> None:
+        """Tell the I/O thread to end, without waiting for it (`stop` joins it)."""
+        self._stop.set()
+
     def stop(self, timeout: float = 2.0) -> None:
         self._stop.set()
         if self._thread is not None:
