@@ -24,7 +24,9 @@ def route_mavsdk_logs(recorder) -> None:
     log_subscribe(handler)
 
 
-async def retry(call, what: str, tries: int = 3):
+async def retry(call, what: str, tries: int = 5):
+    """Await a MAVSDK call up to `tries` times (10 s each): MAVSDK gives up on a transfer after its own few
+    retries, which a lossy link exhausts now and then (every call used here may be repeated safely)."""
     last = None
     for _ in range(tries):
         try:

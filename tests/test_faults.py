@@ -153,8 +153,11 @@ def test_a_stalled_controller_declares_no_uav_lost(tmp_path):
 @pytest.mark.interop
 def test_every_uav_lost_is_one_line_exit_1_and_a_complete_recording(tmp_path):
     base = free_port_block(above=4, below=10)
-    proc = subprocess.run(_run(tmp_path, "--speedup", "200", "--fail", "uav0@slot1", "--fail", "uav1@slot1",
-                               base=base), capture_output=True, text=True, timeout=300)
+    try:
+        proc = subprocess.run(_run(tmp_path, "--speedup", "200", "--fail", "uav0@slot1", "--fail", "uav1@slot1",
+                                   base=base), capture_output=True, text=True, timeout=300)
+    except subprocess.TimeoutExpired as exc:
+        pytest.fail(f"no end after 300 s: {(exc.stderr or b'')[-3000:]!r}")
     assert proc.returncode == 1, proc.stderr[-3000:]
     assert "Traceback" not in proc.stderr
     last = proc.stderr.strip().splitlines()[-1]
