@@ -247,32 +247,39 @@ def sitl_command(
     bind: str = typer.Option("127.0.0.1", help="Address the systems bind; 0.0.0.0 exposes them to the network."),
     autopilot: str = typer.Option("builtin", help="builtin, px4 (PX4 SITL per UAV) or px4-external (docs/px4.md)."),
     px4: Optional[Path] = typer.Option(None, help="PX4 SITL build folder for --autopilot px4 ($RESCUE_PX4_DIR)."),
+    link_loss: float = typer.Option(0.0, help="Bad radio: drop each datagram, each way, with this probability."),
+    link_dup: float = typer.Option(0.0, help="Bad radio: send a datagram twice with this probability."),
+    link_reorder: float = typer.Option(0.0, help="Bad radio: swap a datagram with the next with this probability."),
+    link_seed: int = typer.Option(0, help="Seed of the bad radio's random streams (per system and direction).", **SEED),
 ) -> None:
     """Run the SITL (UAVs, GER gateway, airship; MAVLink 2 over UDP, PX4 identities) until SIGINT or SIGTERM."""
     import signal
 
-    from mavlink_bridge.contract import AIRSHIP_PORT_OFFSET, AIRSHIP_SYSID, GATEWAY_PORT_OFFSET, GATEWAY_SYSID
+    from mavlink_bridge.contract import (AIRSHIP_PORT_OFFSET, AIRSHIP_SYSID, GATEWAY_PORT_OFFSET, GATEWAY_SYSID,
+                                         uav_port)
     from sitl.model.world import uav_start_positions
     from sitl.fleet import Fleet
 
-    from .cli_checks import base_port_room, bind_host, new_file
+    from .cli_checks import base_port_room, bind_host, link_faults, new_file
 
     bind_host(bind)
     if not 1.0 <= physics_hz <= 1000.0:
         raise UsageProblem(f"--physics-hz = {physics_hz}: must be in 1…1000")
     scn = scenario_mod.load(scenario)
-    base_port_room(base_port, scn.uav.count)
     if stats is not None:
         new_file("--stats", stats)
     gcs_addr = _host_port("--gcs", gcs)
+    base_port_room(base_port, scn.uav.count, gcs_addr)
     failures = _failures(fail, scn.uav.count)
     build = check_autopilot(autopilot, px4, scn, speedup, base_port, signing_key)
+    faults = link_faults(link_loss, link_dup, link_reorder, link_seed)
     z = scn.zone
     fleet = Fleet(scn.uav.count, speedup=speedup, base_port=base_port, gcs=gcs_addr,
                   origin=(z.origin_lat, z.origin_lon, z.origin_alt_m),
                   homes=[tuple(p) for p in uav_start_positions(scn)], scenario=scn, seed=seed,
                   failures=failures, signing_key=_signing(signing_key), lockstep=lockstep,
-                  physics_dt=1.0 / physics_hz, bind_host=bind, px4_instances=px4_instances(autopilot, scn))
+                  physics_dt=1.0 / physics_hz, bind_host=bind, px4_instances=px4_instances(autopilot, scn),
+                  link_faults=faults)
 
     def stop(signum, frame):  # SIGTERM ends the run as Ctrl-C does
         raise KeyboardInterrupt
@@ -285,7 +292,7 @@ def sitl_command(
                   f"speed-up {speedup:g}", flush=True)
             for i in range(scn.uav.count):
                 print(f"  uav{i}: sysid {i + 1} ({'PX4 quadrotor' if autopilot == 'builtin' else f'PX4 SITL instance {i}'}),"
-                      f" API link → udp 127.0.0.1:{base_port + i}{to_gcs}", flush=True)
+                      f" API link → udp 127.0.0.1:{uav_port(base_port, i)}{to_gcs}", flush=True)
             print(f"  airship: sysid {AIRSHIP_SYSID}, → udp 127.0.0.1:{base_port + AIRSHIP_PORT_OFFSET}{to_gcs}",
                   flush=True)
             print(f"  ger-gateway: sysid {GATEWAY_SYSID} ({scn.ger.count} GERs), "
@@ -341,7 +348,7 @@ def run(
 
     from rich.live import Live
 
-    from .cli_checks import base_port_room, connect_port, new_file
+    from .cli_checks import base_port_room, connect_port, new_file, ports_free
     from .runner import run_episode
 
     if sitl == (connect is not None):
@@ -354,8 +361,8 @@ def run(
     scn = scenario_mod.load(scenario)
     if connect is not None:
         base_port = connect_port(connect)
-    base_port_room(base_port, scn.uav.count)
     gcs_addr = _host_port("--gcs", gcs)
+    base_port_room(base_port, scn.uav.count, gcs_addr)
     _failures(fail, scn.uav.count)
     if fail and not sitl:
         raise UsageProblem("--fail needs --sitl (faults are injected in the SITL)")
@@ -366,6 +373,7 @@ def run(
     make()  # a bad checkpoint fails here, before anything starts
     record = new_file("--record", record or Path("logs") / _time.strftime("run-%Y%m%d-%H%M%S.mcap"),
                       "recordings")
+    ports_free(base_port, scn.uav.count)
 
     use_live = err.is_terminal and not json_out
     display = Live(console=err, refresh_per_second=4, transient=False) if use_live else None
@@ -379,7 +387,8 @@ def run(
     def log(msg: str) -> None:
         err.print(f"run: {msg}", markup=False, highlight=False)
 
-    err.print(f"run: scenario {scn.name}, policy {policy}, seed {seed}, speed-up {speedup:g}; "
+    speed = f"speed-up {speedup:g}" if sitl else "speed-up as the SITL runs"
+    err.print(f"run: scenario {scn.name}, policy {policy}, seed {seed}, {speed}; "
               f"recording to {record}" + (f"; Foxglove live view ws://localhost:{live_port}" if live else ""),
               markup=False, highlight=False)
     if display is not None:
@@ -425,9 +434,12 @@ def _print_run(res, json_out: bool) -> None:
                           "\n".join(f"{x:.3f}" for x in rec.local_share), fmt(rec.latency_s),
                           fmt(m["latency_s"]) if m else "", fmt(rec.energy_wh), fmt(rec.queue_wh))
         out.print(table)
-        out.print(f"mean latency {s.mean_latency_s:.3f} s over {len(s.slots)} slots; wall {s.wall_s:.1f} s"
-                  + (f"; lost: {', '.join(s.lost)}" if s.lost else ""), markup=False, highlight=False)
-    print(f"recording: {res.record}")
+        tasks = ", ".join(f"{n} {k}" for k, n in sorted(s.task_counts().items()))
+        out.print(f"mean latency {s.mean_latency_s:.3f} s over {len(s.slots)} slots; tasks: {tasks}; wall "
+                  f"{s.wall_s:.1f} s at {s.sim_speed:.3g}×" + (f"; lost: {', '.join(s.lost)}" if s.lost else ""),
+                  markup=False, highlight=False)
+    print(f"recording{' (kept)' if res.error else ''}: {res.record}" if res.record else
+          "no recording kept: the run ended before any MAVLink frame")
 
 
 @app.command()

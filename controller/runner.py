@@ -63,7 +63,8 @@ async def _unless_sitl_exits(flight, proc) -> LiveSummary:
 @dataclass
 class RunResult:
     summary: Optional[LiveSummary]
-    record: str
+    record: Optional[str]
+    """The recording, or None when the run failed before any MAVLink frame (no file is left)."""
     sitl_stats: dict
     model: list
     error: Optional[str] = None
@@ -73,7 +74,7 @@ class RunResult:
 def run_episode(scenario: Scenario, scenario_arg: str, make_policy: Callable, policy_name: str, *, seed: int,
                 slots: Optional[int], speedup: float, base_port: int, gcs: Optional[tuple], record,
                 failures: list[str], start_sitl: bool = True, live_port: Optional[int] = None,
-                signing_secret: Optional[str] = None, recorder_class=None,
+                signing_secret: Optional[str] = None, recorder_class=None, sitl_args: tuple = (),
                 on_status: Optional[Callable] = None, log: Callable[[str], None] = print,
                 px4_build: Optional[Path] = None, autopilot: str = "builtin") -> RunResult:
     """Start the SITL (a child process) and the controller, fly, record; always close the recording.
@@ -96,7 +97,8 @@ def run_episode(scenario: Scenario, scenario_arg: str, make_policy: Callable, po
     try:
         recorder = (recorder_class or Recorder)(record, live_port=live_port, metadata={
             "scenario": scenario.name, "scenario_digest": scenario.digest(), "policy": policy_name,
-            "seed": str(seed), "speedup": f"{speedup:g}", "autopilot": autopilot},
+            "seed": str(seed), "autopilot": autopilot,
+            "speedup": f"{speedup:g}" if start_sitl else "the SITL's own (sim_speed in /controller/summary)"},
             vehicles=[f"uav{i}" for i in range(scenario.uav.count)])
     except BaseException:
         if px4 is not None:
@@ -123,6 +125,7 @@ def run_episode(scenario: Scenario, scenario_arg: str, make_policy: Callable, po
                    "--gcs", f"{gcs[0]}:{gcs[1]}" if gcs else "none", "--stats", str(stats_path)]
             for f in failures:
                 cmd += ["--fail", f]
+            cmd += list(sitl_args)  # e.g. the SITL's bad radio (--link-loss …)
             if signing_secret:
                 cmd += ["--signing-key", signing_secret]
             if autopilot != "builtin":
@@ -143,19 +146,24 @@ def run_episode(scenario: Scenario, scenario_arg: str, make_policy: Callable, po
         recorder.log("warning", "interrupted by the user")
     except (LiveError, RelayError) as exc:
         error = str(exc)
+        if controller is not None and controller.crowded():
+            error += f"; {controller.crowded()}"
         recorder.log("error", error)
     finally:
         if controller is not None:
             controller.relay.forward_to_vehicles = False
             time.sleep(0.3)  # frames in flight reach the SITL before it stops counting
         sitl_err = ""
+        killed = False
         if proc is not None:
             proc.send_signal(signal.SIGTERM)
             try:
-                proc.wait(timeout=10)
-            except subprocess.TimeoutExpired:
+                proc.wait(timeout=20)
+            except subprocess.TimeoutExpired:  # a loaded machine: our kill, not the SITL's failure
                 proc.kill()
                 proc.wait()
+                killed = True
+                recorder.log("warning", "the SITL did not stop within 20 s of SIGTERM: killed")
             sitl_err = sitl_output()
         if px4 is not None:
             px4.stop()
@@ -165,9 +173,9 @@ def run_episode(scenario: Scenario, scenario_arg: str, make_policy: Callable, po
             frames = {l.name: {"rx": l.rx_frames, "tx": l.tx_frames} for l in controller.relay.links.values()}
             if summary is None:  # failed or interrupted: keep what was flown
                 summary = LiveSummary(scenario.name, policy_name, seed, controller.records, controller.lost,
-                                      0.0, frames)
+                                      0.0, frames, controller.relay.rejected, controller.sim_speed())
             summary.frames = frames
-        if proc is not None and proc.returncode not in (0, -signal.SIGTERM) and not interrupted:
+        if proc is not None and proc.returncode not in (0, -signal.SIGTERM) and not (interrupted or killed):
             last = next((ln for ln in reversed((sitl_err or "").splitlines()) if ln.strip()), "")
             sitl_error = f"the SITL exited with code {proc.returncode}: {last.strip()[-300:]}"
             error = f"{sitl_error} ({error})" if error else sitl_error
@@ -175,13 +183,16 @@ def run_episode(scenario: Scenario, scenario_arg: str, make_policy: Callable, po
         if summary is not None:
             recorder.json("/controller/summary", summary_message(summary.to_dict()))
         recorder.close()
-        if error is not None or interrupted:
+        if (error is not None or interrupted) and not recorder.counts:
+            Path(record).unlink(missing_ok=True)  # nothing was heard or sent: no stub file
+            record = None
+        elif error is not None or interrupted:
             from .recover import recover_hint
 
             log(recover_hint(record))
     stats = json.loads(stats_path.read_text()) if stats_path.exists() else {}
     model = slot_model_run(scenario, make_policy(), seed, len(summary.slots)) if summary and summary.slots else []
-    return RunResult(summary, str(record), stats, model, error, interrupted)
+    return RunResult(summary, None if record is None else str(record), stats, model, error, interrupted)
 
 
 def _start_px4(build: Optional[Path], scenario: Scenario, speedup: float):

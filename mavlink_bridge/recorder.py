@@ -136,7 +136,8 @@ _INT, _NUM, _STR, _BOOL = ({"type": k} for k in ("integer", "number", "string", 
 _SLOT_RECORD = _object(slot=_INT, areas=_array("integer"), target=_array("integer"),
                        target_name=_array("string"), local_share=_array("number"),
                        latency_s=_array("number"), answered=_array("boolean"), success=_array("boolean"),
-                       energy_wh=_array("number"), queue_wh=_array("number"), alive=_array("boolean"))
+                       energy_wh=_array("number"), queue_wh=_array("number"), alive=_array("boolean"),
+                       status=_array("string"), reason=_array("string"))
 JSON_SCHEMAS: dict[str, dict] = {
     "/controller/decisions": _object(
         "rescue.ControllerDecisions", slot=_INT, area=_array("integer"), target=_array("integer"),
@@ -146,11 +147,11 @@ JSON_SCHEMAS: dict[str, dict] = {
         budget_wh=_NUM),
     "/controller/latency": _object(
         "rescue.ControllerLatency", slot=_INT, latency_s=_array("number"), answered=_array("boolean"),
-        success=_array("boolean"), completion=_NUM),
+        success=_array("boolean"), status=_array("string"), reason=_array("string"), completion=_NUM),
     "/controller/summary": _object(
         "rescue.ControllerSummary", scenario=_STR, policy=_STR, seed=_INT,
         slots={"type": "array", "items": _SLOT_RECORD}, lost=_object(), mean_latency_s=_NUM,
-        answered=_INT, wall_s=_NUM, frames=_object(), rejected=_object()),
+        answered=_INT, tasks=_object(), wall_s=_NUM, sim_speed=_NUM, frames=_object(), rejected=_object()),
     "/mavlink/decoded": _object(
         "rescue.MavlinkDecoded", link=_STR, direction=_STR, sysid=_INT, compid=_INT, msg=_STR,
         fields=_object()),
@@ -160,8 +161,9 @@ JSON_SCHEMAS: dict[str, dict] = {
 def summary_message(summary: Mapping) -> dict:
     """`LiveSummary.to_dict()` as written on /controller/summary: no nulls (see JSON_SCHEMAS).
 
-    A slot's missing latency becomes 0 with `answered` false; a mean over no task becomes 0 with
-    `answered` (the number of tasks with a result) 0."""
+    A slot's missing latency becomes 0 with `answered` false (its `status` and `reason` say why); a
+    mean over no task becomes 0 with `answered` (the number of tasks with a result) 0, and an unknown
+    `sim_speed` 0."""
     slots = []
     answered = 0
     for rec in summary.get("slots", []):
@@ -169,9 +171,11 @@ def summary_message(summary: Mapping) -> dict:
         got = [v is not None and math.isfinite(v) for v in lat]
         answered += sum(got)
         slots.append({**rec, "latency_s": [float(v) if ok else 0.0 for v, ok in zip(lat, got)], "answered": got})
-    mean = summary.get("mean_latency_s")
-    mean = float(mean) if mean is not None and math.isfinite(mean) else 0.0
-    return {**summary, "slots": slots, "mean_latency_s": mean, "answered": answered}
+    def finite(key: str) -> float:
+        v = summary.get(key)
+        return float(v) if v is not None and math.isfinite(v) else 0.0
+    return {**summary, "slots": slots, "mean_latency_s": finite("mean_latency_s"), "answered": answered,
+            **({"sim_speed": finite("sim_speed")} if "sim_speed" in summary else {})}
 
 
 def _to_builtin(value: Any) -> Any:

@@ -58,6 +58,7 @@ class Link:
     encoder: object = None
     rejected: collections.Counter = field(default_factory=collections.Counter)  # reason -> frames
     peer_changes: int = 0
+    others: set = field(default_factory=set)  # other addresses that sent well-formed frames of this system
 
     @property
     def peer(self) -> Optional[tuple]:
@@ -233,6 +234,8 @@ class Relay:
             elif addr != peer:
                 if self.signing_key is None:  # anyone can claim a system id: the first peer stays
                     self.reject(link, "not from the link's peer")
+                    if len(link.others) < 4:
+                        link.others.add(addr)
                     continue
                 link.peer_changes += 1
                 self.recorder.log("warning", f"{link.name}: component {comp} moved from {peer[0]}:{peer[1]} to "

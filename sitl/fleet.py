@@ -8,7 +8,7 @@ import threading
 import time
 from typing import Optional
 
-from mavlink_bridge.contract import DEFAULT_BASE_PORT, DEFAULT_GCS, PX4_PAYLOAD_LOCAL, PX4_PAYLOAD_REMOTE
+from mavlink_bridge.contract import DEFAULT_BASE_PORT, DEFAULT_GCS, PX4_PAYLOAD_LOCAL, PX4_PAYLOAD_REMOTE, uav_port
 from sitl.model.geodesy import DEFAULT_ORIGIN, Geodesy
 
 from .clock import SimClock
@@ -55,6 +55,7 @@ class Fleet:
         signing_key: Optional[bytes] = None,
         lockstep: bool = False,
         px4_instances: Optional[list[int]] = None,
+        link_faults=None,
     ):
         if not 1 <= count <= 254:
             raise ValueError(f"count must be in 1..254, got {count}")
@@ -80,7 +81,7 @@ class Fleet:
                 clock=self.clock,
                 geodesy=self.geodesy,
                 home_enu=tuple(homes[i]) if homes is not None else (i * spacing, 0.0),
-                api_addr=(api_host, base_port + i),
+                api_addr=(api_host, uav_port(base_port, i)),
                 gcs_addr=gcs,
                 bind_host=bind_host,
                 local_port=0 if local_base_port is None else local_base_port + i,
@@ -94,7 +95,7 @@ class Fleet:
         if self.rescue_world is not None:
             for i in range(count):
                 home = tuple(homes[i]) if homes is not None else (i * spacing, 0.0)
-                kw = dict(clock=self.clock, targets=[(api_host, base_port + i), gcs], bind_host=bind_host,
+                kw = dict(clock=self.clock, targets=[(api_host, uav_port(base_port, i)), gcs], bind_host=bind_host,
                           signing_key=signing_key)
                 if px4_instances is None:  # the builtin autopilot's state, in process
                     node = PayloadNode(i + 1, position=lambda v=self.vehicles[i]: v.flight.pos, **kw)
@@ -104,10 +105,10 @@ class Fleet:
                                        local_port=PX4_PAYLOAD_REMOTE + n,
                                        autopilot_addr=("127.0.0.1", PX4_PAYLOAD_LOCAL + n), **kw)
                 self.payloads.append(node)
-            if px4_instances is not None:
-                self.rescue_world.grace_sim_s = scenario.episode.slot_s
             self.rescue_world.attach(self.vehicles, self.payloads)
             self.nodes += self.payloads + self.rescue_world.nodes
+        for node in self.nodes:  # a bad radio on every link (sitl.services.faults), if asked for
+            node.set_link_faults(link_faults)
         self._stop = threading.Event()
         self._thread: Optional[threading.Thread] = None
 
@@ -151,6 +152,8 @@ class Fleet:
         if self._thread is not None:
             self._thread.join(2.0)
             self._thread = None
+        for v in self.nodes:  # every I/O thread told first, then joined: the joins overlap
+            v.request_stop()
         for v in self.nodes:
             v.stop()
         if self.rescue_world is not None:

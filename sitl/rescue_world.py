@@ -12,9 +12,14 @@ two MAVLink systems beside the UAVs (`sitl.stations`; DESIGN.md, MAVLink contrac
   streams its position.
 
 Each UAV's payload component (`sitl.payload`) accepts RESCUE_OFFLOAD_COMMAND for the current slot.
-When every UAV still answering has sent its command (or `SLOT_GRACE_S` of wall time after the
-first, and `grace_sim_s` of simulated time beside PX4s), the slot's tasks start together, with
-the airship's bandwidth and compute shared among its users (S7, S13). Each task is executed with
+When every UAV still answering has sent its command, the slot's tasks start together (a UAV the
+controller gave up on is waited for until a slot's flight time plus `SLOT_GRACE_SIM_S` of
+simulated time and `SLOT_GRACE_WALL_S` of wall time have both passed since the first command: a
+leg lasts up to a slot's flight time (PX4s fly theirs in different times: acceleration, their
+own speed limits), so one UAV may send its command that much later than another; a slow or lossy
+link delays a command by wall seconds, while a fast simulation covers many simulated seconds
+meanwhile; a command after the start is answered RESCUE_RESULT_REJECTED), with the airship's
+bandwidth and compute shared among its users (S7, S13). Each task is executed with
 `sitl.model`'s equations on the live geometry:
 
 * T^loc = ς D C / f_u (S10);
@@ -55,7 +60,8 @@ from .stations import Airship, GerGateway
 
 log = logging.getLogger(__name__)
 
-SLOT_GRACE_S = 2.0  # wall: start a slot this long after its first command even if some UAV is silent
+SLOT_GRACE_SIM_S = 60.0  # simulated, beyond a slot's flight time, and
+SLOT_GRACE_WALL_S = 10.0  # wall: a slot starts once both have passed since its first command, whoever is missing
 LOCAL, GER, AIRSHIP = (mavlink.RESCUE_TARGET_LOCAL, mavlink.RESCUE_TARGET_GER, mavlink.RESCUE_TARGET_AIRSHIP)
 
 
@@ -103,11 +109,7 @@ class MissionWorld:
         self.payload_nodes: list = []  # their MAVLink components
         self.lock = threading.RLock()
         self.tasks: dict[int, Task] = {}  # uav index -> this slot's task
-        self._first_command_wall: Optional[float] = None
-        self._first_command_sim: Optional[float] = None
-        self.grace_sim_s = 0.0
-        """Simulated seconds a slot also waits for late commands: PX4s fly their legs in different times
-        (acceleration, their own speed limits), the builtin autopilots all in exactly slot_s."""
+        self._first_command: Optional[tuple[float, float]] = None  # (simulated, wall) time of the slot's first
         self._running = False
         self.results_sent = 0
         self._last_result: dict[int, tuple] = {}  # uav index -> (task_id, its result frame)
@@ -213,9 +215,8 @@ class MissionWorld:
                 return
             self.tasks[u] = Task(u, msg.task_id, msg.slot, msg.subarea, msg.candidate,
                                  float(msg.local_share), addr)
-            if self._first_command_wall is None:
-                self._first_command_wall = time.monotonic()
-                self._first_command_sim = self.clock.time
+            if self._first_command is None:
+                self._first_command = (self.clock.time, time.monotonic())
 
     # -- physics ------------------------------------------------------------------------
     def step(self, dt: float) -> None:
@@ -225,10 +226,10 @@ class MissionWorld:
                 p.sample()
             if not self._running and self.tasks:
                 answering = [u for u, n in enumerate(self.payload_nodes) if n.answering]
-                waited = time.monotonic() - (self._first_command_wall or time.monotonic())
-                waited_sim = self.clock.time - (self._first_command_sim or self.clock.time)
-                if all(u in self.tasks for u in answering) or (waited > SLOT_GRACE_S
-                                                               and waited_sim >= self.grace_sim_s):
+                sim0, wall0 = self._first_command or (self.clock.time, time.monotonic())
+                grace_sim = self.scenario.episode.slot_s + SLOT_GRACE_SIM_S
+                waited = self.clock.time - sim0 > grace_sim and time.monotonic() - wall0 > SLOT_GRACE_WALL_S
+                if all(u in self.tasks for u in answering) or waited:
                     self._start_slot()  # at the end of this step: tasks run from the next one
                     return
             if self._running:
@@ -361,8 +362,7 @@ class MissionWorld:
         for p in self.payloads:
             p.new_leg()
         self.tasks = {}
-        self._first_command_wall = None
-        self._first_command_sim = None
+        self._first_command = None
         self._running = False
         self._apply_failures()
 
