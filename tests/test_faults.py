@@ -232,7 +232,8 @@ def test_a_run_that_hears_nothing_leaves_no_stub(tmp_path):
 class LossyProxy(threading.Thread):
     """An external bad radio between the SITL and `run --connect`, independent of the SITL's own
     injector: for every link of the port plan it listens where the SITL sends (base `inner`) and
-    forwards to the controller (base `outer`), and back; each datagram, each way, is dropped,
+    forwards to the controller (base `outer`) from one socket per SITL sender, as a NAT would (a UAV's
+    autopilot and payload are two senders), and back; each datagram, each way, is dropped,
     duplicated or held back behind the next one with the given probabilities."""
 
     def __init__(self, inner: int, outer: int, uavs: int, loss: float, dup: float, reorder: float, seed: int):
@@ -241,16 +242,14 @@ class LossyProxy(threading.Thread):
 
         self.rng = random.Random(seed)
         self.loss, self.dup, self.reorder = loss, dup, reorder
-        self.pairs = {}  # socket -> (other socket, destination or None: the SITL's last source address)
-        self.sitl_addr = {}
+        self.inner = {}  # socket where the SITL sends -> (the controller's address, link name)
+        self.outer = {}  # (inner socket, SITL sender) -> our socket facing the controller for that sender
+        self.back = {}  # that socket -> (inner socket, SITL sender, link name)
         outer_plan = port_plan(outer, uavs)
         for name, port in port_plan(inner, uavs).items():
             a = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
             a.bind(("127.0.0.1", port))
-            b = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-            b.bind(("127.0.0.1", 0))
-            self.pairs[a] = (b, ("127.0.0.1", outer_plan[name]), name)
-            self.pairs[b] = (a, None, name)
+            self.inner[a] = (("127.0.0.1", outer_plan[name]), name)
         self.blackout: dict[str, float] = {}  # link name -> monotonic time until which it drops everything
         self.held = {}
         self.stop = threading.Event()
@@ -278,22 +277,26 @@ class LossyProxy(threading.Thread):
         import select
 
         while not self.stop.is_set():
-            ready, _, _ = select.select(list(self.pairs), [], [], 0.05)
+            ready, _, _ = select.select([*self.inner, *self.back], [], [], 0.05)
             for s in ready:
                 data, addr = s.recvfrom(65535)
-                other, dest, name = self.pairs[s]
+                if s in self.inner:  # from a SITL sender: on to the controller from that sender's socket
+                    dest, name = self.inner[s]
+                    out = self.outer.get((s, addr))
+                    if out is None:
+                        out = self.outer[(s, addr)] = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+                        out.bind(("127.0.0.1", 0))
+                        self.back[out] = (s, addr, name)
+                else:  # from the controller: back to the sender that socket stands for
+                    out, dest, name = self.back[s]
                 if time.monotonic() < self.blackout.get(name, 0.0):
                     continue
-                if dest is not None:  # from the SITL: remember where it listens
-                    self.sitl_addr[other] = addr
-                    self._deliver(other, data, dest)
-                elif s in self.sitl_addr:
-                    self._deliver(other, data, self.sitl_addr[s])
+                self._deliver(out, data, dest)
 
     def close(self):
         self.stop.set()
         self.join(2)
-        for s in self.pairs:
+        for s in [*self.inner, *self.back]:
             s.close()
 
 
@@ -305,7 +308,7 @@ def _connect_run(tmp: Path, name: str, sitl_args: list[str], proxy: dict | None 
     px = LossyProxy(base, outer, 2, **proxy) if proxy else None
     try:
         run = subprocess.run([*CLI, "run", "--connect", f"udpin://127.0.0.1:{outer}", "--scenario", "tiny",
-                              "--policy", "nearest", "--record", str(tmp / f"{name}.mcap"), "--json"],
+                              "--policy", "nearest", "--slots", "2", "--record", str(tmp / f"{name}.mcap"), "--json"],
                              capture_output=True, text=True, timeout=400)
     finally:
         sitl.terminate()
@@ -378,3 +381,26 @@ def test_a_uav_silent_for_a_while_is_lost_then_readmitted(tmp_path):
     assert (first["status"][1], first["reason"][1]) == ("failed", "uav lost")
     assert all(r["alive"] == [True, True] and "failed" not in r["status"] for r in rest), [(r["alive"], r["status"], r["reason"]) for r in s["slots"]]
     assert "uav1 heard again: re-admitted at slot 1" in text, text
+
+
+@pytest.mark.slow
+@pytest.mark.interop
+def test_two_sitls_on_one_base_port_are_named(tmp_path):
+    """Two SITLs sending to the same base port: the relay keeps the first sender of each system and the
+    controller names the links where a second one sends (in /events and on stderr)."""
+    base = free_port_block(above=4, below=10)
+    sitls = [subprocess.Popen([*CLI, "sitl", "--scenario", "tiny", "--speedup", "50", "--base-port", str(base),
+                               "--gcs", "none"], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+             for _ in range(2)]
+    try:
+        run = subprocess.run([*CLI, "run", "--connect", f"udpin://127.0.0.1:{base}", "--scenario", "tiny",
+                              "--policy", "greedy", "--slots", "1", "--record", str(tmp_path / "two.mcap")],
+                             capture_output=True, text=True, timeout=300)
+    finally:
+        for p in sitls:
+            p.terminate()
+            p.wait(20)
+    assert "Traceback" not in run.stderr
+    assert "two senders on one link, only the first is heard: uav0 (system 1 from 127.0.0.1:" in run.stderr, \
+        run.stderr[-3000:]
+    assert any(b"two senders on one link" in e for e in _events(tmp_path / "two.mcap"))
