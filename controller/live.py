@@ -46,7 +46,7 @@ from sitl.model.view import WorldView
 from . import queues as q
 from .decision import decide
 from .liveness import LossSettings, StallClock, all_silent, silent_uavs
-from .mavsdk_calls import LiveError, free_udp_port, retry, route_mavsdk_logs
+from .mavsdk_calls import LiveError, free_udp_port, leg_items, retry, route_mavsdk_logs
 from .telemetry import Telemetry
 
 RESEND_S = 1.0  # wall: an offload command without a result is sent again after this long
@@ -410,7 +410,7 @@ class LiveController:
         legs, ends = {}, {}
 
         async def start_leg(n: int, i: int) -> None:
-            items = self._leg_items(plan.path[0, n, 0], plan.speed[0, n, 0])
+            items = leg_items(self.geodesy, scn.uav.altitude_m, plan.path[0, n, 0], plan.speed[0, n, 0])
             self.tel.uavs[i].reached = -1
             mis = MissionRawAsync(systems[i])
             try:
@@ -435,6 +435,9 @@ class LiveController:
         sent: dict[int, int] = {}
         commands: dict[int, list] = {}
         expired = self._deadline(self.sim_budget_s)
+        # a task on a poor channel may run for many slots (S11: tens of thousands of seconds): while the SITL
+        # reports the slot's tasks running (and its clock goes on), the wait goes on, up to 100 slots
+        longest = self._deadline(100 * scn.episode.slot_s)
         while legs or not self._results_in(sent):
             now = time.monotonic()
             for i in list(legs):
@@ -450,7 +453,7 @@ class LiveController:
                 if self.alive[i] and sent[i] not in self.tel.results and now - cmd[1] > RESEND_S:
                     self.relay.send(self.uav_links[i], cmd[0])
                     cmd[1] = now
-            if expired():
+            if expired() and (legs or not self._tasks_running(slot) or longest()):
                 waiting = sorted(legs) or [i for i in sent if sent[i] not in self.tel.results]
                 names = ", ".join(f"uav{int(i)}" for i in waiting)
                 raise LiveError(f"slot {slot}: timed out after {self.sim_budget_s:g} s of simulated time "
@@ -482,27 +485,12 @@ class LiveController:
         e, n, _ = self.geodesy.to_enu(u.lat, u.lon, self.geodesy.h0)
         return math.hypot(e - float(xy[0]), n - float(xy[1])) <= LEG_END_M
 
+    def _tasks_running(self, slot: int) -> bool:
+        st = self.tel.slot_status
+        return st is not None and st.slot == slot and st.state == mavlink.RESCUE_SLOT_RUNNING
+
     def _results_in(self, sent: dict) -> bool:
         return all(task in self.tel.results or not self.alive[i] for i, task in sent.items())
-
-    def _leg_items(self, path: np.ndarray, speed: float) -> list:
-        from mavsdk.asyncio.plugins.mission_raw import MissionItem
-
-        geo = self.geodesy
-        alt = self.scn.uav.altitude_m
-        nan = float("nan")
-        items = [MissionItem(0, mavlink.MAV_FRAME_MISSION, mavlink.MAV_CMD_DO_CHANGE_SPEED, 1, 1,
-                             1.0, float(max(speed, 0.1)), -1.0, 0.0, 0, 0, nan, 0)]
-        pts = [path[0]]
-        for p in path[1:]:
-            if np.hypot(*(p - pts[-1])) > 0.01:
-                pts.append(p)
-        for p in pts[1:] if len(pts) > 1 else pts:
-            lat, lon, _ = geo.to_geodetic(float(p[0]), float(p[1]), 0.0)
-            items.append(MissionItem(len(items), mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
-                                     mavlink.MAV_CMD_NAV_WAYPOINT, 0, 1, 0.0, 1.0, 0.0, nan,
-                                     int(round(lat * 1e7)), int(round(lon * 1e7)), float(alt), 0))
-        return items
 
     def _offload(self, i: int, slot: int, area: int, target: int, share: float, k_max: int) -> tuple:
         self._task_id += 1

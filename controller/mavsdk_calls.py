@@ -1,10 +1,14 @@
 """The live controller's calls into MAVSDK: its log lines routed to the recording, retried calls with
-one-line errors, and the private loopback ports MAVSDK listens on."""
+one-line errors, a leg as MissionRaw items, and the private loopback ports MAVSDK listens on."""
 
 from __future__ import annotations
 
 import asyncio
 import socket
+
+import numpy as np
+
+from mavlink_bridge.dialect import rescue as mavlink
 
 
 class LiveError(RuntimeError):
@@ -51,3 +55,23 @@ def free_udp_port() -> int:
     port = s.getsockname()[1]
     s.close()
     return port
+
+
+def leg_items(geodesy, altitude_m: float, path: np.ndarray, speed: float) -> list:
+    """A leg (ENU path, m; speed, m/s) as MissionRaw items: DO_CHANGE_SPEED, then a waypoint at each
+    distinct point after the first, at `altitude_m` above home."""
+    from mavsdk.asyncio.plugins.mission_raw import MissionItem
+
+    nan = float("nan")
+    items = [MissionItem(0, mavlink.MAV_FRAME_MISSION, mavlink.MAV_CMD_DO_CHANGE_SPEED, 1, 1,
+                         1.0, float(max(speed, 0.1)), -1.0, 0.0, 0, 0, nan, 0)]
+    pts = [path[0]]
+    for p in path[1:]:
+        if np.hypot(*(p - pts[-1])) > 0.01:
+            pts.append(p)
+    for p in pts[1:] if len(pts) > 1 else pts:
+        lat, lon, _ = geodesy.to_geodetic(float(p[0]), float(p[1]), 0.0)
+        items.append(MissionItem(len(items), mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
+                                 mavlink.MAV_CMD_NAV_WAYPOINT, 0, 1, 0.0, 1.0, 0.0, nan,
+                                 int(round(lat * 1e7)), int(round(lon * 1e7)), float(altitude_m), 0))
+    return items
