@@ -12,7 +12,7 @@ unmodified:
   MAV_CMD_SET_MESSAGE_INTERVAL, one-shots with MAV_CMD_REQUEST_MESSAGE;
 * COMMAND_LONG / COMMAND_INT, answered by exactly one COMMAND_ACK addressed to
   the sender (system, component and UDP address);
-* SET_MODE; the mission protocol (INT and legacy float items, upload, download,
+* SET_MODE (answered with a COMMAND_ACK for DO_SET_MODE, as PX4 does); the mission protocol (INT and legacy float items, upload, download,
   CLEAR_ALL, SET_CURRENT, MISSION_ITEM_REACHED / MISSION_CURRENT in flight) for
   mission, fence and rally lists;
 * a small parameter server (PX4 names; INT32 values byte-wise encoded as PX4
@@ -42,8 +42,8 @@ from typing import Callable, Optional
 
 import numpy as np
 
-from mavlink_bridge.contract import (MODE_LAND, MODE_LOITER, MODE_MISSION, MODE_RTL, MODE_TAKEOFF, PX4_MAIN_AUTO,
-                                     px4_custom_mode, px4_decode_custom_mode)
+from mavlink_bridge.contract import (MODE_LAND, MODE_LOITER, MODE_MISSION, MODE_POSCTL, MODE_RTL, MODE_TAKEOFF,
+                                     PX4_MAIN_AUTO, px4_custom_mode, px4_decode_custom_mode)
 from mavlink_bridge.dialect import rescue as mavlink
 from sitl.model.geodesy import Geodesy
 
@@ -85,6 +85,10 @@ CAPABILITIES = (
 FLIGHT_SW_VERSION = (1 << 24) | (15 << 16) | (0 << 8) | 0xFF
 
 FORCE_MAGIC = 21196  # MAV_CMD_COMPONENT_ARM_DISARM param2: force
+# PX4 v1.16 refuses POSCTL while armed unless manual control (RC or MANUAL_CONTROL) is present;
+# the builtin counts a MANUAL_CONTROL seen within this many wall seconds as present.
+MANUAL_CONTROL_TIMEOUT_S = 1.0
+MAV_RESULT_CANCELLED = 6  # common.xml MAV_RESULT 6, missing from the dialect's older copy: PX4's DO_LAND_START answer
 
 # name -> (default, MAV_PARAM_TYPE); PX4 names. NAV_ACC_RAD defaults to 2 m here
 # (PX4: 10 m) so waypoints are met closely in the kinematic model.
@@ -182,6 +186,8 @@ class Vehicle(MavNode):
         self._serve_commands()
         self.on("TIMESYNC", answer_timesync(self))
         self.on("SET_MODE", self._h_set_mode)
+        self.on("MANUAL_CONTROL", self._h_manual_control)
+        self._manual_control_at: Optional[float] = None  # wall time of the last MANUAL_CONTROL for us
 
     # ------------------------------------------------------------------ state seen from outside
     def param(self, name: str) -> float:
@@ -380,12 +386,20 @@ class Vehicle(MavNode):
 
     # ------------------------------------------------------------------ commands and modes
     def _h_set_mode(self, msg, addr) -> None:
-        if not msg.base_mode & mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
-            return
-        mode = normalise_mode(*px4_decode_custom_mode(msg.custom_mode))
+        """SET_MODE as PX4 takes it: the DO_SET_MODE command it stands for, answered by its COMMAND_ACK."""
+        main, sub = px4_decode_custom_mode(msg.custom_mode)
         with self.lock:
-            if self.flight.mode_change_result(mode) == mavlink.MAV_RESULT_ACCEPTED:
-                self.flight.enter_mode(mode)
+            result = self._cmd_set_mode((float(msg.base_mode), float(main), float(sub)), mavlink.MAV_FRAME_GLOBAL, [])
+        self.send(self.mav.command_ack_encode(mavlink.MAV_CMD_DO_SET_MODE, result, 0, 0, msg.get_srcSystem(),
+                                              msg.get_srcComponent()), addr)
+
+    def _h_manual_control(self, msg, addr) -> None:
+        if msg.target == self.sysid:
+            self._manual_control_at = time.monotonic()
+
+    def _manual_control_present(self) -> bool:
+        t = self._manual_control_at
+        return t is not None and time.monotonic() - t < MANUAL_CONTROL_TIMEOUT_S
 
     def _serve_commands(self) -> None:
         c, t = self.commands, self.telemetry
@@ -396,6 +410,7 @@ class Vehicle(MavNode):
             mavlink.MAV_CMD_NAV_LAND: lambda p, frame, reply: self._cmd_mode(MODE_LAND),
             mavlink.MAV_CMD_NAV_RETURN_TO_LAUNCH: lambda p, frame, reply: self._cmd_mode(MODE_RTL),
             mavlink.MAV_CMD_DO_SET_MODE: self._cmd_set_mode,
+            mavlink.MAV_CMD_DO_LAND_START: self._cmd_land_start,
             mavlink.MAV_CMD_DO_REPOSITION: self._cmd_reposition,
             mavlink.MAV_CMD_DO_CHANGE_SPEED: self._cmd_change_speed,
             mavlink.MAV_CMD_MISSION_START: self._cmd_mission_start,
@@ -445,6 +460,8 @@ class Vehicle(MavNode):
         if not int(p[0]) & mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
             return mavlink.MAV_RESULT_DENIED
         mode = normalise_mode(int(p[1]), int(p[2]) if finite(p[2]) else 0)
+        if mode == MODE_POSCTL and self.flight.armed and not self._manual_control_present():
+            return mavlink.MAV_RESULT_TEMPORARILY_REJECTED  # PX4: position mode needs manual control when armed
         res = self.flight.mode_change_result(mode)
         if res == mavlink.MAV_RESULT_ACCEPTED:
             self.flight.enter_mode(mode)
@@ -478,6 +495,20 @@ class Vehicle(MavNode):
         first = int(p[0]) if finite(p[0]) else 0
         if 0 < first < len(items) or (first == 0 and f.mission_state == mavlink.MISSION_STATE_COMPLETE):
             f.set_current(first)
+        f.enter_mode(MODE_MISSION)
+        return mavlink.MAV_RESULT_ACCEPTED
+
+    def _cmd_land_start(self, p, frame, reply) -> int:
+        """PX4's navigator: fly the mission on from the first item with a position after its (first)
+        DO_LAND_START marker; CANCELLED when the mission has no such landing sequence."""
+        f = self.flight
+        items = f.missions[0]
+        marks = [i for i, it in enumerate(items) if it.command == mavlink.MAV_CMD_DO_LAND_START]
+        nav = [i for i in range(marks[0] + 1, len(items)) if items[i].command <= mavlink.MAV_CMD_NAV_LAST] \
+            if marks else []
+        if not nav:
+            return MAV_RESULT_CANCELLED
+        f.set_current(nav[0])
         f.enter_mode(MODE_MISSION)
         return mavlink.MAV_RESULT_ACCEPTED
 

@@ -18,18 +18,28 @@ from __future__ import annotations
 
 import asyncio
 import math
+import os
+import re
+import shutil
+import signal
 import socket
+import subprocess
+import sys
+import threading
 import time
+from pathlib import Path
 
 import pytest
 
+from mavlink_bridge.contract import MODE_LOITER, MODE_MISSION, MODE_POSCTL, px4_custom_mode, px4_decode_custom_mode
 from mavlink_bridge.dialect import rescue as mavlink
 from ports import free_port_block
 from px4_build import px4_build
 
 pytestmark = [pytest.mark.interop, pytest.mark.slow]
 
-PX4_INSTANCE = 5
+# another suite on the same host may hold instance 5: $RESCUE_PX4_TEST_INSTANCE picks another
+PX4_INSTANCE = int(os.environ.get("RESCUE_PX4_TEST_INSTANCE", "5"))
 PX4_SPEED = 10.0  # one instance holds 10× on 2 cores (../shared/px4-sitl/README.md)
 BUILTIN_SPEED = 10.0
 HOME = (47.397742, 8.545594, 489.0)  # PX4's default SIH home, for both
@@ -187,6 +197,82 @@ def test_mission_protocol_edge_cases(gcs):
     assert ans is None or (ans.get_type() == "MISSION_ACK" and ans.type != mavlink.MAV_MISSION_ACCEPTED)
 
 
+def _acks(gcs, command: int, seconds: float) -> list:
+    """The results of every COMMAND_ACK for `command` within `seconds` (PX4 may send two)."""
+    out, deadline = [], time.monotonic() + seconds
+    while time.monotonic() < deadline:
+        m = gcs.recv(lambda m: m.get_type() == "COMMAND_ACK" and m.command == command, deadline - time.monotonic())
+        if m is not None:
+            out.append(m.result)
+    return out
+
+
+def _mode_of(gcs, timeout: float = 5.0):
+    hb = gcs.recv(lambda m: m.get_type() == "HEARTBEAT", timeout)
+    return None if hb is None else px4_decode_custom_mode(hb.custom_mode)
+
+
+def test_set_mode_acknowledged_and_posctl_armed_needs_manual_control(gcs):
+    t, A = gcs.target, mavlink.MAV_RESULT_ACCEPTED
+    gcs.send(gcs.mav.set_mode_encode(t, mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, px4_custom_mode(*MODE_LOITER)))
+    assert _acks(gcs, mavlink.MAV_CMD_DO_SET_MODE, 1.5)[-1:] == [A]  # SET_MODE answered as its DO_SET_MODE
+    gcs.send(gcs.mav.command_long_encode(t, 1, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0, 0, 0))
+    assert _acks(gcs, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1.5) == [A]
+    posctl = gcs.mav.command_long_encode(t, 1, mavlink.MAV_CMD_DO_SET_MODE, 0, mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
+                                         MODE_POSCTL[0], 0, 0, 0, 0, 0)
+    gcs.send(posctl)
+    assert _acks(gcs, mavlink.MAV_CMD_DO_SET_MODE, 1.5)[-1:] == [mavlink.MAV_RESULT_TEMPORARILY_REJECTED]
+    assert _mode_of(gcs) == MODE_LOITER
+    # with a joystick's MANUAL_CONTROL (sticks centred) arriving, position mode is allowed
+    switched, deadline = False, time.monotonic() + 10.0
+    sent_mode_at = time.monotonic() + 1.0
+    while time.monotonic() < deadline and not switched:
+        gcs.send(gcs.mav.manual_control_encode(t, 0, 0, 500, 0, 0))
+        if sent_mode_at is not None and time.monotonic() > sent_mode_at:
+            gcs.send(posctl)
+            sent_mode_at = None
+        hb = gcs.recv(lambda m: m.get_type() == "HEARTBEAT", 0.05)
+        switched = hb is not None and px4_decode_custom_mode(hb.custom_mode)[0] == MODE_POSCTL[0]
+    gcs.send(gcs.mav.command_long_encode(t, 1, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0, 0, 0, 0, 0, 0, 0, 0))
+    _acks(gcs, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1.0)
+    gcs.send(gcs.mav.set_mode_encode(t, mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, px4_custom_mode(*MODE_LOITER)))
+    assert switched
+
+
+def _upload(gcs, items) -> int:
+    """Upload (command, frame, lat, lon, alt) items with MISSION_ITEM_INT; the MISSION_ACK type."""
+    t = gcs.target
+    gcs.send(gcs.mav.mission_count_encode(t, 1, len(items), mavlink.MAV_MISSION_TYPE_MISSION))
+    while True:
+        m = gcs.recv(lambda m: m.get_type() in ("MISSION_REQUEST_INT", "MISSION_REQUEST", "MISSION_ACK"))
+        if m is None or m.get_type() == "MISSION_ACK":
+            return None if m is None else m.type
+        cmd, frame, la, lo, alt = items[m.seq]
+        gcs.send(gcs.mav.mission_item_int_encode(t, 1, m.seq, frame, cmd, 0, 1, 0, 0, 0, 0, int(la * 1e7),
+                                                 int(lo * 1e7), alt, mavlink.MAV_MISSION_TYPE_MISSION))
+
+
+def test_do_land_start_flies_the_missions_landing_sequence(gcs):
+    lat, lon = HOME[0], HOME[1]
+    d = 40.0 / 111_320.0
+    rel = mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT
+    items = [(mavlink.MAV_CMD_NAV_WAYPOINT, rel, lat + d, lon, 10.0),
+             (mavlink.MAV_CMD_DO_LAND_START, mavlink.MAV_FRAME_MISSION, 0.0, 0.0, 0.0),
+             (mavlink.MAV_CMD_NAV_WAYPOINT, rel, lat, lon + d, 10.0),
+             (mavlink.MAV_CMD_NAV_LAND, rel, lat, lon + d, 0.0)]
+    assert _upload(gcs, items) == mavlink.MAV_MISSION_ACCEPTED
+    gcs.send(gcs.mav.command_long_encode(gcs.target, 0, mavlink.MAV_CMD_DO_LAND_START, 0, 0, 0, 0, 0, 0, 0, 0))
+    assert _acks(gcs, mavlink.MAV_CMD_DO_LAND_START, 1.5) == [mavlink.MAV_RESULT_ACCEPTED]
+    # the mission goes on from the first item with a position after the marker, in AUTO.MISSION
+    cur = gcs.recv(lambda m: m.get_type() == "MISSION_CURRENT" and m.seq >= 1, 10.0)
+    assert cur is not None and cur.seq == 2
+    assert _mode_of(gcs) == MODE_MISSION
+    gcs.send(gcs.mav.set_mode_encode(gcs.target, mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
+                                     px4_custom_mode(*MODE_LOITER)))
+    gcs.send(gcs.mav.mission_clear_all_encode(gcs.target, 1, mavlink.MAV_MISSION_TYPE_MISSION))
+    gcs.recv(lambda m: m.get_type() == "MISSION_ACK")
+
+
 # --------------------------------------------------------------------------- MAVSDK
 async def _first(gen, pred=lambda v: True, timeout: float = 60.0):
     async def run():
@@ -268,3 +354,203 @@ def test_mavsdk_discovers_flies_a_mission_returns_and_lands(autopilot):
     assert out["round_trip"], kind
     assert out["progress"] == (2, 2)
     assert out["rtl"] and out["landed"]
+
+
+# --------------------------------------------------------------------------- MAVProxy
+# One MAVProxy 1.8 per autopilot, headless, fed its commands on stdin one by one; each answer is read
+# from MAVProxy's own output. Its default modules include a console, a map and terrain downloads:
+# only those the script uses are loaded.
+MAVPROXY_MODULES = "mode,wp,param,arm,cmdlong,misc,fence"
+_ACK = re.compile(r"COMMAND_ACK: (?P<cmd>\w+): (?P<res>\w+)|COMMAND_ACK \{command : (?P<cid>\d+), result : (?P<rid>\d+)")
+
+
+def _mavproxy_exe() -> str:
+    exe = shutil.which("mavproxy.py", path=str(Path(sys.executable).parent)) or shutil.which("mavproxy.py")
+    if exe is None:
+        pytest.skip("MAVProxy is not installed (mavproxy.py; the `test` extra has it)")
+    return exe
+
+
+class MavProxy:
+    """mavproxy.py on `udpin:127.0.0.1:PORT`, its stdin a pipe; `expect` waits for a line of its output."""
+
+    def __init__(self, port: int, sysid: int, workdir: Path):
+        env = {**os.environ, "HOME": str(workdir), "PYTHONUNBUFFERED": "1"}  # no ~/.mavinit.scr of the user's
+        self.proc = subprocess.Popen(
+            [sys.executable, _mavproxy_exe(), f"--master=udpin:127.0.0.1:{port}", f"--target-system={sysid}",
+             "--target-component=1", "--no-state", f"--default-modules={MAVPROXY_MODULES}"],
+            cwd=workdir, env=env, stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+            text=True, start_new_session=True)
+        self.lines: list[str] = []
+        self.mark = 0  # where the answer to the last command starts
+        self._cv = threading.Condition()
+        self._eof = False
+        threading.Thread(target=self._read, daemon=True).start()
+
+    def _read(self) -> None:
+        for line in self.proc.stdout:
+            with self._cv:
+                self.lines.append(line.rstrip("\n"))
+                self._cv.notify_all()
+        with self._cv:
+            self._eof = True
+            self._cv.notify_all()
+
+    def send(self, command: str) -> None:
+        with self._cv:
+            self.mark = len(self.lines)
+        self.proc.stdin.write(command + "\n")
+        self.proc.stdin.flush()
+
+    def expect(self, pattern, timeout: float = 20.0, since: int | None = None):
+        """The first match of `pattern` in a line from `since` (default: the last command) on, or None."""
+        rx = re.compile(pattern) if isinstance(pattern, str) else pattern
+        i = self.mark if since is None else since
+        deadline = time.monotonic() + timeout
+        with self._cv:
+            while True:
+                while i < len(self.lines):
+                    m = rx.search(self.lines[i])
+                    i += 1
+                    if m:
+                        return m
+                left = deadline - time.monotonic()
+                if left <= 0 or self._eof:
+                    return None
+                self._cv.wait(left)
+
+    def acks(self) -> list[tuple[str, str]]:
+        """(command, result) of every COMMAND_ACK MAVProxy printed since the last command."""
+        with self._cv:
+            found = [_ACK.search(line) for line in self.lines[self.mark:]]
+        return [_ack_names(m) for m in found if m]
+
+    def close(self) -> None:
+        try:
+            self.proc.stdin.close()  # end of input: MAVProxy stops
+        except OSError:
+            pass
+        try:
+            self.proc.wait(10)
+        except subprocess.TimeoutExpired:
+            os.killpg(self.proc.pid, signal.SIGKILL)
+            self.proc.wait(10)
+
+
+def _ack_names(m) -> tuple[str, str]:
+    if m.group("cmd"):
+        return m.group("cmd"), m.group("res")
+    cmd, res = int(m.group("cid")), int(m.group("rid"))
+    names = {6: "CANCELLED"}  # MAVProxy prints acks it has no name for as numbers
+    enum = mavlink.enums["MAV_RESULT"]
+    name = names.get(res) or (enum[res].name.removeprefix("MAV_RESULT_") if res in enum else str(res))
+    return mavlink.enums["MAV_CMD"][cmd].name.removeprefix("MAV_CMD_") if cmd in mavlink.enums["MAV_CMD"] else str(cmd), name
+
+
+def _mode_seen(mp: MavProxy, name: str, timeout: float) -> bool:
+    """Whether MAVProxy shows mode `name` (its "Mode X" line or its "X>" prompt) after the last command."""
+    return mp.expect(rf"\bMode {name}\b|\b{name}> ", timeout) is not None
+
+
+def _mavproxy_script(mp: MavProxy, sysid: int, workdir: Path) -> dict:
+    from pymavlink import mavutil
+
+    out: dict = {}
+    out["detected"] = mp.expect(rf"Detected vehicle {sysid}:1\b", 60.0, since=0) is not None
+    m = mp.expect(r"Received (\d+) parameters", 90.0, since=0)
+    out["parameters"] = int(m.group(1)) if m else None
+    out["fence breach on connect"] = mp.expect(r"fence breach", 1.0, since=0) is not None
+    mp.send("param show MPC_XY_CRUISE")
+    m = mp.expect(r"MPC_XY_CRUISE\s+(\S+)")
+    out["MPC_XY_CRUISE"] = float(m.group(1)) if m else None
+    for name in ("POSCTL", "MISSION", "RTL", "LAND"):
+        mp.send(f"mode {name}")
+        m = mp.expect(rf"ERROR in command.*|\bMode {name}\b|Unknown mode.*", 5.0)
+        out[f"mode {name}"] = m.group(0) if m else None
+    lat, lon = HOME[0], HOME[1]
+    d = 40.0 / 111_320.0
+    square = [(lat + d, lon), (lat + d, lon + d), (lat, lon + d)]
+    (workdir / "square.txt").write_text("QGC WPL 110\n" + "".join(
+        f"{i}\t0\t{mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT}\t{mavlink.MAV_CMD_NAV_WAYPOINT}\t0\t0\t0\t0\t"
+        f"{la:.7f}\t{lo:.7f}\t10\t1\n" for i, (la, lo) in enumerate(square)))
+    mp.send(f"wp load {workdir / 'square.txt'}")
+    m = mp.expect(r"MISSION_ACK: TYPE_MISSION: (\w+)", 30.0)
+    out["wp load"] = m.group(1) if m else None
+    mp.send("wp list")
+    m = mp.expect(r"Requesting (\d+) waypoints", 20.0)
+    out["wp list"] = int(m.group(1)) if m else None
+    mp.send("land")  # MAVProxy's `land` is MAV_CMD_DO_LAND_START; the mission has no landing sequence
+    mp.expect(_ACK, 10.0)
+    out["land"] = mp.acks()
+    mp.send("arm throttle")
+    mp.expect(_ACK, 10.0)
+    out["arm throttle"] = mp.acks()
+    out["armed"] = mp.expect(r"\bARMED\b", 5.0) is not None
+    # what `mode X` would send for a PX4 had MAVProxy unpacked pymavlink's px4_map entry (see the table)
+    for name in ("POSCTL", "MISSION", "RTL", "LAND"):
+        base, main, sub = mavutil.px4_map[name]
+        mp.send(f"long DO_SET_MODE {base} {main} {sub}")
+        seen = mp.expect(rf"\bMode {name}\b|\b{name}> |COMMAND_ACK: DO_SET_MODE: (?!ACCEPTED)", 10.0)
+        time.sleep(0.5)  # a second ack (PX4 sends two) comes with the first
+        out[f"DO_SET_MODE {name}"] = ([r for c, r in mp.acks() if c == "DO_SET_MODE"],
+                                      seen is not None and "ACK" not in seen.group(0) or _mode_seen(mp, name, 0.0))
+        if name == "MISSION":
+            out["waypoint reached"] = mp.expect(r"^(\S+> )?waypoint \d", 30.0) is not None
+    out["landed"] = mp.expect(r"\bDISARMED\b", 60.0) is not None
+    return out
+
+
+@pytest.fixture(scope="module")
+def mavproxy_session(autopilot, tmp_path_factory):
+    """The MAVProxy script's answers from this autopilot (MAVProxy has ended when the tests read them)."""
+    kind, port, sysid = autopilot
+    _mavproxy_exe()
+    workdir = tmp_path_factory.mktemp(f"mavproxy-{kind}")
+    mp = MavProxy(port, sysid, workdir)
+    try:
+        out = _mavproxy_script(mp, sysid, workdir)
+    finally:
+        mp.close()
+    out["kind"] = kind
+    out["transcript"] = "\n".join(mp.lines[-60:])
+    return out
+
+
+def test_mavproxy_connects_reads_parameters_and_reports_no_fence(mavproxy_session):
+    s = mavproxy_session
+    assert s["detected"], s["transcript"]
+    assert s["parameters"] and s["parameters"] >= {"px4": 800, "builtin": 10}[s["kind"]]
+    assert s["MPC_XY_CRUISE"] == 5.0
+    # MAVProxy's fence module starts "healthy" and says "fence breach" at the first SYS_STATUS without
+    # the GEOFENCE bits; PX4 v1.16 with no fence sets none of them, and neither does the builtin
+    assert s["fence breach on connect"]
+
+
+def test_mavproxy_mode_command_fails_alike_on_both(mavproxy_session):
+    # MAVProxy 1.8.75's `mode` passes pymavlink's px4_map tuple to set_mode, which packs it as a float:
+    # the command never leaves MAVProxy, for any PX4 (a client defect, the same on both autopilots)
+    for name in ("POSCTL", "MISSION", "RTL", "LAND"):
+        answer = mavproxy_session[f"mode {name}"]
+        assert answer is not None and ("required argument is not a float" in answer or f"Mode {name}" in answer)
+
+
+def test_mavproxy_waypoints_load_and_list(mavproxy_session):
+    assert mavproxy_session["wp load"] == "ACCEPTED"
+    assert mavproxy_session["wp list"] == 3
+
+
+def test_mavproxy_land_without_a_landing_sequence_is_cancelled(mavproxy_session):
+    assert mavproxy_session["land"] == [("DO_LAND_START", "CANCELLED")], mavproxy_session["transcript"]
+
+
+def test_mavproxy_arms_and_changes_modes(mavproxy_session):
+    s = mavproxy_session
+    assert s["arm throttle"] == [("COMPONENT_ARM_DISARM", "ACCEPTED")] and s["armed"]
+    # PX4 acknowledges DO_SET_MODE twice (ACCEPTED, then its verdict); the builtin once, with the verdict
+    twice = s["kind"] == "px4"
+    acks, switched = s["DO_SET_MODE POSCTL"]
+    assert acks == (["ACCEPTED"] if twice else []) + ["TEMPORARILY_REJECTED"] and not switched, s["transcript"]
+    for name in ("MISSION", "RTL", "LAND"):
+        acks, switched = s[f"DO_SET_MODE {name}"]
+        assert acks == ["ACCEPTED"] * (2 if twice else 1) and switched, (name, s["transcript"])
+    assert s["waypoint reached"] and s["landed"], s["transcript"]
