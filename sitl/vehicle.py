@@ -12,9 +12,10 @@ unmodified:
   MAV_CMD_SET_MESSAGE_INTERVAL, one-shots with MAV_CMD_REQUEST_MESSAGE;
 * COMMAND_LONG / COMMAND_INT, answered by exactly one COMMAND_ACK addressed to
   the sender (system, component and UDP address);
-* SET_MODE (answered with a COMMAND_ACK for DO_SET_MODE, as PX4 does); the mission protocol (INT and legacy float items, upload, download,
-  CLEAR_ALL, SET_CURRENT, MISSION_ITEM_REACHED / MISSION_CURRENT in flight) for
-  mission, fence and rally lists;
+* SET_MODE (answered with a COMMAND_ACK for DO_SET_MODE, as PX4 does); the
+  mission protocol (INT and legacy float items, upload, download, CLEAR_ALL,
+  SET_CURRENT, MISSION_ITEM_REACHED / MISSION_CURRENT in flight) for mission,
+  fence and rally lists;
 * a small parameter server (PX4 names; INT32 values byte-wise encoded as PX4
   does), PING and TIMESYNC;
 * nothing of the rescue mission: the payload (`sitl.payload`) is a component of its

@@ -3,15 +3,19 @@
 `autopilot` gives, for `builtin` and for `px4`, one UAV's API link: the UDP port it sends to (the
 client binds it, as MAVSDK's `udpin://` does) and its system id. The builtin is a one-UAV `Fleet` in
 process; PX4 is one SIH instance (instance 5, system 6, so that it keeps clear of a run's instances
-0 … U − 1) at speed factor 10, started once per module. Scripts:
+0 … U − 1; $RESCUE_PX4_TEST_INSTANCE picks another) at speed factor 10, started once per module. Scripts:
 
 * pymavlink, what QGroundControl asks on connect: HEARTBEAT identity, AUTOPILOT_VERSION
   capabilities, PARAM_REQUEST_LIST, HOME_POSITION, EXTENDED_SYS_STATE, SYS_STATUS sensor bits, and
   the mission protocol's edge cases (an empty list, a count of 0, CLEAR_ALL, a request past the end);
-* MAVSDK: discovery, health, home, a mission round trip, arm, take-off, mission progress, RTL, land.
+* pymavlink, modes and landing: SET_MODE's ack, POSCTL while armed with and without manual control,
+  DO_LAND_START with and without a landing sequence in the mission;
+* MAVSDK: discovery, health, home, a mission round trip, arm, take-off, mission progress, RTL, land;
+* MAVProxy 1.8 (one headless process per autopilot, its commands on stdin): connect and parameters,
+  `param show`, `mode POSCTL|MISSION|RTL|LAND`, `wp load` + `wp list`, `land`, `arm throttle`, and the
+  DO_SET_MODE each `mode` stands for, sent with its `long` command.
 
-The table of docs/mavlink.md (behaviour | PX4 | builtin) is what these assert. MAVProxy's
-commands are not in this suite yet (docs/mavlink.md says which differences are known).
+The table of docs/mavlink.md (behaviour | PX4 | builtin) is what these assert.
 """
 
 from __future__ import annotations
@@ -380,7 +384,7 @@ class MavProxy:
             [sys.executable, _mavproxy_exe(), f"--master=udpin:127.0.0.1:{port}", f"--target-system={sysid}",
              "--target-component=1", "--no-state", f"--default-modules={MAVPROXY_MODULES}"],
             cwd=workdir, env=env, stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
-            text=True, start_new_session=True)
+            text=True, process_group=0)
         self.lines: list[str] = []
         self.mark = 0  # where the answer to the last command starts
         self._cv = threading.Condition()
@@ -501,7 +505,7 @@ def _mavproxy_script(mp: MavProxy, sysid: int, workdir: Path) -> dict:
 
 
 @pytest.fixture(scope="module")
-def mavproxy_session(autopilot, tmp_path_factory):
+def mavproxy_answers(autopilot, tmp_path_factory):
     """The MAVProxy script's answers from this autopilot (MAVProxy has ended when the tests read them)."""
     kind, port, sysid = autopilot
     _mavproxy_exe()
@@ -516,8 +520,8 @@ def mavproxy_session(autopilot, tmp_path_factory):
     return out
 
 
-def test_mavproxy_connects_reads_parameters_and_reports_no_fence(mavproxy_session):
-    s = mavproxy_session
+def test_mavproxy_connects_reads_parameters_and_reports_no_fence(mavproxy_answers):
+    s = mavproxy_answers
     assert s["detected"], s["transcript"]
     assert s["parameters"] and s["parameters"] >= {"px4": 800, "builtin": 10}[s["kind"]]
     assert s["MPC_XY_CRUISE"] == 5.0
@@ -526,25 +530,25 @@ def test_mavproxy_connects_reads_parameters_and_reports_no_fence(mavproxy_sessio
     assert s["fence breach on connect"]
 
 
-def test_mavproxy_mode_command_fails_alike_on_both(mavproxy_session):
+def test_mavproxy_mode_command_fails_alike_on_both(mavproxy_answers):
     # MAVProxy 1.8.75's `mode` passes pymavlink's px4_map tuple to set_mode, which packs it as a float:
     # the command never leaves MAVProxy, for any PX4 (a client defect, the same on both autopilots)
     for name in ("POSCTL", "MISSION", "RTL", "LAND"):
-        answer = mavproxy_session[f"mode {name}"]
+        answer = mavproxy_answers[f"mode {name}"]
         assert answer is not None and ("required argument is not a float" in answer or f"Mode {name}" in answer)
 
 
-def test_mavproxy_waypoints_load_and_list(mavproxy_session):
-    assert mavproxy_session["wp load"] == "ACCEPTED"
-    assert mavproxy_session["wp list"] == 3
+def test_mavproxy_waypoints_load_and_list(mavproxy_answers):
+    assert mavproxy_answers["wp load"] == "ACCEPTED"
+    assert mavproxy_answers["wp list"] == 3
 
 
-def test_mavproxy_land_without_a_landing_sequence_is_cancelled(mavproxy_session):
-    assert mavproxy_session["land"] == [("DO_LAND_START", "CANCELLED")], mavproxy_session["transcript"]
+def test_mavproxy_land_without_a_landing_sequence_is_cancelled(mavproxy_answers):
+    assert mavproxy_answers["land"] == [("DO_LAND_START", "CANCELLED")], mavproxy_answers["transcript"]
 
 
-def test_mavproxy_arms_and_changes_modes(mavproxy_session):
-    s = mavproxy_session
+def test_mavproxy_arms_and_changes_modes(mavproxy_answers):
+    s = mavproxy_answers
     assert s["arm throttle"] == [("COMPONENT_ARM_DISARM", "ACCEPTED")] and s["armed"]
     # PX4 acknowledges DO_SET_MODE twice (ACCEPTED, then its verdict); the builtin once, with the verdict
     twice = s["kind"] == "px4"
