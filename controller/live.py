@@ -50,6 +50,7 @@ from .mavsdk_calls import LiveError, free_udp_port, leg_items, retry, route_mavs
 from .telemetry import Telemetry
 
 RESEND_S = 1.0  # wall: an offload command without a result is sent again after this long
+RESULT_GRACE_S = 5.0  # wall: how long results may still come once the SITL's slot stopped running
 MIN_WAIT_S = 20.0  # wall: no wait gives up sooner, however fast the SITL runs (twice the SITL's slot grace)
 LEG_END_M = 15.0  # a leg has ended once its last item is reached within this of its end (PX4's NAV_ACC_RAD is 10 m)
 TARGET_NAMES = {mavlink.RESCUE_TARGET_LOCAL: "local", mavlink.RESCUE_TARGET_GER: "ger",
@@ -438,6 +439,7 @@ class LiveController:
         # a task on a poor channel may run for many slots (S11: tens of thousands of seconds): while the SITL
         # reports the slot's tasks running (and its clock goes on), the wait goes on, up to 100 slots
         longest = self._deadline(100 * scn.episode.slot_s)
+        ran_until = time.monotonic()  # the last moment the SITL reported the slot's tasks running
         while legs or not self._results_in(sent):
             now = time.monotonic()
             for i in list(legs):
@@ -453,7 +455,10 @@ class LiveController:
                 if self.alive[i] and sent[i] not in self.tel.results and now - cmd[1] > RESEND_S:
                     self.relay.send(self.uav_links[i], cmd[0])
                     cmd[1] = now
-            if expired() and (legs or not self._tasks_running(slot) or longest()):
+            if self._tasks_running(slot):
+                ran_until = now
+            # once the tasks are done, a result lost on the way has RESULT_GRACE_S of resends to come through
+            if expired() and (legs or now - ran_until > RESULT_GRACE_S or longest()):
                 waiting = sorted(legs) or [i for i in sent if sent[i] not in self.tel.results]
                 names = ", ".join(f"uav{int(i)}" for i in waiting)
                 raise LiveError(f"slot {slot}: timed out after {self.sim_budget_s:g} s of simulated time "
