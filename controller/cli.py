@@ -253,12 +253,13 @@ def sitl_command(
     link_seed: int = typer.Option(0, help="Seed of the bad radio's random streams (per system and direction).", **SEED),
 ) -> None:
     """Run the SITL (UAVs, GER gateway, airship; MAVLink 2 over UDP, PX4 identities) until SIGINT or SIGTERM."""
+    import os
     import signal
 
     from mavlink_bridge.contract import (AIRSHIP_PORT_OFFSET, AIRSHIP_SYSID, GATEWAY_PORT_OFFSET, GATEWAY_SYSID,
                                          uav_port)
     from sitl.model.world import uav_start_positions
-    from sitl.fleet import Fleet
+    from sitl.fleet import PARENT_ENV, Fleet, end_with_parent
 
     from .cli_checks import base_port_room, bind_host, link_faults, new_file
 
@@ -285,6 +286,7 @@ def sitl_command(
         raise KeyboardInterrupt
 
     signal.signal(signal.SIGTERM, stop)
+    end_with_parent(os.environ.get(PARENT_ENV))
     to_gcs = f", GCS → udp {gcs_addr[0]}:{gcs_addr[1]}" if gcs_addr else ""
     try:
         with px4_autopilots(build, scn, speedup), fleet:

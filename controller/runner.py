@@ -20,6 +20,8 @@ import numpy as np
 from mavlink_bridge.relay import RelayError
 from sitl.model.scenario import Scenario
 
+from sitl.fleet import PARENT_ENV
+
 from .live import LiveController, LiveError, LiveSummary
 
 
@@ -131,7 +133,7 @@ def run_episode(scenario: Scenario, scenario_arg: str, make_policy: Callable, po
             if autopilot != "builtin":
                 cmd += ["--autopilot", "px4-external"]
             proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                                    env={**os.environ, "PYTHONUNBUFFERED": "1"})
+                                    env={**os.environ, "PYTHONUNBUFFERED": "1", PARENT_ENV: str(os.getpid())})
             ready = threading.Event()
             sitl_output = _drain(proc, ready=ready)
             if px4 is not None:  # PX4 answers MAVSDK at once: the controller starts once the payloads are up

@@ -19,6 +19,28 @@ from .vehicle import Vehicle
 log = logging.getLogger(__name__)
 
 
+PARENT_ENV = "RESCUE_SITL_PARENT"
+"""Set by `rescue-ctl run --sitl` to its pid: the SITL it starts ends when it does (`end_with_parent`)."""
+
+
+def end_with_parent(parent: Optional[str]) -> None:
+    """SIGTERM this process when the process `parent` (a pid) dies, however it dies (kill -9 included),
+    so that no SITL is left flying on a dead controller's ports (Linux's PR_SET_PDEATHSIG); a parent
+    already gone ends it now. Nothing without `parent` or off Linux."""
+    import ctypes
+    import os
+    import signal
+
+    if not parent:
+        return
+    try:
+        ctypes.CDLL(None, use_errno=True).prctl(1, signal.SIGTERM)  # 1 = PR_SET_PDEATHSIG
+    except (OSError, AttributeError):
+        return
+    if str(os.getppid()) != parent:
+        os.kill(os.getpid(), signal.SIGTERM)
+
+
 class Fleet:
     """U vehicles (sysids 1..U) on one sim clock, physics in one thread.
 
