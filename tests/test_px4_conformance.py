@@ -216,6 +216,35 @@ def _mode_of(gcs, timeout: float = 5.0):
     return None if hb is None else px4_decode_custom_mode(hb.custom_mode)
 
 
+# Runs before the SET_MODE test: that one arms PX4 without manual control, and PX4 then answers DO_LAND_START
+# from its failsafe (AUTO.RTL) instead of the mission.
+def test_do_land_start_flies_the_missions_landing_sequence(gcs):
+    lat, lon = HOME[0], HOME[1]
+    d = 40.0 / 111_320.0
+    rel = mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT
+    items = [(mavlink.MAV_CMD_NAV_WAYPOINT, rel, lat + d, lon, 10.0),
+             (mavlink.MAV_CMD_DO_LAND_START, mavlink.MAV_FRAME_MISSION, 0.0, 0.0, 0.0),
+             (mavlink.MAV_CMD_NAV_WAYPOINT, rel, lat, lon + d, 10.0),
+             (mavlink.MAV_CMD_NAV_LAND, rel, lat, lon + d, 0.0)]
+    assert _upload(gcs, items) == mavlink.MAV_MISSION_ACCEPTED
+    # PX4 checks a new mission a cycle after its upload and may accept a command that needs it before
+    # then without acting on it (as with MISSION_START): send it again until the mission goes on
+    cur = None
+    for _ in range(3):
+        gcs.send(gcs.mav.command_long_encode(gcs.target, 0, mavlink.MAV_CMD_DO_LAND_START, 0, 0, 0, 0, 0, 0, 0, 0))
+        assert _acks(gcs, mavlink.MAV_CMD_DO_LAND_START, 1.5)[:1] == [mavlink.MAV_RESULT_ACCEPTED]
+        # the mission goes on from the first item with a position after the marker, in AUTO.MISSION
+        cur = gcs.recv(lambda m: m.get_type() == "MISSION_CURRENT" and m.seq >= 1, 10.0)
+        if cur is not None:
+            break
+    assert cur is not None and cur.seq == 2
+    assert _mode_of(gcs) == MODE_MISSION
+    gcs.send(gcs.mav.set_mode_encode(gcs.target, mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
+                                     px4_custom_mode(*MODE_LOITER)))
+    gcs.send(gcs.mav.mission_clear_all_encode(gcs.target, 1, mavlink.MAV_MISSION_TYPE_MISSION))
+    gcs.recv(lambda m: m.get_type() == "MISSION_ACK")
+
+
 def test_set_mode_acknowledged_and_posctl_armed_needs_manual_control(gcs):
     t, A = gcs.target, mavlink.MAV_RESULT_ACCEPTED
     gcs.send(gcs.mav.set_mode_encode(t, mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, px4_custom_mode(*MODE_LOITER)))
@@ -254,27 +283,6 @@ def _upload(gcs, items) -> int:
         cmd, frame, la, lo, alt = items[m.seq]
         gcs.send(gcs.mav.mission_item_int_encode(t, 1, m.seq, frame, cmd, 0, 1, 0, 0, 0, 0, int(la * 1e7),
                                                  int(lo * 1e7), alt, mavlink.MAV_MISSION_TYPE_MISSION))
-
-
-def test_do_land_start_flies_the_missions_landing_sequence(gcs):
-    lat, lon = HOME[0], HOME[1]
-    d = 40.0 / 111_320.0
-    rel = mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT
-    items = [(mavlink.MAV_CMD_NAV_WAYPOINT, rel, lat + d, lon, 10.0),
-             (mavlink.MAV_CMD_DO_LAND_START, mavlink.MAV_FRAME_MISSION, 0.0, 0.0, 0.0),
-             (mavlink.MAV_CMD_NAV_WAYPOINT, rel, lat, lon + d, 10.0),
-             (mavlink.MAV_CMD_NAV_LAND, rel, lat, lon + d, 0.0)]
-    assert _upload(gcs, items) == mavlink.MAV_MISSION_ACCEPTED
-    gcs.send(gcs.mav.command_long_encode(gcs.target, 0, mavlink.MAV_CMD_DO_LAND_START, 0, 0, 0, 0, 0, 0, 0, 0))
-    assert _acks(gcs, mavlink.MAV_CMD_DO_LAND_START, 1.5) == [mavlink.MAV_RESULT_ACCEPTED]
-    # the mission goes on from the first item with a position after the marker, in AUTO.MISSION
-    cur = gcs.recv(lambda m: m.get_type() == "MISSION_CURRENT" and m.seq >= 1, 10.0)
-    assert cur is not None and cur.seq == 2
-    assert _mode_of(gcs) == MODE_MISSION
-    gcs.send(gcs.mav.set_mode_encode(gcs.target, mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
-                                     px4_custom_mode(*MODE_LOITER)))
-    gcs.send(gcs.mav.mission_clear_all_encode(gcs.target, 1, mavlink.MAV_MISSION_TYPE_MISSION))
-    gcs.recv(lambda m: m.get_type() == "MISSION_ACK")
 
 
 # --------------------------------------------------------------------------- MAVSDK
