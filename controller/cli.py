@@ -235,7 +235,8 @@ def _signing(secret: Optional[str]) -> Optional[bytes]:
 def sitl_command(
     scenario: str = typer.Option("default", help="Preset name or TOML file."),
     speedup: float = typer.Option(1.0, help="Simulated seconds per wall-clock second.", callback=finite_positive),
-    base_port: int = typer.Option(14540, help="UAV i sends its API link to 127.0.0.1:(base+i)."),
+    base_port: int = typer.Option(14540, help="UAV i sends its API link to API-HOST:(base+i)."),
+    api_host: str = typer.Option("127.0.0.1", help="Host of the API links (the controller, MAVSDK)."),
     gcs: str = typer.Option("127.0.0.1:14550", help="Ground-station address (HOST:PORT), or none."),
     seed: int = typer.Option(0, help="Seed of the world (map, tasks, channel): episode 0 of evaluate --seed.", **SEED),
     fail: list[str] = typer.Option([], help="Fault injection: uavN@slotK stops UAV N answering at slot K."),
@@ -270,12 +271,13 @@ def sitl_command(
     if stats is not None:
         new_file("--stats", stats)
     gcs_addr = _host_port("--gcs", gcs)
+    api = _host_port("--api-host", f"{api_host}:{base_port}")[0]
     base_port_room(base_port, scn.uav.count, gcs_addr)
     failures = _failures(fail, scn.uav.count)
     build = check_autopilot(autopilot, px4, scn, speedup, base_port, signing_key)
     faults = link_faults(link_loss, link_dup, link_reorder, link_seed)
     z = scn.zone
-    fleet = Fleet(scn.uav.count, speedup=speedup, base_port=base_port, gcs=gcs_addr,
+    fleet = Fleet(scn.uav.count, speedup=speedup, base_port=base_port, gcs=gcs_addr, api_host=api,
                   origin=(z.origin_lat, z.origin_lon, z.origin_alt_m),
                   homes=[tuple(p) for p in uav_start_positions(scn)], scenario=scn, seed=seed,
                   failures=failures, signing_key=_signing(signing_key), lockstep=lockstep,
@@ -294,8 +296,8 @@ def sitl_command(
                   f"speed-up {speedup:g}", flush=True)
             for i in range(scn.uav.count):
                 print(f"  uav{i}: sysid {i + 1} ({'PX4 quadrotor' if autopilot == 'builtin' else f'PX4 SITL instance {i}'}),"
-                      f" API link → udp 127.0.0.1:{uav_port(base_port, i)}{to_gcs}", flush=True)
-            print(f"  airship: sysid {AIRSHIP_SYSID}, → udp 127.0.0.1:{base_port + AIRSHIP_PORT_OFFSET}{to_gcs}",
+                      f" API link → udp {api}:{uav_port(base_port, i)}{to_gcs}", flush=True)
+            print(f"  airship: sysid {AIRSHIP_SYSID}, → udp {api}:{base_port + AIRSHIP_PORT_OFFSET}{to_gcs}",
                   flush=True)
             print(f"  ger-gateway: sysid {GATEWAY_SYSID} ({scn.ger.count} GERs), "
                   f"→ udp 127.0.0.1:{base_port + GATEWAY_PORT_OFFSET}{to_gcs}", flush=True)
@@ -326,7 +328,7 @@ def _status_table(rows: list[dict]) -> Table:
 def run(
     sitl: bool = typer.Option(False, "--sitl", help="Start the SITL as a child process and fly against it."),
     connect: Optional[str] = typer.Option(None, help="Controller only: udpin://HOST:PORT where UAV 0's "
-                                          "API link arrives (UAV i at PORT+i, GER gateway PORT−10, airship PORT−9); HOST: 127.0.0.1."),
+                                          "API link arrives (UAV i at PORT+i, GER gateway PORT−10, airship PORT−9); HOST: an address of this machine."),
     scenario: str = typer.Option("default", help="Preset name or TOML file."),
     policy: str = typer.Option("hg-maddpg", help="A policy name `evaluate` accepts, or a checkpoint path."),
     slots: int = typer.Option(0, help="Fly only the first N slots (0: the whole episode)."),
@@ -350,7 +352,7 @@ def run(
 
     from rich.live import Live
 
-    from .cli_checks import base_port_room, connect_port, new_file, ports_free
+    from .cli_checks import base_port_room, connect_address, new_file, ports_free
     from .runner import run_episode
 
     if sitl == (connect is not None):
@@ -361,8 +363,9 @@ def run(
         raise UsageProblem("--policy oracle: the oracle reads the world's realised channel, which a live "
                            "controller cannot see; use it with evaluate")
     scn = scenario_mod.load(scenario)
+    host = "127.0.0.1"
     if connect is not None:
-        base_port = connect_port(connect)
+        host, base_port = connect_address(connect)
     gcs_addr = _host_port("--gcs", gcs)
     base_port_room(base_port, scn.uav.count, gcs_addr)
     _failures(fail, scn.uav.count)
@@ -375,7 +378,7 @@ def run(
     make()  # a bad checkpoint fails here, before anything starts
     record = new_file("--record", record or Path("logs") / _time.strftime("run-%Y%m%d-%H%M%S.mcap"),
                       "recordings")
-    ports_free(base_port, scn.uav.count)
+    ports_free(base_port, scn.uav.count, host)
 
     use_live = err.is_terminal and not json_out
     display = Live(console=err, refresh_per_second=4, transient=False) if use_live else None
@@ -397,7 +400,7 @@ def run(
         display.start()
     try:
         res = run_episode(scn, scenario, make, policy, seed=seed, slots=slots or None, speedup=speedup,
-                          base_port=base_port, gcs=gcs_addr, record=record, failures=fail,
+                          base_port=base_port, listen_host=host, gcs=gcs_addr, record=record, failures=fail,
                           start_sitl=sitl, live_port=live_port if live else None, on_status=on_status, log=log,
                           signing_secret=signing_key, px4_build=build, autopilot=autopilot)
     finally:

@@ -68,30 +68,29 @@ def host_port(flag: str, value: str) -> tuple[str, int] | None:
     return host, int(port)
 
 
-def bind_host(value: str) -> str:
-    """An IPv4 address of this machine to bind the SITL's sockets to (0.0.0.0: every interface)."""
+def bind_host(value: str, flag: str = "--bind") -> str:
+    """An IPv4 address of this machine to bind sockets to (0.0.0.0: every interface)."""
+    value = "127.0.0.1" if value == "localhost" else value
     try:
         with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
             s.bind((value, 0))
     except (OSError, UnicodeError, OverflowError):
-        raise UsageProblem(f"--bind = {value!r}: not an IPv4 address of this machine") from None
+        raise UsageProblem(f"{flag} = {value!r}: not an IPv4 address of this machine") from None
     return value
 
 
-LOOPBACK = ("127.0.0.1", "localhost")
-
-
-def connect_port(value: str) -> int:
-    """The PORT of `run --connect udpin://HOST:PORT`. The controller's links listen on
-    127.0.0.1 (mavlink_bridge/relay.py), so HOST must name that address: any other host would
-    be silently ignored."""
+def connect_address(value: str) -> tuple[str, int]:
+    """HOST and PORT of `run --connect udpin://HOST:PORT`: the controller's links listen on HOST, which
+    must be an IPv4 address of this machine (0.0.0.0: every interface, for vehicles on a network)."""
     m = re.fullmatch(r"udpin://([^:]+):(\d+)", value)
-    if m is None:
+    if m is None or not 1 <= int(m.group(2)) <= 65535:
         raise UsageProblem(f"--connect = {value!r}: expected udpin://HOST:PORT, e.g. udpin://127.0.0.1:14540")
-    if m.group(1) not in LOOPBACK:
-        raise UsageProblem(f"--connect = {value!r}: the controller listens on 127.0.0.1 only; "
-                           f"use udpin://127.0.0.1:{m.group(2)}")
-    return int(m.group(2))
+    try:
+        host = bind_host(m.group(1))
+    except UsageProblem:
+        raise UsageProblem(f"--connect = {value!r}: {m.group(1)!r} is not an IPv4 address of this machine, "
+                           "so the controller cannot listen there") from None
+    return host, int(m.group(2))
 
 
 def base_port_room(base_port: int, uavs: int, gcs: Optional[tuple] = None) -> int:
@@ -158,10 +157,12 @@ def _reason(exc: OSError) -> str:
     return exc.strerror or type(exc).__name__
 
 
-def out_dir(flag: str, path: Path, given: Path | None = None) -> Path:
+def out_dir(flag: str, path: Path, given: Path | None = None, create: bool = True) -> Path:
     """`path` as an output folder: created (with its parents) if missing, and writable.
-    `given`: the file the user named, when `path` is its folder."""
+    `given`: the file the user named, when `path` is its folder. `create=False`: the same check,
+    and the folders it made are removed again."""
     where = f"{flag} = {path}: " if given is None else f"{flag} = {given}: its folder {path} "
+    made = [p for p in (path, *path.absolute().parents) if not p.exists()]
     try:
         path.mkdir(parents=True, exist_ok=True)
     except FileExistsError:
@@ -170,6 +171,9 @@ def out_dir(flag: str, path: Path, given: Path | None = None) -> Path:
         raise UsageProblem(where + f"cannot be created ({_reason(exc)})") from None
     if not os.access(path, os.W_OK | os.X_OK):
         raise UsageProblem(where + "is not writable")
+    if not create:  # it can be made: unmake what was made here
+        for p in made:
+            p.rmdir()
     return path
 
 
@@ -206,8 +210,15 @@ FIGURE_SUFFIXES = (".png", ".csv", ".md")
 def experiment_out(out: Path, figs, overwrite: bool) -> Path:
     """--out of `experiment`: its figure files are replaced only with --overwrite (the cache of
     training runs under out/runs/ is reused either way: that is what it is for)."""
-    out_dir("--out", out)
-    held = [f"{fig}{suffix}" for fig in figs for suffix in FIGURE_SUFFIXES if (out / f"{fig}{suffix}").exists()]
+    return output_folder(out, [f"{fig}{suffix}" for fig in figs for suffix in FIGURE_SUFFIXES], overwrite)
+
+
+def output_folder(out: Path, names, overwrite: bool, create: bool = True) -> Path:
+    """--out of a command that writes the files `names` there: a file already there is replaced
+    only with --overwrite. `create=False` checks the folder could be made, and leaves it unmade
+    (for a command that may still refuse before writing anything)."""
+    out_dir("--out", out, create=create)
+    held = [name for name in names if (out / name).exists()]
     if held and not overwrite:
         shown = ", ".join(held[:3]) + (f" and {len(held) - 3} more" if len(held) > 3 else "")
         raise UsageProblem(f"--out = {out}: already holds {shown}; add --overwrite to replace them, "

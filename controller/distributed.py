@@ -98,7 +98,7 @@ def check_address(address: str) -> str | None:
 
 
 class Cluster:
-    """A Ray connection for one sweep: checks that every node imports this project."""
+    """A Ray connection for one sweep: checks that every node of a cluster imports this project."""
 
     def __init__(self, address: str, code_version: str):
         self.address = check_address(address)
@@ -123,11 +123,12 @@ class Cluster:
                      logging_level="ERROR", configure_logging=True, **kw)
         except Exception as exc:  # ConnectionError, RuntimeError, ValueError: one line for the user
             raise ClusterProblem(f"--ray {self.address or 'local'}: cannot join: {_one_line(exc)}") from None
-        try:
-            self._probe()
-        except BaseException:
-            ray.shutdown()
-            raise
+        if self.address is not None:  # a local Ray runs this checkout: nothing to check, no worker to wait for
+            try:
+                self._probe()
+            except BaseException:
+                ray.shutdown()
+                raise
         self.cpus = max(1, int(ray.cluster_resources().get("CPU", 1)))
         return self
 

@@ -40,7 +40,9 @@ def make_learner(algo: str, scenario: Scenario, seed: int, overrides: dict | Non
         from policies.maddpg import MADDPG, MADDPGConfig
 
         overrides.setdefault("gamma", scenario.episode.discount)
-        overrides.setdefault("reward_scale", scenario.episode.latency_weight * scenario.tasks.deadline_s)
+        # rewards in units of V·τ (S23); with V = 0 (energy queue only) in units of τ, as for V = 1
+        v = scenario.episode.latency_weight
+        overrides.setdefault("reward_scale", (v if v > 0 else 1.0) * scenario.tasks.deadline_s)
         cfg = MADDPGConfig(algo=algo, **overrides)
         learner = MADDPG(u, observation_size(k), action_size(k), cfg, seed, layout=candidate_layout())
         if cfg.actor_shared:  # one actor for every fleet sees fixed physical scales

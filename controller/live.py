@@ -26,6 +26,7 @@ UAV left ends the run with a `LiveError` that names the silent systems.
 from __future__ import annotations
 
 import asyncio
+import functools
 import math
 import time
 from dataclasses import dataclass, field
@@ -116,7 +117,7 @@ class LiveController:
     def __init__(self, scenario: Scenario, policy, policy_name: str, *, seed: int, base_port: int,
                  recorder, slots: Optional[int] = None, on_status: Optional[Callable] = None,
                  log: Callable[[str], None] = print, signing_key: Optional[bytes] = None,
-                 loss: LossSettings = LossSettings()):
+                 loss: LossSettings = LossSettings(), listen_host: str = "127.0.0.1"):
         self.scn = scenario
         self.policy = policy
         self.policy_name = policy_name
@@ -133,9 +134,10 @@ class LiveController:
         self.relay = Relay(recorder, self.tel.on_message, signing_key)
         self.tel.on_reject = self.relay.reject
         u = scenario.uav.count
-        self.uav_links = [self.relay.add(f"uav{i}", uav_port(base_port, i), i + 1, mavsdk=True) for i in range(u)]
-        self.gateway = self.relay.add("ger-gateway", base_port + GATEWAY_PORT_OFFSET, GATEWAY_SYSID)
-        self.airship = self.relay.add("airship", base_port + AIRSHIP_PORT_OFFSET, AIRSHIP_SYSID)
+        add = functools.partial(self.relay.add, host=listen_host)
+        self.uav_links = [add(f"uav{i}", uav_port(base_port, i), i + 1, mavsdk=True) for i in range(u)]
+        self.gateway = add("ger-gateway", base_port + GATEWAY_PORT_OFFSET, GATEWAY_SYSID)
+        self.airship = add("airship", base_port + AIRSHIP_PORT_OFFSET, AIRSHIP_SYSID)
         self.grid, self.cell_gers = self.tel.grid, self.tel.cell_gers
         self.queues = q.EnergyQueues(1, u, scenario.energy_budget_wh)
         self.alive = np.ones(u, dtype=bool)

@@ -75,6 +75,7 @@ class RunResult:
 
 def run_episode(scenario: Scenario, scenario_arg: str, make_policy: Callable, policy_name: str, *, seed: int,
                 slots: Optional[int], speedup: float, base_port: int, gcs: Optional[tuple], record,
+                listen_host: str = "127.0.0.1",
                 failures: list[str], start_sitl: bool = True, live_port: Optional[int] = None,
                 signing_secret: Optional[str] = None, recorder_class=None, sitl_args: tuple = (),
                 on_status: Optional[Callable] = None, log: Callable[[str], None] = print,
@@ -82,6 +83,7 @@ def run_episode(scenario: Scenario, scenario_arg: str, make_policy: Callable, po
     """Start the SITL (a child process) and the controller, fly, record; always close the recording.
 
     `make_policy()` gives a fresh policy: one for the live run, one for the slot-model comparison.
+    The controller's links listen on `listen_host` (an address of this machine).
     With `px4_build`, PX4 SITL instances (`sitl.px4`) fly the UAVs: started here, before the
     controller, and stopped after the SITL child (which runs the payloads, gateway and airship
     beside them: `--autopilot px4-external`).
@@ -120,10 +122,10 @@ def run_episode(scenario: Scenario, scenario_arg: str, make_policy: Callable, po
         key = signing_key(signing_secret) if signing_secret else None
         controller = LiveController(scenario, make_policy(), policy_name, seed=seed, base_port=base_port,
                                     recorder=recorder, slots=slots, on_status=on_status, log=log,
-                                    signing_key=key)
+                                    signing_key=key, listen_host=listen_host)
         if start_sitl:
             cmd = [sys.executable, "-m", "controller.cli", "sitl", "--scenario", scenario_arg, "--seed", str(seed),
-                   "--speedup", f"{speedup:g}", "--base-port", str(base_port),
+                   "--speedup", f"{speedup:g}", "--base-port", str(base_port), "--api-host", listen_host,
                    "--gcs", f"{gcs[0]}:{gcs[1]}" if gcs else "none", "--stats", str(stats_path)]
             for f in failures:
                 cmd += ["--fail", f]

@@ -17,9 +17,11 @@ from typing import Optional
 
 import typer
 
+from .cli_checks import output_folder
 from .distributed import ClusterProblem
 
 METRICS = ("latency_s", "completion_rate", "energy_wh", "p3_cost")
+SUMMARY_FILES = ("sweep.csv", "sweep.md")
 
 
 def parse_seeds(text: str) -> tuple[int, ...]:
@@ -69,6 +71,8 @@ def sweep(
     worlds: int = typer.Option(16, help="Worlds stepped together in training."),
     eval_episodes: int = typer.Option(16, help="Evaluation episodes per run."),
     out: Path = typer.Option(Path("runs/sweep"), help="Directory for runs/, sweep.csv, sweep.md."),
+    overwrite: bool = typer.Option(False, "--overwrite", help="Replace sweep.csv and sweep.md already in --out "
+                                   "(its run cache is reused either way)."),
     ray: Optional[str] = typer.Option(None, "--ray", metavar="[ADDRESS]",
                                       help="Run the points as Ray tasks: alone a local Ray; auto, "
                                            "HOST:PORT or ray://HOST:PORT joins a cluster."),
@@ -91,6 +95,7 @@ def sweep(
         from .distributed import check_address
 
         check_address(ray)  # before any run, and before torch loads
+    output_folder(out, SUMMARY_FILES, overwrite, create=False)  # made when the first run is filed
     from .experiments.plan import pending
     from .experiments.runs import Budget, Context
 

@@ -110,8 +110,10 @@ DEFAULT_PARAMS: dict[str, tuple[float, int]] = {
     "MAV_SYS_ID": (1, mavlink.MAV_PARAM_TYPE_INT32),
     "SYS_AUTOSTART": (10015, mavlink.MAV_PARAM_TYPE_INT32),
 }
-# name -> (min, max) a PARAM_SET must respect: the ranges of PX4's parameter metadata
-# (parameter reference, v1.15), where PX4 gives none, what the kinematic model can fly.
+# name -> (min, max) a PARAM_SET must respect. Where PX4 v1.16's parameter metadata (the build's
+# etc/extras/parameters.json.xz) gives a minimum, a maximum or an enum's values, the bound is PX4's
+# (tests/test_px4_conformance.py checks it against a build); OWN_LIMITS names the bounds PX4 leaves
+# open, which are ours: what the kinematic model can fly, so that one write cannot freeze a UAV.
 PARAM_BOUNDS: dict[str, tuple[float, float]] = {
     "MIS_TAKEOFF_ALT": (0.0, 80.0),
     "MPC_XY_CRUISE": (3.0, 20.0),
@@ -125,9 +127,13 @@ PARAM_BOUNDS: dict[str, tuple[float, float]] = {
     "NAV_ACC_RAD": (0.05, 200.0),
     "COM_DISARM_LAND": (-1.0, 20.0),
     "BAT1_CAPACITY": (-1.0, 100000.0),
-    "BAT1_N_CELLS": (1, 16),
+    "BAT1_N_CELLS": (0, 16),
     "MAV_SYS_ID": (1, 250),
     "SYS_AUTOSTART": (0, 9999999),
+}
+OWN_LIMITS: dict[str, tuple[str, ...]] = {
+    "MIS_TAKEOFF_ALT": ("max",), "MPC_LAND_SPEED": ("max",), "RTL_RETURN_ALT": ("max",),
+    "COM_DISARM_LAND": ("min", "max"),  # PX4: ≤ 0 disables the auto-disarm, any positive time is allowed
 }
 # default stream rates, Hz of wall-clock time
 DEFAULT_STREAMS: dict[int, float] = {

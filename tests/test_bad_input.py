@@ -43,6 +43,7 @@ def files(tmp_path_factory) -> dict[str, Path]:
     figs = d / "figs"
     figs.mkdir()
     (figs / "fig10.png").write_bytes(b"precious figure")
+    (figs / "sweep.csv").write_text("precious sweep")
     (d / "stats.json").write_text('{"precious": 1}')
     with Recorder(d / "rec.mcap") as rec:
         for _ in range(200):
@@ -97,12 +98,15 @@ IN_PROCESS = [
      "'--demo-weight': inf"),
     (["train", "--out", "{trained}", "--scenario", "tiny"], "already holds checkpoint.pt, policy.pt, scalars.csv; add --resume"),
     (["experiment", "fig10", "--out", "{figs}"], "already holds fig10.png; add --overwrite"),
+    (["sweep", "--out", "{figs}"], "already holds sweep.csv; add --overwrite"),
+    (["sweep", "--out", "/proc/nope/s"], "--out = /proc/nope/s: cannot be created"),
     (["replay", "{rec}", "--to", "999.1.1.1:14550"], "host '999.1.1.1' is not an IPv4 address"),
     (["replay", "{cut}", "--to", "127.0.0.1:9"], "cut short (no footer) (summarised and sent"),
     (["run", "--connect", "udpin://10.9.9.9:14540", "--scenario", "tiny", "--policy", "greedy"],
-     "listens on 127.0.0.1 only"),
-    (["run", "--connect", "udpin://0.0.0.0:14540", "--scenario", "tiny", "--policy", "greedy"],
-     "listens on 127.0.0.1 only"),
+     "'10.9.9.9' is not an IPv4 address of this machine"),
+    (["run", "--connect", "udpin://127.0.0.1:70000", "--scenario", "tiny", "--policy", "greedy"],
+     "expected udpin://HOST:PORT"),
+    (["sitl", "--api-host", "999.1.1.1", "--scenario", "tiny"], "host '999.1.1.1' is not an IPv4 address"),
     (["run", "--sitl", "--policy", "{empty}", "--scenario", "tiny"], "holds no learner state"),
     (["run", "--sitl", "--live", "--live-port", "70000", "--scenario", "tiny", "--policy", "greedy"],
      "'--live-port'"),
@@ -147,11 +151,12 @@ def test_processes_refuse_before_starting(args, fragment, files):
 def test_nothing_existing_is_overwritten(files, capsys):
     """The refused cases above leave the files they would have replaced as they were."""
     for args in (["train", "--out", str(files["trained"]), "--scenario", "tiny"],
-                 ["experiment", "fig10", "--out", str(files["figs"])]):
+                 ["experiment", "fig10", "--out", str(files["figs"])], ["sweep", "--out", str(files["figs"])]):
         _in_process(args, capsys)
     for name in ("checkpoint.pt", "policy.pt", "scalars.csv"):
         assert (files["trained"] / name).read_bytes() == b"precious " + name.encode()
     assert (files["figs"] / "fig10.png").read_bytes() == b"precious figure"
+    assert (files["figs"] / "sweep.csv").read_text() == "precious sweep"
     assert files["stats"].read_text() == '{"precious": 1}'
 
 

@@ -555,3 +555,12 @@ def test_fleet_demonstrations_clone_other_scenarios_into_one_actor(tmp_path: Pat
         train("maddpg", load("tiny"), episodes=4, seed=0, out=tmp_path / "bad", worlds=4,
               overrides={**over, "demo_scenarios": "large,nowhere"}, demos="greedy", demo_episodes=4)
     assert not (tmp_path / "bad").exists()
+
+
+def test_rewards_keep_a_scale_when_latency_has_no_weight():
+    """S23's rewards are in units of V·τ; at V = 0 (the energy queue alone) the unit is τ, as for V = 1,
+    so that a V-sweep down to 0 trains rather than dividing by zero."""
+    scn = load("tiny")
+    assert make_learner("maddpg", scn, 0).config.reward_scale == scn.episode.latency_weight * scn.tasks.deadline_s
+    flat = scn.model_copy(update={"episode": scn.episode.model_copy(update={"latency_weight": 0.0})})
+    assert make_learner("hg-maddpg", flat, 0).config.reward_scale == scn.tasks.deadline_s

@@ -6,7 +6,7 @@ process; PX4 is one SIH instance (instance 5, system 6, so that it keeps clear o
 0 … U − 1; $RESCUE_PX4_TEST_INSTANCE picks another) at speed factor 10, started once per module. Scripts:
 
 * pymavlink, what QGroundControl asks on connect: HEARTBEAT identity, AUTOPILOT_VERSION
-  capabilities, PARAM_REQUEST_LIST, HOME_POSITION, EXTENDED_SYS_STATE, SYS_STATUS sensor bits, and
+  capabilities, PARAM_REQUEST_LIST, a PARAM_SET outside PX4's metadata range, HOME_POSITION, EXTENDED_SYS_STATE, SYS_STATUS sensor bits, and
   the mission protocol's edge cases (an empty list, a count of 0, CLEAR_ALL, a request past the end);
 * pymavlink, modes and landing: SET_MODE's ack, POSCTL while armed with and without manual control,
   DO_LAND_START with and without a landing sequence in the mission;
@@ -159,6 +159,59 @@ def test_param_request_list_gives_every_parameter_once_with_its_count(gcs):
     assert count and len(seen) >= 0.95 * count  # UDP: a few may be lost, QGC asks for those again
     names = set(seen.values())
     assert {"MIS_TAKEOFF_ALT", "MPC_XY_CRUISE"} <= names
+
+
+def test_parameter_bounds_are_px4s_metadata_where_it_has_them():
+    """sitl/vehicle.py's PARAM_BOUNDS against the build's own parameter metadata (min, max, enum values)."""
+    import json
+    import lzma
+
+    from sitl.vehicle import OWN_LIMITS, PARAM_BOUNDS
+
+    with lzma.open(px4_build() / "etc" / "extras" / "parameters.json.xz") as f:
+        meta = {p["name"]: p for p in json.load(f)["parameters"]}
+    for name, (lo, hi) in PARAM_BOUNDS.items():
+        p = meta[name]
+        enum = [v["value"] for v in p.get("values", [])]
+        px4 = {"min": p.get("min", min(enum, default=None)), "max": p.get("max", max(enum, default=None))}
+        for side, ours in (("min", lo), ("max", hi)):
+            if side in OWN_LIMITS.get(name, ()):
+                assert px4[side] is None, f"{name}: PX4 has a {side} ({px4[side]}); use it"
+            else:
+                assert px4[side] == ours, f"{name} {side}: PX4 {px4[side]}, ours {ours}"
+        assert lo <= p["default"] <= hi, name  # PX4's default is a value we accept
+
+
+def _param_set(gcs, name: bytes, value: float, seconds: float = 3.0) -> tuple[list, list]:
+    """PARAM_SET `name` = value (REAL32); the PARAM_VALUEs of `name` and the PARAM_ERRORs that follow."""
+    gcs.send(gcs.mav.param_set_encode(gcs.target, 1, name, value, mavlink.MAV_PARAM_TYPE_REAL32))
+    values, errors, deadline = [], [], time.monotonic() + seconds
+    while time.monotonic() < deadline:
+        m = gcs.recv(lambda m: m.get_type() in ("PARAM_VALUE", "PARAM_ERROR"), 0.2)
+        if m is not None and m.param_id == name.decode():
+            (values if m.get_type() == "PARAM_VALUE" else errors).append(m)
+    return values, errors
+
+
+def test_param_set_outside_the_metadata_range(gcs):
+    """MPC_TKO_SPEED: PX4's metadata range is 1…5 m/s. PX4 stores what it is sent and echoes it (its
+    parameter server does not enforce the metadata; QGC does, in its editor); the builtin refuses it with
+    PARAM_ERROR VALUE_OUT_OF_RANGE and echoes the value it keeps, since a take-off speed below zero would
+    keep it on the ground for good."""
+    name = b"MPC_TKO_SPEED"
+    try:
+        values, errors = _param_set(gcs, name, -1.0)
+        assert values, "no PARAM_VALUE echo"
+        print(f"{gcs.kind}: PARAM_SET {name.decode()} = -1 -> PARAM_VALUE {[v.param_value for v in values]}, "
+              f"PARAM_ERROR {[e.error for e in errors]}")
+        if gcs.kind == "px4":
+            assert values[-1].param_value == -1.0 and not errors
+        else:
+            assert values[-1].param_value == 1.5
+            assert [e.error for e in errors] == [mavlink.MAV_PARAM_ERROR_VALUE_OUT_OF_RANGE]
+    finally:
+        values, _ = _param_set(gcs, name, 1.5)
+    assert values and values[-1].param_value == 1.5
 
 
 def test_home_position_is_the_home(gcs):

@@ -292,14 +292,16 @@ def test_replay_summarises_and_resends_the_recording(tiny_run):
 
 
 def test_run_connect_flies_against_a_sitl_started_by_hand(tmp_path):
+    """The controller listens on the HOST of udpin://HOST:PORT: 127.0.0.2, a loopback address apart from the
+    127.0.0.1 the links use by default, which the SITL sends to with --api-host."""
     base = free_port_block(above=4, below=10)
     sitl = subprocess.Popen([sys.executable, "-m", "controller.cli", "sitl", "--scenario", "tiny", "--speedup", "100",
-                             "--base-port", str(base), "--gcs", "none"],
+                             "--base-port", str(base), "--gcs", "none", "--api-host", "127.0.0.2"],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     _set_param_before_the_controller(base, b"MIS_TAKEOFF_ALT", 10.0)  # uav0 takes off to 10 m, not H
     # the controller's own waits run on the SITL's clock (100x here), so it fails well inside this timeout
     try:
-        proc = subprocess.run([sys.executable, "-m", "controller.cli", "run", "--connect", f"udpin://127.0.0.1:{base}",
+        proc = subprocess.run([sys.executable, "-m", "controller.cli", "run", "--connect", f"udpin://127.0.0.2:{base}",
                                "--scenario", "tiny", "--policy", "greedy", "--slots", "1",
                                "--record", str(tmp_path / "c.mcap"), "--json"],
                               capture_output=True, text=True, timeout=240)
@@ -323,7 +325,7 @@ def test_run_connect_flies_against_a_sitl_started_by_hand(tmp_path):
 def _set_param_before_the_controller(base: int, name: bytes, value: float) -> None:
     """Set a parameter of uav0 over pymavlink on the API port, then free the port for the controller."""
     sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    sock.bind(("127.0.0.1", base))
+    sock.bind(("127.0.0.2", base))
     sock.settimeout(20)
     mav = mavlink.MAVLink(None, srcSystem=250, srcComponent=190)
     _, addr = sock.recvfrom(65535)  # any frame of uav0 tells where it listens

@@ -20,11 +20,12 @@ import pytest
 from mcap.reader import make_reader
 
 from ports import free_port_block
-from mavlink_bridge.contract import PAYLOAD_COMPID
+from mavlink_bridge.contract import CONTROLLER_SYSID, PAYLOAD_COMPID
 from mavlink_bridge.dialect import rescue as mavlink
 from mavlink_bridge.recorder import Recorder
 from mavlink_bridge.relay import Relay
-from mavlink_bridge.signing import enable_signing, signing_key
+from mavlink_bridge.replay import iter_raw
+from mavlink_bridge.signing import enable_signing, parse_datagram, signing_key, verifying_parser
 from sitl.fleet import Fleet
 
 pytestmark = pytest.mark.interop
@@ -239,6 +240,13 @@ def test_forged_unsigned_results_change_no_figure_of_a_signed_run(tmp_path):
         summaries = [json.loads(m.data) for _, _, m in make_reader(f).iter_messages(topics=["/controller/summary"])]
     assert any("dropped" in e and "unsigned" in e for e in events)
     assert summaries and summaries[-1]["rejected"]["uav0"]["unsigned or badly signed"] > 100
+    # signed the other way too: every frame sent to a UAV (the controller's own, MAVSDK's re-signed) carries
+    # a valid, new signature with the key (a parser per link, as each UAV has its own)
+    for link in ("uav0", "uav1"):
+        check = verifying_parser(signing_key("wire trust"))
+        sent = [m for fr in iter_raw(record, "tx") if fr.link == link for m in parse_datagram(check, fr.data)]
+        assert sent and [m for m in sent if m.get_type() == "BAD_DATA"] == [], link
+        assert {CONTROLLER_SYSID, 245} <= {m.get_srcSystem() for m in sent}, link  # ours and MAVSDK's (245)
 
 
 # --------------------------------------------------------------------------- anything on the wire, during a run
