@@ -202,3 +202,29 @@ def test_bare_ray_option_means_a_local_ray():
 
     assert all(is_address(a) for a in ("local", "auto", "ray://10.0.0.1:10001", "head:6379"))
     assert not any(is_address(a) for a in ("--quick", "fig9", "x:y"))
+
+
+@pytest.mark.slow
+def test_a_terminal_sees_one_bar_with_running_done_and_failed_counts(tmp_path):
+    """On a terminal (a pseudo-terminal here) the sweep draws its progress bar on stderr."""
+    import pty
+
+    master, slave = pty.openpty()
+    proc = subprocess.Popen([sys.executable, "-m", "controller.cli", "sweep", "--seeds", "0-1", "--episodes", "4",
+                             "--eval-episodes", "2", "--scenario", "tiny", "--out", str(tmp_path / "o")],
+                            stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=slave, cwd=ROOT,
+                            env={**os.environ, "COLUMNS": "160", "TERM": "xterm"})
+    os.close(slave)
+    screen = b""
+    while True:
+        try:
+            chunk = os.read(master, 65536)
+        except OSError:  # the child closed the terminal
+            break
+        if not chunk:
+            break
+        screen += chunk
+    os.close(master)
+    assert proc.wait(timeout=120) == 0, screen.decode(errors="replace")[-2000:]
+    text = screen.decode(errors="replace")
+    assert "2/2" in text and "running 0 · done 2 · failed 0" in text, text[-2000:]
