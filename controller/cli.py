@@ -300,7 +300,7 @@ def sitl_command(
             print(f"  airship: sysid {AIRSHIP_SYSID}, → udp {api}:{base_port + AIRSHIP_PORT_OFFSET}{to_gcs}",
                   flush=True)
             print(f"  ger-gateway: sysid {GATEWAY_SYSID} ({scn.ger.count} GERs), "
-                  f"→ udp 127.0.0.1:{base_port + GATEWAY_PORT_OFFSET}{to_gcs}", flush=True)
+                  f"→ udp {api}:{base_port + GATEWAY_PORT_OFFSET}{to_gcs}", flush=True)
             print("  connect MAVSDK with udpin://0.0.0.0:" + str(base_port) + "; Ctrl-C to stop", flush=True)
             fleet.serve_forever()
     finally:
