@@ -61,18 +61,21 @@ def generate(out: Path) -> Path:
 
     out.mkdir(parents=True, exist_ok=True)
     target = out / "rescue.py"
-    tmp = out / f".rescue-{os.getpid()}.py"
-    opts = mavgen.Opts(str(tmp), wire_protocol=mavgen.mavparse.PROTOCOL_2_0, language="Python3",
-                       validate=False)
-    # mavgen resolves <include> beside the including file: lay ours and pymavlink's side by side
-    with tempfile.TemporaryDirectory(prefix="rescue-xml-") as xml_dir:
+    # mavgen names the dialect after its output file: write rescue.py in a private folder beside the
+    # target, so that every generation is the same text and concurrent generators do not collide
+    with tempfile.TemporaryDirectory(prefix=".rescue-gen-", dir=out) as gen_dir, \
+            tempfile.TemporaryDirectory(prefix="rescue-xml-") as xml_dir:
+        tmp = Path(gen_dir) / "rescue.py"
+        opts = mavgen.Opts(str(tmp), wire_protocol=mavgen.mavparse.PROTOCOL_2_0, language="Python3",
+                           validate=False)
+        # mavgen resolves <include> beside the including file: lay ours and pymavlink's side by side
         for path in _definition_files():
             shutil.copyfile(path, Path(xml_dir) / path.name)
         with contextlib.redirect_stdout(io.StringIO()):
             ok = mavgen.mavgen(opts, [str(Path(xml_dir) / XML.name)])
-    if not ok or not tmp.exists():
-        raise RuntimeError(f"mavgen failed on {XML}")
-    os.replace(tmp, target)  # atomic: a concurrent importer sees the old or the new module
+        if not ok or not tmp.exists():
+            raise RuntimeError(f"mavgen failed on {XML}")
+        os.replace(tmp, target)  # atomic: a concurrent importer sees the old or the new module
     (out / "rescue.digest").write_text(definitions_digest())
     return target
 
