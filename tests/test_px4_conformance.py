@@ -6,8 +6,9 @@ process; PX4 is one SIH instance (instance 5, system 6, so that it keeps clear o
 0 … U − 1; $RESCUE_PX4_TEST_INSTANCE picks another) at speed factor 10, started once per module. Scripts:
 
 * pymavlink, what QGroundControl asks on connect: HEARTBEAT identity, AUTOPILOT_VERSION
-  capabilities, PARAM_REQUEST_LIST, a PARAM_SET outside PX4's metadata range, HOME_POSITION, EXTENDED_SYS_STATE, SYS_STATUS sensor bits, and
-  the mission protocol's edge cases (an empty list, a count of 0, CLEAR_ALL, a request past the end);
+  capabilities, PARAM_REQUEST_LIST, a PARAM_SET outside PX4's metadata range, HOME_POSITION,
+  EXTENDED_SYS_STATE, SYS_STATUS sensor bits, and the mission protocol's edge cases (an empty list,
+  a count of 0, CLEAR_ALL, a request past the end);
 * pymavlink, modes and landing: SET_MODE's ack, POSCTL while armed with and without manual control,
   DO_LAND_START with and without a landing sequence in the mission;
 * MAVSDK: discovery, health, home, a mission round trip, arm, take-off, mission progress, RTL, land;
