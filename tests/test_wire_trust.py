@@ -380,8 +380,9 @@ def test_one_unsigned_heartbeat_buys_at_most_5_datagrams_in_5_s(fleet_of, key):
 
 
 FLOOD = r"""
-import socket, sys, time
+import os, socket, sys, time
 from mavlink_bridge.dialect import rescue as mavlink
+os.nice(10)  # a flood from the network costs this host the receiving, not the sending: the sender yields the CPU
 ports, rate, seconds = [int(x) for x in sys.argv[1].split(",")], float(sys.argv[2]), float(sys.argv[3])
 socks = [socket.socket(socket.AF_INET, socket.SOCK_DGRAM) for _ in range(int(sys.argv[4]))]
 for s in socks:
