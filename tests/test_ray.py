@@ -111,9 +111,8 @@ def test_two_node_cluster_runs_a_sweep_and_retries_a_failing_run(tmp_path):
                         *_node_args(second)], env=env, check=True, capture_output=True, timeout=120)
         out = tmp_path / "sweep"
         # demo_pretrain without demonstrations passes the config and fails when training starts
-        # through the Ray client (ray://, the head's client server), as a driver outside the cluster joins
         r = cli("sweep", "--seeds", "0-1", "--set", "demo_pretrain=4,0", *SMALL_SWEEP, "--out", str(out),
-                "--ray", f"ray://127.0.0.1:{head + 8}")
+                "--ray", f"127.0.0.1:{head}")
         assert "4 runs on Ray (2 CPUs): 4 to train" in r.stderr, r.stderr
         assert r.returncode == 1, r.stderr
         failing = [ln for ln in r.stderr.splitlines() if "failed:" in ln]
@@ -127,8 +126,7 @@ def test_two_node_cluster_runs_a_sweep_and_retries_a_failing_run(tmp_path):
         assert all((out / "runs" / d / "run.json").is_file() and (out / "runs" / d / "policy.pt").is_file()
                    for d in done)
         assert "| demo_pretrain=0 |" in (out / "sweep.md").read_text()
-        # a driver of another version of the project (joining by the head's address): refused before any
-        # run, nothing written
+        # a driver of another version of the project: refused before any run, nothing written
         copy = tmp_path / "copy"
         copy.mkdir()
         for pkg in ("controller", "sitl", "policies", "mavlink_bridge"):
