@@ -307,8 +307,16 @@ def test_set_mode_acknowledged_and_posctl_armed_needs_manual_control(gcs):
     assert _acks(gcs, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1.5) == [A]
     posctl = gcs.mav.command_long_encode(t, 1, mavlink.MAV_CMD_DO_SET_MODE, 0, mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
                                          MODE_POSCTL[0], 0, 0, 0, 0, 0)
+    armed = gcs.recv(lambda m: m.get_type() == "HEARTBEAT" and m.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED, 5.0)
+    assert armed is not None and px4_decode_custom_mode(armed.custom_mode) == MODE_LOITER
+    _acks(gcs, mavlink.MAV_CMD_DO_SET_MODE, 0.5)  # a late second answer to the SET_MODE above is not this one's
     gcs.send(posctl)
-    assert _acks(gcs, mavlink.MAV_CMD_DO_SET_MODE, 1.5)[-1:] == [mavlink.MAV_RESULT_TEMPORARILY_REJECTED]
+    # PX4 v1.16 answers this one twice, ACCEPTED then TEMPORARILY_REJECTED (on a loaded machine the
+    # rejection once came more than 1.5 s after), and stays in hold; the builtin sends the rejection alone
+    acks = _acks(gcs, mavlink.MAV_CMD_DO_SET_MODE, 3.0)
+    assert mavlink.MAV_RESULT_TEMPORARILY_REJECTED in acks, acks
+    if gcs.kind == "builtin":
+        assert acks == [mavlink.MAV_RESULT_TEMPORARILY_REJECTED]
     assert _mode_of(gcs) == MODE_LOITER
     # with a joystick's MANUAL_CONTROL (sticks centred) arriving, position mode is allowed
     switched, deadline = False, time.monotonic() + 10.0

@@ -9,11 +9,13 @@ from __future__ import annotations
 
 import json
 import socket
+import struct
 import subprocess
 import sys
 import threading
 import time
 from pathlib import Path
+from typing import Optional
 
 import numpy as np
 import pytest
@@ -379,6 +381,8 @@ def test_one_unsigned_heartbeat_buys_at_most_5_datagrams_in_5_s(fleet_of, key):
         p.close()
 
 
+CLI = [sys.executable, "-m", "controller.cli"]
+
 FLOOD = r"""
 import os, socket, sys, time
 from mavlink_bridge.dialect import rescue as mavlink
@@ -406,56 +410,85 @@ print(n / (time.monotonic() - t0))
 """
 
 
+SO_TIMESTAMPNS = getattr(socket, "SO_TIMESTAMPNS", 35)  # Linux: the kernel stamps each datagram on arrival
+
+
+def _arrival(anc) -> Optional[float]:
+    """The kernel's arrival time (CLOCK_REALTIME seconds) from recvmsg's ancillary data."""
+    for level, kind, data in anc:
+        if level == socket.SOL_SOCKET and kind == SO_TIMESTAMPNS:
+            sec, nsec = struct.unpack("qq", data[:16])
+            return sec + nsec * 1e-9
+    return None
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize("sources", [1, 64])
-def test_a_request_flood_over_the_fleet_never_stops_the_heartbeats(sources):
+def test_a_request_flood_over_the_fleet_never_stops_the_heartbeats(sources, tmp_path):
     """20 000 requests/s (parameter lists, REQUEST_MESSAGE, mission lists, pings) from another
-    process (one source port, or 64), spread over every system of the `default` scenario's SITL (UAVs, GER gateway,
-    airship) at speed-up 1: every system's heartbeat reaches its API link without a gap of
-    1.5 s (wall and simulated) during the flood and after it, and a ping right after the flood
-    is answered within 1 s (no backlog of stale requests)."""
+    process (one source port, or 64), spread over every system of a `rescue-ctl sitl` of the
+    `default` scenario (UAVs, their payloads, GER gateway, airship) at speed-up 1: every system's
+    heartbeat reaches its API link without a gap of 1.5 s (wall, and simulated by the systems'
+    time_boot_ms) during the flood and after it, and a ping right after the flood is answered
+    within 1 s (no backlog of stale requests).
+
+    The SITL runs in its own process, as users run it, and a heartbeat's time is when the kernel
+    put it on the API link's socket (SO_TIMESTAMPNS), not when this process got round to reading
+    it: on a loaded machine the reader's own turns at the CPU add gaps of their own (1.4-2.1 s
+    read, 1.01-1.03 s arrived, with two CPU hogs beside the test)."""
     import os
     import select
 
     from mavlink_bridge.contract import AIRSHIP_PORT_OFFSET, GATEWAY_PORT_OFFSET
     from sitl.model.scenario import load
-    from sitl.model.world import uav_start_positions
 
-    scn = load("default")
-    u = scn.uav.count
+    u = load("default").uav.count
     base = free_port_block(u, below=10)
-    fleet = Fleet(u, base_port=base, speedup=1.0, gcs=None, scenario=scn, seed=0,
-                  homes=[tuple(p) for p in uav_start_positions(scn)])
     api_ports = [base + i for i in range(u)] + [base + GATEWAY_PORT_OFFSET, base + AIRSHIP_PORT_OFFSET]
     clients = []
     for port in api_ports:
         c = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        c.setsockopt(socket.SOL_SOCKET, SO_TIMESTAMPNS, 1)
         c.bind(("127.0.0.1", port))
         c.setblocking(False)
         clients.append(c)
-    beats: dict[int, list] = {i: [] for i in range(len(clients))}
     parsers = [mavlink.MAVLink(None) for _ in clients]
+    senders: dict[tuple, tuple] = {}  # a SITL system's socket -> (system, component)
+    heard: list[tuple] = []  # (arrival, client, time_boot_ms or None for a HEARTBEAT)
 
-    def listen(seconds: float) -> None:
+    def listen(seconds: float, until=None) -> None:
         deadline = time.monotonic() + seconds
-        while time.monotonic() < deadline:
+        while time.monotonic() < deadline and not (until and until()):
             ready, _, _ = select.select(clients, [], [], 0.05)
             for c in ready:
-                i = clients.index(c)
                 while True:
                     try:
-                        data, _ = c.recvfrom(65535)
+                        data, anc, _, addr = c.recvmsg(65535, 256)
                     except BlockingIOError:
                         break
-                    for m in parsers[i].parse_buffer(data) or []:
+                    t = _arrival(anc)
+                    for m in parsers[clients.index(c)].parse_buffer(data) or []:
+                        if m.get_type() == "BAD_DATA":
+                            continue
+                        senders[addr] = (m.get_srcSystem(), m.get_srcComponent())
                         if m.get_type() == "HEARTBEAT":
-                            beats[i].append((time.monotonic(), fleet.clock.time))
+                            heard.append((t, clients.index(c), None))
+                        elif hasattr(m, "time_boot_ms"):
+                            heard.append((t, clients.index(c), m.time_boot_ms))
 
+    def everyone() -> bool:
+        return len(senders) == 2 * u + 2 and {i for _, i, ms in heard if ms is None} == set(range(len(clients)))
+
+    stats = tmp_path / "stats.json"
+    sitl = subprocess.Popen([*CLI, "sitl", "--scenario", "default", "--speedup", "1", "--base-port", str(base),
+                             "--gcs", "none", "--stats", str(stats)], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
+                            text=True)
     try:
-        fleet.start()
+        listen(120.0, until=everyone)
+        assert everyone(), senders  # every UAV, its payload and both stations heard from
+        heard.clear()
         listen(1.5)
-        nodes = fleet.nodes
-        ports = ",".join(str(n.local_address[1]) for n in nodes)
+        ports = ",".join(str(a[1]) for a in senders)
         flood = subprocess.Popen([sys.executable, "-c", FLOOD, ports, "20000", "8", str(sources)], stdout=subprocess.PIPE,
                                  text=True, env={**os.environ})
         listen(8.0)
@@ -463,25 +496,36 @@ def test_a_request_flood_over_the_fleet_never_stops_the_heartbeats(sources):
         p = Peer()
         try:
             t0 = time.monotonic()
-            p.sendto(p.pack(p.mav.ping_encode(7, 7, 0, 0)), fleet.vehicles[0].local_address)
+            p.sendto(p.pack(p.mav.ping_encode(7, 7, 0, 0)), next(a for a, sc in senders.items() if sc == (1, 1)))
             answered = p.recv({"PING"}, 1.0, lambda m: m.seq == 7) is not None
             ping_s = time.monotonic() - t0
         finally:
             p.close()
         listen(4.0)
     finally:
-        fleet.stop()
+        sitl.terminate()
+        err = sitl.communicate(timeout=30)[1]
         for c in clients:
             c.close()
-    assert rate > 15_000, rate  # the flood ran near its rate
+    assert sitl.returncode == 0, err[-2000:]
+    served = sum(s["rx_datagrams"] for s in json.loads(stats.read_text()).values())
+    beats: dict[int, list] = {i: [] for i in range(len(clients))}  # client -> [(arrival, sim time)]
+    sim = 0.0  # the newest time_boot_ms that had arrived: the SITL's one clock
+    for t, i, ms in sorted(heard, key=lambda h: h[0]):
+        if ms is not None:
+            sim = max(sim, ms / 1000)
+        else:
+            beats[i].append((t, sim))
     worst_wall = worst_sim = 0.0
     for i, b in beats.items():
-        gaps_wall = [y[0] - x[0] for x, y in zip(b, b[1:])]
-        gaps_sim = [y[1] - x[1] for x, y in zip(b, b[1:])]
         assert len(b) >= 8, (i, len(b))
-        worst_wall, worst_sim = max(worst_wall, *gaps_wall), max(worst_sim, *gaps_sim)
-    print(f"flood {rate:.0f}/s over {len(nodes)} systems: served {sum(n.rx_datagrams for n in nodes)}, "
+        worst_wall = max(worst_wall, *(y[0] - x[0] for x, y in zip(b, b[1:])))
+        worst_sim = max(worst_sim, *(y[1] - x[1] for x, y in zip(b, b[1:])))
+    print(f"flood {rate:.0f}/s over {len(senders)} systems: served {served}, "
           f"worst heartbeat gap {worst_wall:.2f} s wall, {worst_sim:.2f} s sim; ping after {ping_s:.3f} s")
+    # the flood ran well past what the SITL admits from strangers (8 systems x 500/s); a niced sender
+    # beside CPU hogs reaches 11 000-16 000 of its 20 000/s
+    assert rate > 10_000, rate
     assert worst_wall < 1.5 and worst_sim < 1.5
     assert answered
 

@@ -17,7 +17,8 @@ Without one, a peer earns PEER_CREDIT_PER_FRAME streamed datagrams per frame it 
 PEER_CREDIT_MAX): one forged heartbeat buys at most that many datagrams back, while configured
 targets and signed peers get every stream. A stranger (neither a configured target nor a
 signed peer) is served at most REQUEST_RATE datagrams/s, and all strangers together at most
-STRANGERS_RATE; the rest is dropped unread. Each pass of the I/O thread handles incoming
+STRANGERS_RATE, counting both the datagrams read from a stranger and those its requests make the
+system send back (a parameter list costs a token per parameter); the rest is dropped unread. Each pass of the I/O thread handles incoming
 datagrams for at most RX_BUDGET_S before the streams are served, so a flood of requests delays
 and drops replies (the receive buffer is small enough to shed it), never the heartbeat.
 """
@@ -92,6 +93,7 @@ class MavNode:
         self.rx_datagrams = 0
         self.rx_messages = 0
         self.rx_bad = 0
+        self.tx_datagrams = 0
         self.rx_frames: collections.Counter = collections.Counter()
         self.tx_frames: collections.Counter = collections.Counter()
         self.faults: collections.Counter = collections.Counter()
@@ -205,8 +207,10 @@ class MavNode:
                     if self.silent:
                         continue
                     if self._admit(addr, t):
+                        sent = self.tx_datagrams
                         for data, addr in self.rx_faults.apply((data, addr)) if self.rx_faults else [(data, addr)]:
                             self.on_datagram(data, addr)
+                        self._charge(addr, self.tx_datagrams - sent - 1)
                     else:
                         self.rx_shed += 1
             try:
@@ -233,14 +237,29 @@ class MavNode:
             log.warning("%s%d: %s failed %d time(s) so far%s", self.NAME, self.sysid, kind, self.faults[kind],
                         f" (last: {type(exc).__name__}: {exc})" if exc is not None else "")
 
+    def _trusted(self, addr) -> bool:
+        """A configured target or a signed peer: never rate-limited."""
+        return addr in self.targets or (addr in self._credit and self._credit[addr] is None)
+
     def _admit(self, addr, now: float) -> bool:
         """Whether to read a datagram from `addr`: always from a target or a signed peer, from a
         stranger within its own and all strangers' token buckets."""
-        if addr in self.targets or (addr in self._credit and self._credit[addr] is None):
+        if self._trusted(addr):
             return True
         if addr not in self._buckets and len(self._buckets) > MAX_COUNTED_ADDRESSES:
             self._buckets.pop(next(k for k in self._buckets if k is not None))
         return _take(self._buckets, addr, REQUEST_RATE, now) and _take(self._buckets, None, STRANGERS_RATE, now)
+
+    def _charge(self, addr, replies: int) -> None:
+        """Charge a stranger's buckets for the datagrams its request made this system send beyond
+        the one token it paid to be read (a parameter list is one token per parameter); the
+        buckets may go into debt, which refuses its next requests until refilled."""
+        if replies <= 0 or self._trusted(addr):
+            return
+        for key in (addr, None):
+            b = self._buckets.get(key)
+            if b is not None:
+                b[0] -= replies
 
     def go_silent(self) -> None:
         """Stop answering after the frames already queued have been sent (fault injection)."""
@@ -331,6 +350,7 @@ class MavNode:
             return
         try:
             sock.sendto(buf, addr)
+            self.tx_datagrams += 1
             _count(self.tx_frames, addr)
         except OSError:
             pass
