@@ -6,7 +6,11 @@ seed 5), and `rescue-ctl run --sitl --json --policy greedy --seed 1 --speedup 20
 decisions of each slot and the slot model's run of the same episode). A refactor that
 changes any of them changes behaviour.
 
-The slot model is deterministic, so its figures must agree bit for bit. The live run's
+The slot model is deterministic, so the heuristics' figures must agree bit for bit. The
+learned policies' agree to 1e-6 relative, every count and decision exactly: torch's float
+kernels round differently on different CPUs (the goldens, written on another machine, differ
+from an AMD EPYC with AVX-512 by at most 6e-10 relative for HG-MADDPG and MADDPG, 1e-8 for
+MAPPO, and nowhere in a count), and a changed decision moves a mean far more. The live run's
 decisions (areas, targets, shares) must be identical; its latencies and energies come
 from a SITL whose physics runs on wall-clock ticks, so they agree to 1e-4 relative
 (two runs of the same commit differ from the seventh digit on, more on a loaded machine).
@@ -15,6 +19,7 @@ from a SITL whose physics runs on wall-clock ticks, so they agree to 1e-4 relati
 from __future__ import annotations
 
 import json
+import math
 import subprocess
 import sys
 from pathlib import Path
@@ -31,10 +36,32 @@ SCENARIOS = ("paper-fig9", "default")
 
 @pytest.mark.parametrize("scenario", SCENARIOS)
 @pytest.mark.parametrize("policy", POLICIES)
-def test_evaluate_matches_the_stored_report_bit_for_bit(scenario, policy):
+def test_evaluate_matches_the_stored_report(scenario, policy):
     expected = json.loads((GOLDEN / f"evaluate-{scenario}-{policy}.json").read_text())
-    report = evaluate(load(scenario), policy, episodes=20, seed=5)
-    assert json.loads(json.dumps(report)) == expected
+    report = json.loads(json.dumps(evaluate(load(scenario), policy, episodes=20, seed=5)))
+    if policy in LEARNED:
+        assert _differences(report, expected, LEARNED_REL) == []
+    else:
+        assert report == expected
+
+
+LEARNED = ("hg-maddpg", "maddpg", "mappo")
+LEARNED_REL = 1e-6  # see the module docstring: the CPU's rounding, not behaviour
+
+
+def _differences(got, want, rel: float, path: str = "") -> list[str]:
+    """Where `got` and `want` (JSON values) differ: floats by more than `rel` relative, anything else at all."""
+    if isinstance(got, dict) and isinstance(want, dict):
+        if got.keys() != want.keys():
+            return [f"{path}: keys {sorted(got)} != {sorted(want)}"]
+        return [d for k in got for d in _differences(got[k], want[k], rel, f"{path}/{k}")]
+    if isinstance(got, list) and isinstance(want, list):
+        if len(got) != len(want):
+            return [f"{path}: {len(got)} items != {len(want)}"]
+        return [d for i, (g, w) in enumerate(zip(got, want)) for d in _differences(g, w, rel, f"{path}[{i}]")]
+    if isinstance(got, float) and isinstance(want, float):
+        return [] if math.isclose(got, want, rel_tol=rel) else [f"{path}: {got!r} != {want!r}"]
+    return [] if type(got) is type(want) and got == want else [f"{path}: {got!r} != {want!r}"]
 
 
 DECISION_KEYS = ("slot", "areas", "target", "target_name", "local_share", "alive")
