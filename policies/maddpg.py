@@ -268,16 +268,21 @@ class MADDPG(nn.Module):
         return self.actor_x0(actor, obs)
 
     def actor_x0(self, actor: nn.Module, obs: torch.Tensor, clip: bool = True,
-                 scale: torch.Tensor | None = None) -> torch.Tensor:
+                 scale: torch.Tensor | None = None, noiseless: bool = False) -> torch.Tensor:
         """x₀ (U, B, K_max + 2) from observations (U, B, N). A shared actor sees them times
         `scale` (this scenario's `obs_scale` unless given) with the agents folded into the
-        batch, so U and K_max are any. `clip=False`: the DDPM chain's end before S10's clip."""
+        batch, so U and K_max are any. `clip=False`: the DDPM chain's end before S10's clip;
+        `noiseless`: the chain with its draws set to zero (`Diffusion.sample_without_noise`,
+        a diagnostic, not S10's sampler)."""
         shared = self.config.actor_shared
         if shared:
             scale = self.obs_scale if scale is None else scale
             u, b, n = obs.shape
             obs = (obs if scale is None else obs * scale).reshape(1, u * b, n)
-        x = actor.sample(obs, self.gen, clip=clip) if isinstance(actor, Diffusion) else torch.tanh(actor(obs))
+        if not isinstance(actor, Diffusion):
+            x = torch.tanh(actor(obs))
+        else:
+            x = actor.sample_without_noise(obs) if noiseless else actor.sample(obs, self.gen, clip=clip)
         return x.reshape(u, b, -1) if shared else x
 
     @property

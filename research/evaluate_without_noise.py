@@ -25,7 +25,8 @@ for path in ap.parse_args().checkpoints:
     policy = resolve_policy(path, SCENARIO)
     if policy.algo != "hg-maddpg":
         sys.exit(f"{path}: a {policy.algo} checkpoint; only hg-maddpg samples a chain")
-    policy.learner.policy = lambda actor, obs: actor.sample_without_noise(obs)
+    learner = policy.learner
+    learner.policy = lambda actor, obs: learner.actor_x0(actor, obs, noiseless=True)
     ep = run_episodes(SCENARIO, lambda first: policy, 200, 1000)
     print(json.dumps({"checkpoint": path, "p3_cost": interval(ep.p3_cost),
                       "completion": float(ep.completion_rate.mean())}), flush=True)
