@@ -15,7 +15,6 @@ import sys
 import threading
 import time
 from pathlib import Path
-from typing import Optional
 
 import numpy as np
 import pytest
@@ -413,13 +412,14 @@ print(n / (time.monotonic() - t0))
 SO_TIMESTAMPNS = getattr(socket, "SO_TIMESTAMPNS", 35)  # Linux: the kernel stamps each datagram on arrival
 
 
-def _arrival(anc) -> Optional[float]:
-    """The kernel's arrival time (CLOCK_REALTIME seconds) from recvmsg's ancillary data."""
+def _arrival(anc) -> float:
+    """The kernel's arrival time (CLOCK_REALTIME seconds) from recvmsg's ancillary data; the
+    reading time where the kernel gave none."""
     for level, kind, data in anc:
         if level == socket.SOL_SOCKET and kind == SO_TIMESTAMPNS:
             sec, nsec = struct.unpack("qq", data[:16])
             return sec + nsec * 1e-9
-    return None
+    return time.time()
 
 
 @pytest.mark.slow

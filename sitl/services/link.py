@@ -17,8 +17,9 @@ Without one, a peer earns PEER_CREDIT_PER_FRAME streamed datagrams per frame it 
 PEER_CREDIT_MAX): one forged heartbeat buys at most that many datagrams back, while configured
 targets and signed peers get every stream. A stranger (neither a configured target nor a
 signed peer) is served at most REQUEST_RATE datagrams/s, and all strangers together at most
-STRANGERS_RATE, counting both the datagrams read from a stranger and those its requests make the
-system send back (a parameter list costs a token per parameter); the rest is dropped unread. Each pass of the I/O thread handles incoming
+STRANGERS_RATE, counting both the datagrams read from a stranger and those its requests make
+the system send back (a parameter list costs a token per parameter): the rest is dropped
+unread, so the I/O thread stays ahead of a flood. Each pass of the I/O thread handles incoming
 datagrams for at most RX_BUDGET_S before the streams are served, so a flood of requests delays
 and drops replies (the receive buffer is small enough to shed it), never the heartbeat.
 """
