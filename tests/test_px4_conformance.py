@@ -282,21 +282,25 @@ def test_do_land_start_flies_the_missions_landing_sequence(gcs):
              (mavlink.MAV_CMD_NAV_LAND, rel, lat, lon + d, 0.0)]
     assert _upload(gcs, items) == mavlink.MAV_MISSION_ACCEPTED
     # PX4 checks a new mission a cycle after its upload and may accept a command that needs it before
-    # then without acting on it (as with MISSION_START): send it again until the mission goes on
-    cur = None
-    for _ in range(3):
-        gcs.send(gcs.mav.command_long_encode(gcs.target, 0, mavlink.MAV_CMD_DO_LAND_START, 0, 0, 0, 0, 0, 0, 0, 0))
-        assert _acks(gcs, mavlink.MAV_CMD_DO_LAND_START, 1.5)[:1] == [mavlink.MAV_RESULT_ACCEPTED]
-        # the mission goes on from the first item with a position after the marker, in AUTO.MISSION
-        cur = gcs.recv(lambda m: m.get_type() == "MISSION_CURRENT" and m.seq >= 1, 10.0)
-        if cur is not None:
-            break
-    assert cur is not None and cur.seq == 2
-    assert _mode_of(gcs) == MODE_MISSION
-    gcs.send(gcs.mav.set_mode_encode(gcs.target, mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
-                                     px4_custom_mode(*MODE_LOITER)))
-    gcs.send(gcs.mav.mission_clear_all_encode(gcs.target, 1, mavlink.MAV_MISSION_TYPE_MISSION))
-    gcs.recv(lambda m: m.get_type() == "MISSION_ACK")
+    # then without acting on it (as with MISSION_START), or answer an attempt otherwise (CANCELLED
+    # once, on a loaded machine): send it again until the mission goes on
+    cur, answers = None, []
+    try:
+        for _ in range(3):
+            gcs.send(gcs.mav.command_long_encode(gcs.target, 0, mavlink.MAV_CMD_DO_LAND_START, 0, 0, 0, 0, 0, 0, 0, 0))
+            answers += _acks(gcs, mavlink.MAV_CMD_DO_LAND_START, 1.5)
+            # the mission goes on from the first item with a position after the marker, in AUTO.MISSION
+            cur = gcs.recv(lambda m: m.get_type() == "MISSION_CURRENT" and m.seq >= 1, 10.0)
+            if cur is not None:
+                break
+        assert mavlink.MAV_RESULT_ACCEPTED in answers, answers
+        assert cur is not None and cur.seq == 2
+        assert _mode_of(gcs) == MODE_MISSION
+    finally:  # the next tests start from hold with no mission, whatever happened here
+        gcs.send(gcs.mav.set_mode_encode(gcs.target, mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
+                                         px4_custom_mode(*MODE_LOITER)))
+        gcs.send(gcs.mav.mission_clear_all_encode(gcs.target, 1, mavlink.MAV_MISSION_TYPE_MISSION))
+        gcs.recv(lambda m: m.get_type() == "MISSION_ACK")
 
 
 def test_set_mode_acknowledged_and_posctl_armed_needs_manual_control(gcs):
