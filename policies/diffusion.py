@@ -98,12 +98,14 @@ class Diffusion(nn.Module):
     def epsilon(self, x_t: torch.Tensor, obs: torch.Tensor, t: torch.Tensor | int) -> torch.Tensor:
         """ε_θ(x_t, o, t); t (B,) integer steps in 0…T−1, or one int for the whole batch
         (step index t ↔ the paper's t + 1)."""
+        if self.candidates is not None:
+            return self._candidate_epsilon(x_t, self._candidate_conditioning(obs), t)
         emb = self.time_table[t]
         emb = emb.expand(x_t.shape[0], x_t.shape[1], -1) if emb.dim() == 1 else emb.expand(x_t.shape[0], -1, -1)
-        if self.candidates is not None:
-            out = self._candidate_epsilon(x_t, obs, emb)
-        else:
-            out = self.eps_net(torch.cat([x_t, obs, emb], dim=-1))
+        return self._as_epsilon(self.eps_net(torch.cat([x_t, obs, emb], dim=-1)), x_t, t)
+
+    def _as_epsilon(self, out: torch.Tensor, x_t: torch.Tensor, t: torch.Tensor | int) -> torch.Tensor:
+        """ε_θ from the network's output: the output itself, or from x̂₀ for `predict="x0"`."""
         if self.predict == "epsilon":
             return out
         if isinstance(t, int):
@@ -112,17 +114,26 @@ class Diffusion(nn.Module):
             a, s = self.sqrt_alphas_cumprod[t][None, :, None], self.sqrt_one_minus_alphas_cumprod[t][None, :, None]
         return (x_t - a * out) / s
 
-    def _candidate_epsilon(self, x_t: torch.Tensor, obs: torch.Tensor, emb: torch.Tensor) -> torch.Tensor:
-        a, b, _ = obs.shape
-        k = x_t.shape[-1] - 2  # any K_max: the per-candidate network's weights do not depend on it
-        c = k + 1
-        z = torch.cat([candidate_features(obs, self.candidates, k), x_t[..., :c, None],
-                       x_t[..., None, c:].expand(a, b, c, 1), emb[:, :, None].expand(a, b, c, -1)], dim=-1)
-        valid = valid_candidates(obs, self.candidates, k)
+    def _candidate_conditioning(self, obs: torch.Tensor):
+        """What the per-candidate network's steps share: W₁ applied to every candidate's view
+        of the observation (`AgentCandidateNet.first_part`), and the valid candidates."""
+        own, per_ger, _ = self.candidates
+        k = (obs.shape[-1] - own) // per_ger  # any K_max: the network's weights do not depend on it
+        return (self.eps_net.first_part(candidate_features(obs, self.candidates, k)),
+                valid_candidates(obs, self.candidates, k))
+
+    def _candidate_epsilon(self, x_t: torch.Tensor, cond, t: torch.Tensor | int) -> torch.Tensor:
+        lead, valid = cond
+        a, b, c, _ = lead.shape
+        emb = self.time_table[t]
+        emb = emb.expand(a, b, -1) if emb.dim() == 1 else emb.expand(a, -1, -1)
+        # z_c = [own, GER c, is-airship | x_t[c], x_t[ς], emb(t)], the part before | in `lead`
+        rest = torch.cat([x_t[..., :c, None], x_t[..., None, c:].expand(a, b, c, 1),
+                          emb[:, :, None].expand(a, b, c, -1)], dim=-1)
         chosen = {"pool": None, "scored": "scores"}.get(self.share_from)
         if self.share_from == "chosen":
             chosen = choice_weights(x_t[..., :c], valid)
-        return self.eps_net(z, valid, chosen)
+        return self._as_epsilon(self.eps_net(rest, valid, chosen, lead=lead), x_t, t)
 
     def q_sample(self, x0: torch.Tensor, t: torch.Tensor, noise: torch.Tensor) -> torch.Tensor:
         """Forward noising: x_t = √ᾱ_t x₀ + √(1 − ᾱ_t) ε."""
@@ -143,8 +154,11 @@ class Diffusion(nn.Module):
     def _conditioning(self, obs: torch.Tensor):
         """The part of ε_θ's first layer that does not change along the chain, computed once:
         W_o·o + b for the observation, and W_e·emb(t) for every step. A reverse step then only
-        adds W_x·x_t; the arithmetic is `epsilon`'s, regrouped (equal up to float rounding)."""
-        if self.candidates is not None or self.predict != "epsilon":  # `_epsilon_step` calls `epsilon`
+        adds W_x·x_t; the arithmetic is `epsilon`'s, regrouped (equal up to float rounding).
+        For the per-candidate network: `_candidate_conditioning`."""
+        if self.candidates is not None:
+            return self._candidate_conditioning(obs)
+        if self.predict != "epsilon":  # `_epsilon_step` calls `epsilon`
             return obs
         first = self.eps_net.hidden[0]
         a, n = self.act_dim, obs.shape[-1]
@@ -155,7 +169,9 @@ class Diffusion(nn.Module):
 
     def _epsilon_step(self, x_t: torch.Tensor, cond, t: int) -> torch.Tensor:
         """ε_θ(x_t, o, t) from `_conditioning(o)`."""
-        if self.candidates is not None or self.predict != "epsilon":
+        if self.candidates is not None:
+            return self._candidate_epsilon(x_t, cond, t)
+        if self.predict != "epsilon":
             return self.epsilon(x_t, cond, t)
         w_x, h_obs, h_time = cond
         h = torch.relu(torch.baddbmm(h_obs + h_time[:, t:t + 1], x_t, w_x))

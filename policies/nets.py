@@ -138,15 +138,35 @@ class AgentCandidateNet(nn.Module):
     def _pool(h: torch.Tensor, valid: torch.Tensor) -> torch.Tensor:
         return h.masked_fill(~valid[..., None], float("-inf")).amax(dim=2)
 
-    def forward(self, z: torch.Tensor, valid: torch.Tensor, chosen: torch.Tensor | str | None = None) -> torch.Tensor:
+    def first_part(self, lead: torch.Tensor) -> torch.Tensor:
+        """W₁'s product with the leading columns of every z_c, plus W₁'s bias: (A, B, C, hidden)
+        from lead (A, B, C, L). `forward(rest, …, lead=first_part(lead))` is then
+        `forward(cat([lead, rest], -1), …)`, so that inputs which stay the same over several
+        calls (a DDPM chain's observation) pass through W₁ once."""
+        a, b, c, n = lead.shape
+        return torch.baddbmm(self.first.bias, lead.reshape(a, b * c, n), self.first.weight[:, :n]).reshape(a, b, c, -1)
+
+    def forward(self, z: torch.Tensor, valid: torch.Tensor, chosen: torch.Tensor | str | None = None,
+                lead: torch.Tensor | None = None) -> torch.Tensor:
         """`chosen` (A, B, C), weights summing to 1 over the candidates: the share becomes
         Σ_c chosen_c · w_ς·g_c, the share of the candidate being chosen, in place of the pool's.
-        `chosen="scores"` takes the weights from this call's own scores (`choice_weights`)."""
-        a, b, c, _ = z.shape
+        `chosen="scores"` takes the weights from this call's own scores (`choice_weights`).
+        `lead`: `first_part` of z's leading columns, z then holding only the rest.
+
+        W₂'s product is split along its input, W₂[h_c, p] = W₂ʰ h_c + W₂ᵖ p: the pool's half
+        is computed once per row instead of once per candidate (the same sums, regrouped)."""
+        a, b, c, n = z.shape
         valid = valid.expand(a, b, c)
-        h = torch.relu(self.first(z.reshape(a, b * c, -1))).reshape(a, b, c, -1)
-        both = torch.cat([h, self._pool(h, valid)[:, :, None].expand_as(h)], dim=-1)
-        g = torch.relu(self.second(both.reshape(a, b * c, -1))).reshape(a, b, c, -1)
+        flat = z.reshape(a, b * c, n)
+        if lead is None:
+            h = self.first(flat)
+        else:
+            h = torch.baddbmm(lead.reshape(a, b * c, -1), flat, self.first.weight[:, -n:])
+        hidden = h.shape[-1]
+        h = torch.relu(h)
+        w2 = self.second.weight  # (A, 2·hidden, hidden): rows for h_c, then for the pool
+        pooled = torch.baddbmm(self.second.bias, self._pool(h.reshape(a, b, c, hidden), valid), w2[:, hidden:])
+        g = torch.relu((torch.bmm(h, w2[:, :hidden]).reshape(a, b, c, hidden) + pooled[:, :, None]))
         per = self.out(g.reshape(a, b * c, -1)).reshape(a, b, c, 2)
         if chosen is None:
             share = self.out(self._pool(g, valid))[..., 1:]  # (A, B, 1)

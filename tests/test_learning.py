@@ -20,7 +20,8 @@ from controller.train import make_learner, train
 from policies import checkpoint
 from policies.diffusion import Diffusion, vp_beta_schedule
 from policies.maddpg import MADDPG, MADDPGConfig
-from policies.nets import AgentCandidateNet, AgentLinear, AgentMLP, decision_cloning_loss, frozen
+from policies.nets import (AgentCandidateNet, AgentLinear, AgentMLP, choice_weights, decision_cloning_loss,
+                           frozen)
 from policies.replay import PrioritizedReplay
 from sitl.model.scenario import load
 
@@ -199,6 +200,30 @@ def test_unclipped_sample_is_the_chain_before_the_clip():
     torch.testing.assert_close(d.sample(obs, torch.Generator().manual_seed(3)), raw.clamp(-1, 1))
     with torch.no_grad():
         torch.testing.assert_close(d.sample(obs, torch.Generator().manual_seed(3), clip=False), raw.detach())
+
+
+def test_candidate_net_computes_its_formula_with_or_without_a_precomputed_lead():
+    """h_c = relu(W₁ z_c), g_c = relu(W₂ [h_c, max_valid h]), out = [w_s·g_c …, share], written out
+    with the concatenations, against the regrouped forward pass (and with W₁'s lead columns
+    given by `first_part`)."""
+    torch.manual_seed(0)
+    net = AgentCandidateNet(2, 9, hidden=16)
+    z = torch.randn(2, 5, 4, 9)
+    valid = torch.rand(5, 4) > 0.4
+    valid[:, -1] = True
+    (w1, b1), (w2, b2), (w3, b3) = [(m.weight, m.bias) for m in (net.first, net.second, net.out)]
+    pool = lambda x: x.masked_fill(~valid[None, ..., None], float("-inf")).amax(dim=2)  # noqa: E731
+    h = torch.relu(torch.einsum("abci,aio->abco", z, w1) + b1[:, None])
+    g = torch.relu(torch.einsum("abci,aio->abco", torch.cat([h, pool(h)[:, :, None].expand_as(h)], -1), w2)
+                   + b2[:, None])
+    per = torch.einsum("abci,aio->abco", g, w3) + b3[:, None]
+    pooled_share = (torch.einsum("abi,aio->abo", pool(g), w3) + b3)[..., 1:]
+    weights = torch.softmax(torch.randn(2, 5, 4), dim=-1)
+    for chosen, share in ((None, pooled_share), (weights, (weights * per[..., 1]).sum(-1, keepdim=True)),
+                          ("scores", (choice_weights(per[..., 0], valid) * per[..., 1]).sum(-1, keepdim=True))):
+        want = torch.cat([per[..., 0], share], dim=-1)
+        torch.testing.assert_close(net(z, valid, chosen), want)
+        torch.testing.assert_close(net(z[..., 6:], valid, chosen, lead=net.first_part(z[..., :6])), want)
 
 
 def test_candidate_diffusion_samples_through_the_chain():
