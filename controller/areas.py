@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import numpy as np
-from scipy.optimize import linear_sum_assignment
 
 from sitl.model.view import WorldView
 
@@ -63,4 +62,6 @@ def select_areas(view: WorldView) -> np.ndarray:
     cost = area_costs(view)
     # With U ≤ B every row is assigned and row indices come back sorted, so
     # the column indices are the areas of UAVs 0…U−1 in order.
+    from scipy.optimize import linear_sum_assignment  # imported on first use: the CLI starts without scipy
+
     return np.array([linear_sum_assignment(c)[1] for c in cost], dtype=np.int64)

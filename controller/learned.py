@@ -10,27 +10,15 @@ importing the training loop.
 
 from __future__ import annotations
 
-from pathlib import Path
-
 import numpy as np
 import torch
 
-import policies
 from policies import checkpoint
 from sitl.model.scenario import Scenario
 
 from .decision import SlotContext, decode
 from .observation import Decision, action_size, candidate_layout, observation_scale, observation_size
-
-LEARNED = ("hg-maddpg", "maddpg", "mappo")
-FLEET_POLICIES = "hg-maddpg or maddpg (their shipped actors serve every fleet) or a heuristic (greedy)"
-"""What to name where a checkpoint cannot serve a scenario."""
-SHIPPED = Path(policies.__file__).resolve().parent / "checkpoints"
-
-
-def checkpoint_path(name: str) -> Path:
-    return SHIPPED / f"{name}.pt" if name in LEARNED else Path(name)
-
+from .registry import FLEET_POLICIES, LEARNED, checkpoint_path
 
 def make_learner(algo: str, scenario: Scenario, seed: int, overrides: dict | None = None):
     """A fresh learner of `algo` sized for the scenario (U agents, S25 observations, S26 actions)."""

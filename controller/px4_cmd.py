@@ -19,8 +19,6 @@ import contextlib
 from pathlib import Path
 from typing import Optional
 
-from mavlink_bridge.contract import PX4_MAX_INSTANCES, PX4_OFFBOARD_REMOTE
-
 from .cli_checks import UsageProblem
 
 AUTOPILOTS = ("builtin", "px4", "px4-external")
@@ -30,6 +28,7 @@ PX4_XY_VEL_MAX = 12.0  # m/s: PX4 v1.16's default MPC_XY_VEL_MAX, the fastest a 
 def check_autopilot(autopilot: str, px4: Optional[Path], scn, speedup: float, base_port: int,
                     signing_key: Optional[str]) -> Optional[Path]:
     """The PX4 build to start (None: builtin, or PX4s already running); UsageProblem on bad input."""
+    from mavlink_bridge.contract import PX4_MAX_INSTANCES, PX4_OFFBOARD_REMOTE  # with the dialect: not at CLI start
     from sitl.px4 import Px4Error, check_free, check_speed, resolve_build
 
     if autopilot not in AUTOPILOTS:

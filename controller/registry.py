@@ -12,14 +12,22 @@ from __future__ import annotations
 from collections.abc import Callable
 from pathlib import Path
 
+import policies
 from sitl.model.scenario import Scenario
 
 from .baselines import POLICIES as HEURISTICS
 from .baselines import make_policy
 from .decision import Policy
-from .learned import LEARNED, checkpoint_path, load_policy
 
+LEARNED = ("hg-maddpg", "maddpg", "mappo")
 NAMES = HEURISTICS + LEARNED
+FLEET_POLICIES = "hg-maddpg or maddpg (their shipped actors serve every fleet) or a heuristic (greedy)"
+"""What to name where a checkpoint cannot serve a scenario."""
+SHIPPED = Path(policies.__file__).resolve().parent / "checkpoints"
+
+
+def checkpoint_path(name: str) -> Path:
+    return SHIPPED / f"{name}.pt" if name in LEARNED else Path(name)
 
 
 class PolicyNameError(ValueError):
@@ -49,6 +57,8 @@ def policy_factory(name: str, scenario: Scenario, seed: int = 0) -> Callable[[in
     check_policy(name)
     if name in HEURISTICS:
         return lambda first_world: make_policy(name, seed, first_world)
+    from .learned import load_policy  # torch is imported with the first learned policy, not with the CLI
+
     learned = load_policy(name, scenario, seed)
     return lambda first_world: learned
 

@@ -12,8 +12,6 @@ import subprocess
 from importlib import metadata
 from pathlib import Path
 
-import torch
-
 FORMAT = "rescue-ctl/checkpoint/1"
 FULL_KEYS = ("world_rngs", "torch_rng")
 """What a checkpoint to resume training holds besides the learner (`controller/train.py` · `_save`)."""
@@ -42,6 +40,8 @@ def save(path: str | Path, meta: dict, state: dict) -> None:
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(path.name + ".tmp")
+    import torch  # here, not at the top: the CLI starts without torch
+
     torch.save({"format": FORMAT, "meta": meta, "state": state}, tmp)
     os.replace(tmp, path)
 
@@ -52,6 +52,8 @@ def load(path: str | Path, full: bool = False) -> tuple[dict, dict]:
     path = Path(path)
     if not path.is_file():
         raise CheckpointError(f"checkpoint '{path}': no such file")
+    import torch
+
     try:
         blob = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as exc:  # torch raises many kinds for a damaged file

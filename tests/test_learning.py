@@ -504,7 +504,7 @@ def test_set_overrides_are_typed_by_the_config():
 def test_shipped_checkpoints_beat_random(algo: str):
     """Each shipped checkpoint loads on paper-fig9 and beats `random` on P3 cost."""
     from controller.evaluate import evaluate
-    from controller.learned import checkpoint_path
+    from controller.registry import checkpoint_path
 
     meta, _ = checkpoint.load(checkpoint_path(algo))
     assert meta["algo"] == algo and meta["scenario"] == "paper-fig9"

@@ -27,7 +27,7 @@ from sitl.model.scenario import Scenario
 
 from ..baselines import POLICIES as HEURISTICS
 from ..evaluate import evaluate
-from ..learned import LEARNED
+from ..registry import LEARNED
 from ..train import train
 
 EXPERIMENTS = ("fig5", "fig6", "fig7", "fig8", "fig9", "fig10")
