@@ -109,6 +109,18 @@ def test_inference_does_not_import_the_training_code():
     assert out.stdout.strip() == "[]"
 
 
+def test_the_command_line_starts_without_torch_scipy_or_the_dialect():
+    """`rescue-ctl --help`, `scenario show` and every refusal of a bad flag load the CLI module
+    alone; torch, scipy and the generated MAVLink dialect come with the commands that use them."""
+    code = ("import sys\n"
+            "import controller.cli\n"
+            "print(sorted({m.split('.')[0] for m in sys.modules} & {'torch', 'scipy', 'pybullet'}),"
+            " 'mavlink_bridge.dialect' in sys.modules)\n")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT, timeout=120)
+    assert out.returncode == 0, out.stderr[-2000:]
+    assert out.stdout.strip() == "[] False"
+
+
 def test_no_product_file_over_the_limit():
     long = {str(p.relative_to(ROOT)): n for p in _sources(*PACKAGES)
             if (n := len(p.read_text().splitlines())) > MAX_LINES}
