@@ -94,6 +94,12 @@ def test_live_controller_does_not_run_the_slot_model():
     assert "evaluate_slot" not in names
 
 
+def _printed_by_a_fresh_interpreter(code: str) -> str:
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT, timeout=120)
+    assert out.returncode == 0, out.stderr[-2000:]
+    return out.stdout.strip()
+
+
 def test_inference_does_not_import_the_training_code():
     """Loading and running a shipped policy, evaluation and the live controller need no training loop."""
     code = ("import sys\n"
@@ -104,21 +110,18 @@ def test_inference_does_not_import_the_training_code():
             "resolve_policy('hg-maddpg', load('paper-fig9'))\n"
             "print(sorted(m for m in sys.modules if m.startswith(('controller.train', 'controller.recipe',"
             " 'controller.experiments'))))\n")
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT, timeout=120)
-    assert out.returncode == 0, out.stderr[-2000:]
-    assert out.stdout.strip() == "[]"
+    assert _printed_by_a_fresh_interpreter(code) == "[]"
 
 
 def test_the_command_line_starts_without_torch_scipy_or_the_dialect():
-    """`rescue-ctl --help`, `scenario show` and every refusal of a bad flag load the CLI module
-    alone; torch, scipy and the generated MAVLink dialect come with the commands that use them."""
+    """`rescue-ctl --help`, `scenario show|validate` and the command line's refusals of bad flags
+    need the CLI module alone; torch, scipy and the generated MAVLink dialect come with the
+    commands that use them."""
     code = ("import sys\n"
             "import controller.cli\n"
             "print(sorted({m.split('.')[0] for m in sys.modules} & {'torch', 'scipy', 'pybullet'}),"
             " 'mavlink_bridge.dialect' in sys.modules)\n")
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT, timeout=120)
-    assert out.returncode == 0, out.stderr[-2000:]
-    assert out.stdout.strip() == "[] False"
+    assert _printed_by_a_fresh_interpreter(code) == "[] False"
 
 
 def test_no_product_file_over_the_limit():
