@@ -291,6 +291,10 @@ class LiveController:
         finally:
             self.stalls.stop()
             self.relay.forward_to_vehicles = False
+            # MAVSDK's blocking calls (get_systems, add_any_connection) run on the loop's default
+            # executor, and cancelling the episode does not stop one that is inside the library:
+            # destroying the instance under it crashes the process. Let them return first.
+            await asyncio.get_running_loop().shutdown_default_executor()
             try:
                 sdk.destroy()
             except Exception:
