@@ -166,7 +166,7 @@ class AgentCandidateNet(nn.Module):
         h = torch.relu(h)
         w2 = self.second.weight  # (A, 2·hidden, hidden): rows for h_c, then for the pool
         pooled = torch.baddbmm(self.second.bias, self._pool(h.reshape(a, b, c, hidden), valid), w2[:, hidden:])
-        g = torch.relu((torch.bmm(h, w2[:, :hidden]).reshape(a, b, c, hidden) + pooled[:, :, None]))
+        g = torch.relu(torch.bmm(h, w2[:, :hidden]).reshape(a, b, c, hidden) + pooled[:, :, None])
         per = self.out(g.reshape(a, b * c, -1)).reshape(a, b, c, 2)
         if chosen is None:
             share = self.out(self._pool(g, valid))[..., 1:]  # (A, B, 1)
