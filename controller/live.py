@@ -226,14 +226,21 @@ class LiveController:
         return ("two senders on one link, only the first is heard: " + "; ".join(parts)
                 + " (two SITLs on one base port?)") if parts else ""
 
-    def _readmit(self, slot: int) -> None:
+    async def _readmit(self, slot: int) -> None:
         """A lost UAV heard again (within `lost_after_s`, after its loss) that reports its state for this
-        slot takes part from this slot on."""
-        now = time.monotonic()
-        for i, link in enumerate(self.uav_links):
+        slot takes part from this slot on. Its report may come after the others' (another link): it gets
+        up to `lost_after_s` of wall time more."""
+        def back(i: int) -> bool:
+            link = self.uav_links[i]
+            return not self.alive[i] and link.last_rx > self._rx_at_loss.get(i, math.inf) \
+                and time.monotonic() - link.last_rx < self.loss.lost_after_s
+        end = time.monotonic() + self.loss.lost_after_s
+        while time.monotonic() < end and any(back(i) and self.tel.uavs[i].state_slot != slot
+                                             for i in range(len(self.uav_links))):
+            await asyncio.sleep(0.02)
+        for i in range(len(self.uav_links)):
             name = f"uav{i}"
-            if not self.alive[i] and link.last_rx > self._rx_at_loss.get(i, math.inf) \
-                    and now - link.last_rx < self.loss.lost_after_s and self.tel.uavs[i].state_slot == slot:
+            if back(i) and self.tel.uavs[i].state_slot == slot:
                 self.alive[i] = True
                 self.lost[name]["readmitted_slot"] = slot
                 msg = f"{name} heard again: re-admitted at slot {slot}"
@@ -390,7 +397,7 @@ class LiveController:
 
         scn = self.scn
         await self._until(lambda: self.tel.ready(slot, self._alive_idx()), f"the view of slot {slot}")
-        self._readmit(slot)
+        await self._readmit(slot)
         alive = self._alive_idx()
         view = self.tel.view(slot, self.visited)
         self._scene(view)
