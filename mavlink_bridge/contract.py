@@ -53,6 +53,7 @@ def port_plan(base_port: int, uavs: int) -> dict[str, int]:
     plan["airship"] = base_port + AIRSHIP_PORT_OFFSET
     return plan
 
+
 # -- PX4 SITL's own ports (etc/init.d-posix/px4-rc.mavlink), instance n -------------------
 PX4_OFFBOARD_REMOTE = 14540  # PX4 sends its API/offboard link to 14540 + n
 PX4_OFFBOARD_LOCAL = 14580  # and listens for it on 14580 + n

@@ -63,11 +63,12 @@ def generate(out: Path) -> Path:
     target = out / "rescue.py"
     # mavgen names the dialect after its output file: write rescue.py in a private folder beside the
     # target, so that every generation is the same text and concurrent generators do not collide
-    with tempfile.TemporaryDirectory(prefix=".rescue-gen-", dir=out) as gen_dir, \
-            tempfile.TemporaryDirectory(prefix="rescue-xml-") as xml_dir:
+    with (
+        tempfile.TemporaryDirectory(prefix=".rescue-gen-", dir=out) as gen_dir,
+        tempfile.TemporaryDirectory(prefix="rescue-xml-") as xml_dir,
+    ):
         tmp = Path(gen_dir) / "rescue.py"
-        opts = mavgen.Opts(str(tmp), wire_protocol=mavgen.mavparse.PROTOCOL_2_0, language="Python3",
-                           validate=False)
+        opts = mavgen.Opts(str(tmp), wire_protocol=mavgen.mavparse.PROTOCOL_2_0, language="Python3", validate=False)
         # mavgen resolves <include> beside the including file: lay ours and pymavlink's side by side
         for path in _definition_files():
             shutil.copyfile(path, Path(xml_dir) / path.name)

@@ -36,9 +36,20 @@ def _series(path: str, label: str, color: str) -> dict:
 
 
 def _plot(title: str, series: list[dict], unit: str, **extra) -> dict:
-    config = {**_title(title), "paths": series, "xAxisVal": "timestamp", "showLegend": True,
-              "legendDisplay": "floating", "showPlotValuesInLegend": True, "showXAxisLabels": True,
-              "showYAxisLabels": True, "isSynced": True, "yAxisLabel": unit, "minYValue": 0, **extra}
+    config = {
+        **_title(title),
+        "paths": series,
+        "xAxisVal": "timestamp",
+        "showLegend": True,
+        "legendDisplay": "floating",
+        "showPlotValuesInLegend": True,
+        "showXAxisLabels": True,
+        "showYAxisLabels": True,
+        "isSynced": True,
+        "yAxisLabel": unit,
+        "minYValue": 0,
+        **extra,
+    }
     return {k: v for k, v in config.items() if v is not None}
 
 
@@ -48,8 +59,13 @@ def _per_uav(topic: str, field: str, uavs: int, unit: str = "") -> list[dict]:
 
 
 def _raw(topic: str, diff: bool = False) -> dict:
-    return {"topicPath": topic, "diffEnabled": diff, "diffMethod": "previous message" if diff else "custom",
-            "diffTopicPath": "", "showFullMessageForDiff": False}
+    return {
+        "topicPath": topic,
+        "diffEnabled": diff,
+        "diffMethod": "previous message" if diff else "custom",
+        "diffTopicPath": "",
+        "showFullMessageForDiff": False,
+    }
 
 
 def _split(direction: str, first, second, percent: float) -> dict:
@@ -64,53 +80,101 @@ def layout(uavs: int, zone_m: float = 50_000.0) -> dict:
             **_title("Scene (frame map, ENU m)"),
             "followTf": "map",
             "followMode": "follow-none",
-            "cameraState": {"distance": 1.3 * zone_m, "perspective": True, "phi": 35, "thetaOffset": 0,
-                            "target": [0, 0, 0], "targetOffset": [half, half, 0],
-                            "targetOrientation": [0, 0, 0, 1], "fovy": 45, "near": 1, "far": 20 * zone_m},
-            "scene": {"enableStats": False, "backgroundColor": "#15171c", "labelScaleFactor": 1,
-                      # preloading: a seek shows every frame at its time (and the app asks for it);
-                      # no connector lines from map to each UAV frame, whose arrows /scene/fleet draws
-                      "transforms": {"showLabel": False, "lineWidth": 0, "enablePreloading": True}},
+            "cameraState": {
+                "distance": 1.3 * zone_m,
+                "perspective": True,
+                "phi": 35,
+                "thetaOffset": 0,
+                "target": [0, 0, 0],
+                "targetOffset": [half, half, 0],
+                "targetOrientation": [0, 0, 0, 1],
+                "fovy": 45,
+                "near": 1,
+                "far": 20 * zone_m,
+            },
+            "scene": {
+                "enableStats": False,
+                "backgroundColor": "#15171c",
+                "labelScaleFactor": 1,
+                # preloading: a seek shows every frame at its time (and the app asks for it);
+                # no connector lines from map to each UAV frame, whose arrows /scene/fleet draws
+                "transforms": {"showLabel": False, "lineWidth": 0, "enablePreloading": True},
+            },
             "transforms": {"frame:map": {"visible": True}},
-            "topics": {"/scene": {"visible": True, "showOutlines": True},
-                       "/scene/fleet": {"visible": True, "showOutlines": False}},
+            "topics": {
+                "/scene": {"visible": True, "showOutlines": True},
+                "/scene/fleet": {"visible": True, "showOutlines": False},
+            },
             "layers": {},
         },
-        "map!uavs": {**_title("UAV fixes"), "layer": "map", "zoomLevel": 10 if uavs <= 3 else 9,
-                     "disabledTopics": [], "topicColors": {f"/uav{i}/fix": _hex(i) for i in range(uavs)}},
-        "Plot!latency": _plot("Task latency per UAV (s; 0 where no result)",
-                              _per_uav("/controller/latency", "latency_s", uavs, "s"), "s"),
-        "Plot!energy": _plot("Energy per slot vs budget Ē_u (Wh)",
-                             _per_uav("/controller/queues", "energy_wh", uavs, "Wh")
-                             + [_series("/controller/queues.budget_wh", "budget Ē_u (Wh)", "#000000")], "Wh"),
+        "map!uavs": {
+            **_title("UAV fixes"),
+            "layer": "map",
+            "zoomLevel": 10 if uavs <= 3 else 9,
+            "disabledTopics": [],
+            "topicColors": {f"/uav{i}/fix": _hex(i) for i in range(uavs)},
+        },
+        "Plot!latency": _plot(
+            "Task latency per UAV (s; 0 where no result)", _per_uav("/controller/latency", "latency_s", uavs, "s"), "s"
+        ),
+        "Plot!energy": _plot(
+            "Energy per slot vs budget Ē_u (Wh)",
+            _per_uav("/controller/queues", "energy_wh", uavs, "Wh")
+            + [_series("/controller/queues.budget_wh", "budget Ē_u (Wh)", "#000000")],
+            "Wh",
+        ),
         # no fixed y minimum: queues that stay at 0 (within budget) then draw mid-panel, not on the axis
-        "Plot!queues": _plot("Energy queue per UAV (Wh)", _per_uav("/controller/queues", "queue_wh", uavs, "Wh"),
-                             "Wh", minYValue=None),
-        "Plot!completion": _plot("Task completion rate (so far)",
-                                 [_series("/controller/latency.completion", "completion", "#9467bd")], "share",
-                                 maxYValue=1.05),
-        "Plot!share": _plot("Local share ς per UAV", _per_uav("/controller/decisions", "local_share", uavs),
-                            "share", maxYValue=1),
+        "Plot!queues": _plot(
+            "Energy queue per UAV (Wh)", _per_uav("/controller/queues", "queue_wh", uavs, "Wh"), "Wh", minYValue=None
+        ),
+        "Plot!completion": _plot(
+            "Task completion rate (so far)",
+            [_series("/controller/latency.completion", "completion", "#9467bd")],
+            "share",
+            maxYValue=1.05,
+        ),
+        "Plot!share": _plot(
+            "Local share ς per UAV", _per_uav("/controller/decisions", "local_share", uavs), "share", maxYValue=1
+        ),
         "RosOut!events": {**_title("Events"), "topicToRender": "/events", "searchTerms": [], "minLogLevel": 1},
-        "Tab!mavlink": {**_title("Messages"), "activeTabIdx": 0, "tabs": [
-            {"title": "Decisions", "layout": "RawMessages!decisions"},
-            {"title": "Local share", "layout": "Plot!share"},
-            {"title": "MAVLink decoded", "layout": "RawMessages!decoded"},
-            {"title": "MAVLink raw", "layout": "RawMessages!raw"},
-            {"title": "Summary", "layout": "RawMessages!summary"},
-        ]},
-        "RawMessages!decisions": {**_title("Decisions (diff with the previous slot)"),
-                                  **_raw("/controller/decisions", diff=True)},
+        "Tab!mavlink": {
+            **_title("Messages"),
+            "activeTabIdx": 0,
+            "tabs": [
+                {"title": "Decisions", "layout": "RawMessages!decisions"},
+                {"title": "Local share", "layout": "Plot!share"},
+                {"title": "MAVLink decoded", "layout": "RawMessages!decoded"},
+                {"title": "MAVLink raw", "layout": "RawMessages!raw"},
+                {"title": "Summary", "layout": "RawMessages!summary"},
+            ],
+        },
+        "RawMessages!decisions": {
+            **_title("Decisions (diff with the previous slot)"),
+            **_raw("/controller/decisions", diff=True),
+        },
         "RawMessages!decoded": {**_title("MAVLink decoded"), **_raw("/mavlink/decoded")},
         "RawMessages!raw": {**_title("MAVLink raw"), **_raw("/mavlink/raw")},
         "RawMessages!summary": {**_title("Run summary"), **_raw("/controller/summary")},
     }
-    plots = _split("column", _split("column", "Plot!latency", "Plot!energy", 50),
-                   _split("column", "Plot!queues", "Plot!completion", 50), 50)
-    tree = _split("row", _split("column", "3D!scene", "map!uavs", 64),
-                  _split("column", plots, _split("row", "RosOut!events", "Tab!mavlink", 45), 62), 56)
-    return {"configById": configs, "globalVariables": {}, "userNodes": {}, "playbackConfig": {"speed": 1},
-            "layout": tree}
+    plots = _split(
+        "column",
+        _split("column", "Plot!latency", "Plot!energy", 50),
+        _split("column", "Plot!queues", "Plot!completion", 50),
+        50,
+    )
+    tree = _split(
+        "row",
+        _split("column", "3D!scene", "map!uavs", 64),
+        _split("column", plots, _split("row", "RosOut!events", "Tab!mavlink", 45), 62),
+        56,
+    )
+    return {
+        "configById": configs,
+        "globalVariables": {},
+        "userNodes": {},
+        "playbackConfig": {"speed": 1},
+        "layout": tree,
+    }
 
 
 def main(argv: list[str] | None = None) -> None:

@@ -42,9 +42,16 @@ from foxglove.messages import (
 MAP_FRAME = "map"
 # Per-vehicle colours (matplotlib's tab10), in order of registration: uav0 blue, uav1 orange, ...
 PALETTE = [
-    (0.122, 0.467, 0.706), (1.000, 0.498, 0.055), (0.173, 0.627, 0.173), (0.839, 0.153, 0.157),
-    (0.580, 0.404, 0.741), (0.549, 0.337, 0.294), (0.890, 0.467, 0.761), (0.498, 0.498, 0.498),
-    (0.737, 0.741, 0.133), (0.090, 0.745, 0.812),
+    (0.122, 0.467, 0.706),
+    (1.000, 0.498, 0.055),
+    (0.173, 0.627, 0.173),
+    (0.839, 0.153, 0.157),
+    (0.580, 0.404, 0.741),
+    (0.549, 0.337, 0.294),
+    (0.890, 0.467, 0.761),
+    (0.498, 0.498, 0.498),
+    (0.737, 0.741, 0.133),
+    (0.090, 0.745, 0.812),
 ]
 OBSTACLE_COLOR = Color(r=0.85, g=0.35, b=0.30, a=0.9)
 OBSTACLE_HALO = Color(r=0.85, g=0.35, b=0.30, a=0.35)
@@ -105,12 +112,14 @@ def marker_size(zone_extent: float) -> float:
 
 
 def _label(text: str, x: float, y: float, z: float, color: Color) -> TextPrimitive:
-    return TextPrimitive(pose=pose(x, y, z), billboard=True, font_size=LABEL_PX, scale_invariant=True,
-                         color=color, text=text)
+    return TextPrimitive(
+        pose=pose(x, y, z), billboard=True, font_size=LABEL_PX, scale_invariant=True, color=color, text=text
+    )
 
 
-def world_entities(stamp: Timestamp, *, obstacles=None, subareas=None, gers=None, airship=None,
-                   zone_extent: float = 0.0) -> list[SceneEntity]:
+def world_entities(
+    stamp: Timestamp, *, obstacles=None, subareas=None, gers=None, airship=None, zone_extent: float = 0.0
+) -> list[SceneEntity]:
     """Entities "obstacles", "subareas", "gers", "airship" for the groups given (None: left out).
 
     obstacles (x, y, radius, height); subareas (x0, y0, x1, y1); gers (x, y, available fraction);
@@ -123,31 +132,69 @@ def world_entities(stamp: Timestamp, *, obstacles=None, subareas=None, gers=None
         out.append(SceneEntity(timestamp=stamp, frame_id=MAP_FRAME, id=id_, **primitives))
 
     if obstacles is not None:
-        solids = [CylinderPrimitive(pose=pose(x, y, h / 2), size=Vector3(x=2 * r, y=2 * r, z=h),
-                                    bottom_scale=1.0, top_scale=1.0, color=OBSTACLE_COLOR)
-                  for x, y, r, h in obstacles]
-        halos = [CylinderPrimitive(pose=pose(x, y, 0.5), size=Vector3(x=max(2 * r, m), y=max(2 * r, m), z=1.0),
-                                   bottom_scale=1.0, top_scale=1.0, color=OBSTACLE_HALO)
-                 for x, y, r, h in obstacles]
+        solids = [
+            CylinderPrimitive(
+                pose=pose(x, y, h / 2),
+                size=Vector3(x=2 * r, y=2 * r, z=h),
+                bottom_scale=1.0,
+                top_scale=1.0,
+                color=OBSTACLE_COLOR,
+            )
+            for x, y, r, h in obstacles
+        ]
+        halos = [
+            CylinderPrimitive(
+                pose=pose(x, y, 0.5),
+                size=Vector3(x=max(2 * r, m), y=max(2 * r, m), z=1.0),
+                bottom_scale=1.0,
+                top_scale=1.0,
+                color=OBSTACLE_HALO,
+            )
+            for x, y, r, h in obstacles
+        ]
         entity("obstacles", cylinders=solids + halos)
     if subareas is not None:
-        entity("subareas", lines=[
-            LinePrimitive(type=LinePrimitiveLineType.LineLoop, pose=pose(0, 0, 0), thickness=2.0,
-                          scale_invariant=True, color=SUBAREA_COLOR,
-                          points=[Point3(x=x0, y=y0), Point3(x=x1, y=y0), Point3(x=x1, y=y1), Point3(x=x0, y=y1)])
-            for x0, y0, x1, y1 in subareas])
+        entity(
+            "subareas",
+            lines=[
+                LinePrimitive(
+                    type=LinePrimitiveLineType.LineLoop,
+                    pose=pose(0, 0, 0),
+                    thickness=2.0,
+                    scale_invariant=True,
+                    color=SUBAREA_COLOR,
+                    points=[Point3(x=x0, y=y0), Point3(x=x1, y=y0), Point3(x=x1, y=y1), Point3(x=x0, y=y1)],
+                )
+                for x0, y0, x1, y1 in subareas
+            ],
+        )
     if gers is not None:
-        entity("gers", cubes=[
-            CubePrimitive(pose=pose(x, y, m / 4), size=Vector3(x=m, y=m, z=m / 2), color=availability_color(f))
-            for x, y, f in gers])
+        entity(
+            "gers",
+            cubes=[
+                CubePrimitive(pose=pose(x, y, m / 4), size=Vector3(x=m, y=m, z=m / 2), color=availability_color(f))
+                for x, y, f in gers
+            ],
+        )
     if airship is not None:
         x, y, z = airship
-        entity("airship", spheres=[SpherePrimitive(pose=pose(x, y, z), size=Vector3(x=3 * m, y=1.5 * m, z=1.5 * m),
-                                                   color=AIRSHIP_COLOR)],
-               lines=[LinePrimitive(type=LinePrimitiveLineType.LineStrip, pose=pose(0, 0, 0), thickness=1.0,
-                                    scale_invariant=True, color=AIRSHIP_COLOR,
-                                    points=[Point3(x=x, y=y, z=0.0), Point3(x=x, y=y, z=z)])],
-               texts=[_label("airship", x, y, z + m, AIRSHIP_COLOR)])
+        entity(
+            "airship",
+            spheres=[
+                SpherePrimitive(pose=pose(x, y, z), size=Vector3(x=3 * m, y=1.5 * m, z=1.5 * m), color=AIRSHIP_COLOR)
+            ],
+            lines=[
+                LinePrimitive(
+                    type=LinePrimitiveLineType.LineStrip,
+                    pose=pose(0, 0, 0),
+                    thickness=1.0,
+                    scale_invariant=True,
+                    color=AIRSHIP_COLOR,
+                    points=[Point3(x=x, y=y, z=0.0), Point3(x=x, y=y, z=z)],
+                )
+            ],
+            texts=[_label("airship", x, y, z + m, AIRSHIP_COLOR)],
+        )
     return out
 
 
@@ -170,8 +217,12 @@ def heading(track: Sequence, position: Sequence) -> float:
     return 0.0
 
 
-def fleet_entities(stamp: Timestamp, vehicles: Mapping[str, VehicleView],
-                   colors: Mapping[str, tuple[float, float, float]], zone_extent: float = 0.0) -> list[SceneEntity]:
+def fleet_entities(
+    stamp: Timestamp,
+    vehicles: Mapping[str, VehicleView],
+    colors: Mapping[str, tuple[float, float, float]],
+    zone_extent: float = 0.0,
+) -> list[SceneEntity]:
     """One entity per UAV ("uav/<name>": arrow, label, served subarea, offload line) and one per
     trajectory ("trajectory/<name>"); colours (r, g, b) per vehicle name."""
     m = marker_size(zone_extent)
@@ -185,22 +236,61 @@ def fleet_entities(stamp: Timestamp, vehicles: Mapping[str, VehicleView],
         lines = []
         if v.link_to is not None:
             lx, ly, lz = (float(c) for c in v.link_to)
-            lines.append(LinePrimitive(type=LinePrimitiveLineType.LineStrip, pose=pose(0, 0, 0), thickness=4.0,
-                                       scale_invariant=True, color=Color(r=1.0, g=1.0, b=1.0, a=0.95),
-                                       points=[Point3(x=x, y=y, z=z), Point3(x=lx, y=ly, z=lz)]))
+            lines.append(
+                LinePrimitive(
+                    type=LinePrimitiveLineType.LineStrip,
+                    pose=pose(0, 0, 0),
+                    thickness=4.0,
+                    scale_invariant=True,
+                    color=Color(r=1.0, g=1.0, b=1.0, a=0.95),
+                    points=[Point3(x=x, y=y, z=z), Point3(x=lx, y=ly, z=lz)],
+                )
+            )
         cubes = []
         if v.area is not None:
             x0, y0, x1, y1 = v.area
-            cubes.append(CubePrimitive(pose=pose((x0 + x1) / 2, (y0 + y1) / 2, 0.0),
-                                       size=Vector3(x=abs(x1 - x0), y=abs(y1 - y0), z=0.5),
-                                       color=Color(r=rgb[0], g=rgb[1], b=rgb[2], a=0.25)))
+            cubes.append(
+                CubePrimitive(
+                    pose=pose((x0 + x1) / 2, (y0 + y1) / 2, 0.0),
+                    size=Vector3(x=abs(x1 - x0), y=abs(y1 - y0), z=0.5),
+                    color=Color(r=rgb[0], g=rgb[1], b=rgb[2], a=0.25),
+                )
+            )
         a = VEHICLE_SCALE * m  # centred on the UAV, pointing along its heading
-        arrow = ArrowPrimitive(pose=pose(x - 0.75 * a * math.cos(yaw), y - 0.75 * a * math.sin(yaw), z, yaw),
-                               shaft_length=a, shaft_diameter=a / 4, head_length=a / 2, head_diameter=a / 1.6,
-                               color=color)
-        out.append(SceneEntity(timestamp=stamp, frame_id=MAP_FRAME, id=f"uav/{name}", arrows=[arrow], cubes=cubes,
-                               lines=lines, texts=[_label(v.label or name, x, y, z + a, color)]))
-        out.append(SceneEntity(timestamp=stamp, frame_id=MAP_FRAME, id=f"trajectory/{name}", lines=[LinePrimitive(
-            type=LinePrimitiveLineType.LineStrip, pose=pose(0, 0, 0), thickness=3.0, scale_invariant=True,
-            color=color, points=[Point3(x=float(px), y=float(py), z=float(pz)) for px, py, pz in points])]))
+        arrow = ArrowPrimitive(
+            pose=pose(x - 0.75 * a * math.cos(yaw), y - 0.75 * a * math.sin(yaw), z, yaw),
+            shaft_length=a,
+            shaft_diameter=a / 4,
+            head_length=a / 2,
+            head_diameter=a / 1.6,
+            color=color,
+        )
+        out.append(
+            SceneEntity(
+                timestamp=stamp,
+                frame_id=MAP_FRAME,
+                id=f"uav/{name}",
+                arrows=[arrow],
+                cubes=cubes,
+                lines=lines,
+                texts=[_label(v.label or name, x, y, z + a, color)],
+            )
+        )
+        out.append(
+            SceneEntity(
+                timestamp=stamp,
+                frame_id=MAP_FRAME,
+                id=f"trajectory/{name}",
+                lines=[
+                    LinePrimitive(
+                        type=LinePrimitiveLineType.LineStrip,
+                        pose=pose(0, 0, 0),
+                        thickness=3.0,
+                        scale_invariant=True,
+                        color=color,
+                        points=[Point3(x=float(px), y=float(py), z=float(pz)) for px, py, pz in points],
+                    )
+                ],
+            )
+        )
     return out

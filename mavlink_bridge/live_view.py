@@ -23,8 +23,7 @@ import threading
 
 SDK_PROTOCOL = "foxglove.sdk.v1"
 LEGACY_PROTOCOL = "foxglove.websocket.v1"
-_PROTOCOL_HEADER = re.compile(rb"^sec-websocket-protocol:[ \t]*([^\r\n]*?)[ \t]*(?=\r?$)",
-                              re.IGNORECASE | re.MULTILINE)
+_PROTOCOL_HEADER = re.compile(rb"^sec-websocket-protocol:[ \t]*([^\r\n]*?)[ \t]*(?=\r?$)", re.IGNORECASE | re.MULTILINE)
 _MAX_HEAD = 64 * 1024
 
 
@@ -48,7 +47,7 @@ def rewrite_request(head: bytes) -> tuple[bytes, bool]:
     offered = [p.strip() for p in m.group(1).decode("latin-1").split(",")]
     if SDK_PROTOCOL in offered or LEGACY_PROTOCOL not in offered:
         return head, False
-    return head[:m.start()] + f"Sec-WebSocket-Protocol: {SDK_PROTOCOL}".encode() + head[m.end():], True
+    return head[: m.start()] + f"Sec-WebSocket-Protocol: {SDK_PROTOCOL}".encode() + head[m.end() :], True
 
 
 def rewrite_response(head: bytes) -> bytes:
@@ -56,7 +55,7 @@ def rewrite_response(head: bytes) -> bytes:
     m = _PROTOCOL_HEADER.search(head)
     if m is None or m.group(1).decode("latin-1") != SDK_PROTOCOL:
         return head
-    return head[:m.start()] + f"sec-websocket-protocol: {LEGACY_PROTOCOL}".encode() + head[m.end():]
+    return head[: m.start()] + f"sec-websocket-protocol: {LEGACY_PROTOCOL}".encode() + head[m.end() :]
 
 
 def _pipe(src: socket.socket, dst: socket.socket) -> None:

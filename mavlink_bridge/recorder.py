@@ -21,10 +21,10 @@ process killed with SIGKILL leaves a file that a streaming reader reads up to it
 (the summary and footer are missing, so a seeking reader refuses it).
 
 ``/mavlink/raw`` carries ``rescue.MavlinkFrame`` (protobuf, its ``FileDescriptorSet`` built in
-code below): ``bytes data = 1; string link = 2; Direction direction = 3;
-uint64 time_unix_nano = 4;`` with ``enum Direction { DIRECTION_UNSPECIFIED = 0; RX = 1; TX = 2; }``.
-Zero is left unspecified, as protobuf's style guide asks, so a frame that lost its direction is
-never read as received.
+code in ``recording_schemas``, beside the JSON schemas of the controller's topics):
+``bytes data = 1; string link = 2; Direction direction = 3; uint64 time_unix_nano = 4;``
+with ``enum Direction { DIRECTION_UNSPECIFIED = 0; RX = 1; TX = 2; }``. Zero is left unspecified,
+as protobuf's style guide asks, so a frame that lost its direction is never read as received.
 """
 
 from __future__ import annotations
@@ -59,11 +59,20 @@ from foxglove.messages import (
     Vector3,
 )
 
-from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
-
-from .foxglove_scene import (MAP_FRAME, PALETTE, VehicleView, extent, fleet_entities, heading, pose,
-                             world_entities, yaw_quaternion)
+from .foxglove_scene import (
+    MAP_FRAME,
+    PALETTE,
+    VehicleView,
+    extent,
+    fleet_entities,
+    heading,
+    pose,
+    world_entities,
+    yaw_quaternion,
+)
 from .live_view import SubprotocolBridge
+from .recording_schemas import DIRECTIONS, JSON_SCHEMAS, MAVLINK_FRAME_SCHEMA, MavlinkFrame, mavlink_frame_descriptor
+from .recording_schemas import summary_message as summary_message
 
 RAW_TOPIC = "/mavlink/raw"
 SCENE_TOPIC = "/scene"
@@ -75,9 +84,6 @@ FLUSH_S = 2.0
 CHUNK_BYTES = 1 << 20
 """Target uncompressed chunk size; a chunk also closes at every flush."""
 
-MAVLINK_FRAME_SCHEMA = "rescue.MavlinkFrame"
-DIRECTIONS = {"rx": 1, "tx": 2}
-"""`direction` argument → `rescue.MavlinkFrame.Direction` value (0 is DIRECTION_UNSPECIFIED)."""
 LOG_LEVELS = {
     "debug": LogLevel.Debug,
     "info": LogLevel.Info,
@@ -86,96 +92,9 @@ LOG_LEVELS = {
     "fatal": LogLevel.Fatal,
 }
 
+
 class RecordingError(ValueError):
     """A recording cannot be written or read (bad argument, closed recorder, not an MCAP file)."""
-
-
-def mavlink_frame_descriptor() -> descriptor_pb2.FileDescriptorSet:
-    """The `FileDescriptorSet` of `rescue.MavlinkFrame`, built in code (no protoc, no .proto file)."""
-    fds = descriptor_pb2.FileDescriptorSet()
-    proto = fds.file.add(name="rescue/mavlink_frame.proto", package="rescue", syntax="proto3")
-    msg = proto.message_type.add(name="MavlinkFrame")
-    enum = msg.enum_type.add(name="Direction")
-    for name, number in [("DIRECTION_UNSPECIFIED", 0), ("RX", 1), ("TX", 2)]:
-        enum.value.add(name=name, number=number)
-    field = descriptor_pb2.FieldDescriptorProto
-    for number, (name, kind) in enumerate(
-        [("data", field.TYPE_BYTES), ("link", field.TYPE_STRING),
-         ("direction", field.TYPE_ENUM), ("time_unix_nano", field.TYPE_UINT64)], start=1):
-        f = msg.field.add(name=name, number=number, type=kind, label=field.LABEL_OPTIONAL)
-        if kind == field.TYPE_ENUM:
-            f.type_name = ".rescue.MavlinkFrame.Direction"
-    return fds
-
-
-def _mavlink_frame_class() -> type:
-    pool = descriptor_pool.DescriptorPool()
-    pool.Add(mavlink_frame_descriptor().file[0])
-    return message_factory.GetMessageClass(pool.FindMessageTypeByName(MAVLINK_FRAME_SCHEMA))
-
-
-MavlinkFrame = _mavlink_frame_class()
-"""The generated protobuf class of `rescue.MavlinkFrame`."""
-
-
-def _array(kind: str) -> dict:
-    return {"type": "array", "items": {"type": kind}}
-
-
-def _object(title: str | None = None, **properties: dict) -> dict:
-    schema = {"type": "object", "properties": properties}
-    return {"title": title, **schema} if title else schema
-
-
-# JSON schemas of the controller's channels: Foxglove offers their fields in message paths.
-# One type per field and per array item: the viewers' JSON-schema parser (Lichtblick's, Foxglove's)
-# rejects a union such as ["number", "null"] and then drops the whole topic. So no payload field is
-# ever null: a task without a result has latency_s 0 with answered false (see docs/foxglove.md).
-# Other JSON topics are written schemaless. Fields beyond these are allowed.
-_INT, _NUM, _STR, _BOOL = ({"type": k} for k in ("integer", "number", "string", "boolean"))
-_SLOT_RECORD = _object(slot=_INT, areas=_array("integer"), target=_array("integer"),
-                       target_name=_array("string"), local_share=_array("number"),
-                       latency_s=_array("number"), answered=_array("boolean"), success=_array("boolean"),
-                       energy_wh=_array("number"), queue_wh=_array("number"), alive=_array("boolean"),
-                       status=_array("string"), reason=_array("string"))
-JSON_SCHEMAS: dict[str, dict] = {
-    "/controller/decisions": _object(
-        "rescue.ControllerDecisions", slot=_INT, area=_array("integer"), target=_array("integer"),
-        target_name=_array("string"), local_share=_array("number"), alive=_array("boolean")),
-    "/controller/queues": _object(
-        "rescue.ControllerQueues", slot=_INT, queue_wh=_array("number"), energy_wh=_array("number"),
-        budget_wh=_NUM),
-    "/controller/latency": _object(
-        "rescue.ControllerLatency", slot=_INT, latency_s=_array("number"), answered=_array("boolean"),
-        success=_array("boolean"), status=_array("string"), reason=_array("string"), completion=_NUM),
-    "/controller/summary": _object(
-        "rescue.ControllerSummary", scenario=_STR, policy=_STR, seed=_INT,
-        slots={"type": "array", "items": _SLOT_RECORD}, lost=_object(), mean_latency_s=_NUM,
-        answered=_INT, tasks=_object(), wall_s=_NUM, sim_speed=_NUM, frames=_object(), rejected=_object()),
-    "/mavlink/decoded": _object(
-        "rescue.MavlinkDecoded", link=_STR, direction=_STR, sysid=_INT, compid=_INT, msg=_STR,
-        fields=_object()),
-}
-
-
-def summary_message(summary: Mapping) -> dict:
-    """`LiveSummary.to_dict()` as written on /controller/summary: no nulls (see JSON_SCHEMAS).
-
-    A slot's missing latency becomes 0 with `answered` false (its `status` and `reason` say why); a
-    mean over no task becomes 0 with `answered` (the number of tasks with a result) 0, and an unknown
-    `sim_speed` 0."""
-    slots = []
-    answered = 0
-    for rec in summary.get("slots", []):
-        lat = list(rec.get("latency_s", []))
-        got = [v is not None and math.isfinite(v) for v in lat]
-        answered += sum(got)
-        slots.append({**rec, "latency_s": [float(v) if ok else 0.0 for v, ok in zip(lat, got)], "answered": got})
-    def finite(key: str) -> float:
-        v = summary.get(key)
-        return float(v) if v is not None and math.isfinite(v) else 0.0
-    return {**summary, "slots": slots, "mean_latency_s": finite("mean_latency_s"), "answered": answered,
-            **({"sim_speed": finite("sim_speed")} if "sim_speed" in summary else {})}
 
 
 def _to_builtin(value: Any) -> Any:
@@ -219,8 +138,15 @@ class Recorder:
     direction. Calls after ``close()`` raise `RecordingError`.
     """
 
-    def __init__(self, path: Path, *, flush_s: float = FLUSH_S, live_port: int | None = None,
-                 metadata: dict[str, str] | None = None, vehicles: Sequence[str] = ()):
+    def __init__(
+        self,
+        path: Path,
+        *,
+        flush_s: float = FLUSH_S,
+        live_port: int | None = None,
+        metadata: dict[str, str] | None = None,
+        vehicles: Sequence[str] = (),
+    ):
         """Open `path` for writing (it must not exist) and start the flush timer.
 
         live_port: also serve the channels over the Foxglove WebSocket protocol on
@@ -255,8 +181,7 @@ class Recorder:
             # original subprotocol name, which Lichtblick offers (mavlink_bridge.live_view).
             try:
                 self._bridge = SubprotocolBridge("127.0.0.1", live_port, upstream=0)
-                self._server = foxglove.start_server(name="rescue-ctl", host="127.0.0.1", port=0,
-                                                     context=self._context)
+                self._server = foxglove.start_server(name="rescue-ctl", host="127.0.0.1", port=0, context=self._context)
             except (OSError, RuntimeError) as exc:  # a port that cannot be bound
                 if self._bridge is not None:
                     self._bridge.close()
@@ -266,8 +191,9 @@ class Recorder:
             self.live_port = self._bridge.port
 
         ctx = self._context
-        schema = foxglove.Schema(name=MAVLINK_FRAME_SCHEMA, encoding="protobuf",
-                                 data=mavlink_frame_descriptor().SerializeToString())
+        schema = foxglove.Schema(
+            name=MAVLINK_FRAME_SCHEMA, encoding="protobuf", data=mavlink_frame_descriptor().SerializeToString()
+        )
         self._raw = foxglove.Channel(RAW_TOPIC, schema=schema, message_encoding="protobuf", context=ctx)
         self._scene = SceneUpdateChannel(SCENE_TOPIC, context=ctx)
         self._tf = FrameTransformsChannel(TF_TOPIC, context=ctx)
@@ -275,8 +201,9 @@ class Recorder:
         self._extent = 0.0  # of the last world scene: the marker scale of `fleet`
         self._events = LogChannel(EVENTS_TOPIC, context=ctx)
         self._fixes: dict[str, LocationFixChannel] = {}
-        self._json = {topic: foxglove.Channel(topic, schema=schema, context=ctx)
-                      for topic, schema in JSON_SCHEMAS.items()}
+        self._json = {
+            topic: foxglove.Channel(topic, schema=schema, context=ctx) for topic, schema in JSON_SCHEMAS.items()
+        }
         self._colors: dict[str, Color] = {}
         self._rgb: dict[str, tuple[float, float, float]] = {}
         for vehicle in vehicles:
@@ -326,17 +253,27 @@ class Recorder:
         with self._lock:
             self._check_open()
             channel = self._fix_channel(vehicle)
-            fix = LocationFix(timestamp=stamp, frame_id=vehicle, latitude=float(lat),
-                              longitude=float(lon), altitude=float(alt), color=self._color(vehicle))
+            fix = LocationFix(
+                timestamp=stamp,
+                frame_id=vehicle,
+                latitude=float(lat),
+                longitude=float(lon),
+                altitude=float(alt),
+                color=self._color(vehicle),
+            )
             channel.log(fix, log_time=ns)
             self._logged += 1
 
-    def scene(self, *, obstacles: list[tuple[float, float, float, float]] | None = None,
-              subareas: list[tuple[float, float, float, float]] | None = None,
-              gers: list[tuple[float, float, float]] | None = None,
-              trajectories: dict[str, list[tuple[float, float, float]]] | None = None,
-              airship: tuple[float, float, float] | None = None,
-              t: float | None = None) -> None:
+    def scene(
+        self,
+        *,
+        obstacles: list[tuple[float, float, float, float]] | None = None,
+        subareas: list[tuple[float, float, float, float]] | None = None,
+        gers: list[tuple[float, float, float]] | None = None,
+        trajectories: dict[str, list[tuple[float, float, float]]] | None = None,
+        airship: tuple[float, float, float] | None = None,
+        t: float | None = None,
+    ) -> None:
         """The world as a `foxglove.SceneUpdate` on "/scene" in frame "map" (local ENU metres).
 
         obstacles: (x, y, radius, height) → cylinders standing on z = 0 (true size) in discs
@@ -350,16 +287,29 @@ class Recorder:
         ns, stamp = _stamp(t)
         if obstacles is not None or subareas is not None or gers is not None:
             self._extent = _extent(obstacles, subareas, gers)
-        entities = world_entities(stamp, obstacles=obstacles, subareas=subareas, gers=gers, airship=airship,
-                                  zone_extent=self._extent)
+        entities = world_entities(
+            stamp, obstacles=obstacles, subareas=subareas, gers=gers, airship=airship, zone_extent=self._extent
+        )
         with self._lock:
             self._check_open()
             for vehicle, points in (trajectories or {}).items():
-                entities.append(SceneEntity(timestamp=stamp, frame_id=MAP_FRAME, id=f"trajectory/{vehicle}",
-                                            lines=[LinePrimitive(
-                    type=LinePrimitiveLineType.LineStrip, pose=_pose(0, 0, 0), thickness=3.0,
-                    scale_invariant=True, color=self._color(vehicle),
-                    points=[Point3(x=float(x), y=float(y), z=float(z)) for x, y, z in points])]))
+                entities.append(
+                    SceneEntity(
+                        timestamp=stamp,
+                        frame_id=MAP_FRAME,
+                        id=f"trajectory/{vehicle}",
+                        lines=[
+                            LinePrimitive(
+                                type=LinePrimitiveLineType.LineStrip,
+                                pose=_pose(0, 0, 0),
+                                thickness=3.0,
+                                scale_invariant=True,
+                                color=self._color(vehicle),
+                                points=[Point3(x=float(x), y=float(y), z=float(z)) for x, y, z in points],
+                            )
+                        ],
+                    )
+                )
             self._scene.log(SceneUpdate(entities=entities), log_time=ns)
             self._logged += 1
 
@@ -374,23 +324,39 @@ class Recorder:
             for name in vehicles:
                 self._color(name)
             colors = {name: self._rgb[name] for name in vehicles}
-            self._fleet.log(SceneUpdate(entities=fleet_entities(stamp, vehicles, colors, self._extent)),
-                            log_time=ns)
-            self._tf.log(FrameTransforms(transforms=[
-                FrameTransform(timestamp=stamp, parent_frame_id=MAP_FRAME, child_frame_id=name,
-                               translation=Vector3(x=float(v.position[0]), y=float(v.position[1]),
-                                                   z=float(v.position[2])),
-                               rotation=yaw_quaternion(heading(v.track, v.position)))
-                for name, v in vehicles.items()]), log_time=ns)
+            self._fleet.log(SceneUpdate(entities=fleet_entities(stamp, vehicles, colors, self._extent)), log_time=ns)
+            self._tf.log(
+                FrameTransforms(
+                    transforms=[
+                        FrameTransform(
+                            timestamp=stamp,
+                            parent_frame_id=MAP_FRAME,
+                            child_frame_id=name,
+                            translation=Vector3(x=float(v.position[0]), y=float(v.position[1]), z=float(v.position[2])),
+                            rotation=yaw_quaternion(heading(v.track, v.position)),
+                        )
+                        for name, v in vehicles.items()
+                    ]
+                ),
+                log_time=ns,
+            )
             self._logged += 2
 
     def transforms(self, poses: Mapping[str, tuple[float, ...]], t: float | None = None) -> None:
         """`foxglove.FrameTransforms` map → <vehicle> on "/tf"; pose (x, y, z, qx, qy, qz, qw) in ENU."""
         ns, stamp = _stamp(t)
-        msg = FrameTransforms(transforms=[
-            FrameTransform(timestamp=stamp, parent_frame_id=MAP_FRAME, child_frame_id=vehicle,
-                           translation=Vector3(x=x, y=y, z=z), rotation=Quaternion(x=qx, y=qy, z=qz, w=qw))
-            for vehicle, (x, y, z, qx, qy, qz, qw) in poses.items()])
+        msg = FrameTransforms(
+            transforms=[
+                FrameTransform(
+                    timestamp=stamp,
+                    parent_frame_id=MAP_FRAME,
+                    child_frame_id=vehicle,
+                    translation=Vector3(x=x, y=y, z=z),
+                    rotation=Quaternion(x=qx, y=qy, z=qz, w=qw),
+                )
+                for vehicle, (x, y, z, qx, qy, qz, qw) in poses.items()
+            ]
+        )
         with self._lock:
             self._check_open()
             self._tf.log(msg, log_time=ns)
@@ -425,8 +391,9 @@ class Recorder:
     def __enter__(self) -> Recorder:
         return self
 
-    def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None,
-                 tb: TracebackType | None) -> None:
+    def __exit__(
+        self, exc_type: type[BaseException] | None, exc: BaseException | None, tb: TracebackType | None
+    ) -> None:
         self.close()
 
     # -- internals -----------------------------------------------------------------------------

@@ -26,8 +26,16 @@ def sample_frames(n: int = 256) -> list[bytes]:
     frames = []
     for i in range(n):
         msg = common.MAVLink_attitude_quaternion_message(
-            time_boot_ms=i * 20, q1=1.0, q2=0.001 * i, q3=0.0, q4=0.0,
-            rollspeed=0.01, pitchspeed=-0.02, yawspeed=0.003 * i, repr_offset_q=[0.0, 0.0, 0.0, 1.0])
+            time_boot_ms=i * 20,
+            q1=1.0,
+            q2=0.001 * i,
+            q3=0.0,
+            q4=0.0,
+            rollspeed=0.01,
+            pitchspeed=-0.02,
+            yawspeed=0.003 * i,
+            repr_offset_q=[0.0, 0.0, 0.0, 1.0],
+        )
         frames.append(bytes(msg.pack(mav)))
         mav.seq = (mav.seq + 1) % 256
     return frames
@@ -69,12 +77,14 @@ def bench_recorder(quick: bool) -> list[dict]:
             rec = _recorder(Path(tmp) / f"rec-{trial}.mcap", frames, n)
             if trial:
                 best_bare, best_rec = max(best_bare, bare), max(best_rec, rec)
-    return [{
-        "name": "MCAP recorder throughput (Recorder.raw, 60-byte MAVLink frames)",
-        "value": best_rec,
-        "unit": "frames/s",
-        "anchor": best_bare,
-        "anchor_is": "bare mcap.writer.Writer, same bytes on a schemaless channel, zstd, 1 MiB chunks",
-        "ratio": best_rec / best_bare,
-        "target": "≥ 0.8×",
-    }]
+    return [
+        {
+            "name": "MCAP recorder throughput (Recorder.raw, 60-byte MAVLink frames)",
+            "value": best_rec,
+            "unit": "frames/s",
+            "anchor": best_bare,
+            "anchor_is": "bare mcap.writer.Writer, same bytes on a schemaless channel, zstd, 1 MiB chunks",
+            "ratio": best_rec / best_bare,
+            "target": "≥ 0.8×",
+        }
+    ]

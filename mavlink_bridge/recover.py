@@ -66,13 +66,15 @@ def recover(path: Path, out: Path | None = None) -> Recovered:
     with f:
         head = f.read(len(MCAP_MAGIC))
         if head != MCAP_MAGIC:
-            raise RecordingError(f"{path}: not an MCAP recording "
-                                 f"({'an empty file' if not head else 'no MCAP magic at its start'})")
+            raise RecordingError(
+                f"{path}: not an MCAP recording ({'an empty file' if not head else 'no MCAP magic at its start'})"
+            )
         f.seek(0)
         records, complete, stopped = _read(f)
     if not any(isinstance(r, Message) for r in records):
-        raise RecordingError(f"{path}: nothing recoverable (no whole message before "
-                             f"{stopped or 'the end of the file'})")
+        raise RecordingError(
+            f"{path}: nothing recoverable (no whole message before {stopped or 'the end of the file'})"
+        )
     topics = _write(records, out)
     return Recovered(sum(topics.values()), topics, complete, stopped, out)
 
@@ -107,11 +109,19 @@ def _write(records: list, out: Path) -> dict[str, int]:
 
 def _write_to(tmp: Path, records: list, header: Header | None, topics: dict[str, int]) -> None:
     with open(tmp, "wb") as stream:
-        writer = Writer(stream, chunk_size=CHUNK_BYTES, compression=CompressionType.ZSTD,
-                        index_types=IndexType.ALL, use_chunking=True, use_statistics=True,
-                        use_summary_offsets=True)
-        writer.start(profile=header.profile if header else "", library=(header.library if header else "")
-                     + " (rescue-ctl recover)")
+        writer = Writer(
+            stream,
+            chunk_size=CHUNK_BYTES,
+            compression=CompressionType.ZSTD,
+            index_types=IndexType.ALL,
+            use_chunking=True,
+            use_statistics=True,
+            use_summary_offsets=True,
+        )
+        writer.start(
+            profile=header.profile if header else "",
+            library=(header.library if header else "") + " (rescue-ctl recover)",
+        )
         schema_ids: dict[int, int] = {0: 0}  # 0: a channel without a schema
         channel_ids: dict[int, int] = {}
         channel_topics: dict[int, str] = {}
@@ -119,8 +129,9 @@ def _write_to(tmp: Path, records: list, header: Header | None, topics: dict[str,
             if isinstance(r, Schema) and r.id not in schema_ids:
                 schema_ids[r.id] = writer.register_schema(r.name, r.encoding, r.data)
             elif isinstance(r, Channel) and r.id not in channel_ids and r.schema_id in schema_ids:
-                channel_ids[r.id] = writer.register_channel(r.topic, r.message_encoding,
-                                                            schema_ids[r.schema_id], dict(r.metadata))
+                channel_ids[r.id] = writer.register_channel(
+                    r.topic, r.message_encoding, schema_ids[r.schema_id], dict(r.metadata)
+                )
                 channel_topics[r.id] = r.topic
             elif isinstance(r, Message) and r.channel_id in channel_ids:
                 writer.add_message(channel_ids[r.channel_id], r.log_time, r.data, r.publish_time, r.sequence)

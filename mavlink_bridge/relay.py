@@ -98,13 +98,15 @@ class Relay:
             s.bind((host, port))
         except OSError as exc:
             s.close()
-            raise RelayError(f"cannot listen on udp {host}:{port} for {name} ({exc.strerror}); "
-                            "is another controller or ground station using it?") from None
+            raise RelayError(
+                f"cannot listen on udp {host}:{port} for {name} ({exc.strerror}); "
+                "is another controller or ground station using it?"
+            ) from None
         s.setblocking(False)
-        parser = verifying_parser(self.signing_key, self.streams, srcSystem=CONTROLLER_SYSID,
-                                  srcComponent=CONTROLLER_COMPID)
-        link = Link(name, s, sysid, parser=parser,
-                    encoder=mavlink.MAVLink(None, CONTROLLER_SYSID, CONTROLLER_COMPID))
+        parser = verifying_parser(
+            self.signing_key, self.streams, srcSystem=CONTROLLER_SYSID, srcComponent=CONTROLLER_COMPID
+        )
+        link = Link(name, s, sysid, parser=parser, encoder=mavlink.MAVLink(None, CONTROLLER_SYSID, CONTROLLER_COMPID))
         if self.signing_key is not None:
             enable_signing(link.encoder, self.signing_key, sign_outgoing=True)
         self._by_sock[s] = (link, "system")
@@ -210,8 +212,9 @@ class Relay:
         key = (link.name, reason)
         if now - self._warned.get(key, -WARN_EVERY_S) >= WARN_EVERY_S:
             self._warned[key] = now
-            self.recorder.log("warning", f"{link.name}: dropped {link.rejected[reason]} frame(s) so far: {reason}",
-                              name="relay")
+            self.recorder.log(
+                "warning", f"{link.name}: dropped {link.rejected[reason]} frame(s) so far: {reason}", name="relay"
+            )
 
     def _from_system(self, link: Link, data: bytes, addr) -> None:
         """One datagram on a system's socket: record it raw, keep the frames we trust (see the module
@@ -238,8 +241,12 @@ class Relay:
                         link.others.add(addr)
                     continue
                 link.peer_changes += 1
-                self.recorder.log("warning", f"{link.name}: component {comp} moved from {peer[0]}:{peer[1]} to "
-                                  f"{addr[0]}:{addr[1]} (signed frame)", name="relay")
+                self.recorder.log(
+                    "warning",
+                    f"{link.name}: component {comp} moved from {peer[0]}:{peer[1]} to "
+                    f"{addr[0]}:{addr[1]} (signed frame)",
+                    name="relay",
+                )
                 link.peers[comp] = addr
             trusted.append(m)
         if not trusted:
@@ -248,8 +255,7 @@ class Relay:
         to_mavsdk = [m for m in trusted if m.get_srcComponent() == AUTOPILOT_COMPID]
         if link.mavsdk is not None and link.mavsdk_port and to_mavsdk:
             try:
-                link.mavsdk.sendto(b"".join(bytes(m.get_msgbuf()) for m in to_mavsdk),
-                                   ("127.0.0.1", link.mavsdk_port))
+                link.mavsdk.sendto(b"".join(bytes(m.get_msgbuf()) for m in to_mavsdk), ("127.0.0.1", link.mavsdk_port))
             except OSError:
                 pass
         for m in trusted:

@@ -39,8 +39,16 @@ _DIRECTION_NAMES = {v: k for k, v in DIRECTIONS.items()}
 
 # What the reader, the decompressors and the decoders raise on a cut or corrupt file. The file
 # is outside our control, so every one of these ends the read with complete=False, not a crash.
-_READ_ERRORS = (McapError, ValueError, struct.error, EOFError, RuntimeError, zstandard.ZstdError,
-                DecodeError, UnicodeDecodeError)
+_READ_ERRORS = (
+    McapError,
+    ValueError,
+    struct.error,
+    EOFError,
+    RuntimeError,
+    zstandard.ZstdError,
+    DecodeError,
+    UnicodeDecodeError,
+)
 
 
 @dataclass(frozen=True)
@@ -119,8 +127,9 @@ def _one_line(exc: BaseException, f: BinaryIO) -> str:
 
 def _frame_decoder(schema: Schema | None, channel: Channel) -> Any:
     if schema is None or schema.name != MAVLINK_FRAME_SCHEMA:
-        raise RecordingError(f"{RAW_TOPIC} carries {schema.name if schema else 'no schema'}, "
-                             f"not {MAVLINK_FRAME_SCHEMA}")
+        raise RecordingError(
+            f"{RAW_TOPIC} carries {schema.name if schema else 'no schema'}, not {MAVLINK_FRAME_SCHEMA}"
+        )
     return DecoderFactory().decoder_for(channel.message_encoding, schema)
 
 
@@ -208,8 +217,7 @@ def summarise(path: Path) -> dict:
                 obj = json.loads(message.data)
                 values = obj.get("latency_s") or []
                 answered = obj.get("answered") or [True] * len(values)  # older files: null when none
-                latencies += [float(v) for v, ok in zip(values, answered)
-                              if ok and v is not None and math.isfinite(v)]
+                latencies += [float(v) for v, ok in zip(values, answered) if ok and v is not None and math.isfinite(v)]
         except (DecodeError, ValueError, TypeError, AttributeError) as exc:
             state.complete, state.error = False, f"undecodable message on {topic}: {exc}"
             break

@@ -15,13 +15,21 @@ from .dialect import rescue as mavlink
 
 # Messages a signed link still accepts unsigned (read-only requests, liveness), so that a
 # ground station without the key can watch; everything else unsigned is rejected and counted.
-UNSIGNED_READ_ONLY = frozenset({
-    mavlink.MAVLINK_MSG_ID_HEARTBEAT, mavlink.MAVLINK_MSG_ID_PING, mavlink.MAVLINK_MSG_ID_TIMESYNC,
-    mavlink.MAVLINK_MSG_ID_PARAM_REQUEST_LIST, mavlink.MAVLINK_MSG_ID_PARAM_REQUEST_READ,
-    mavlink.MAVLINK_MSG_ID_MISSION_REQUEST_LIST, mavlink.MAVLINK_MSG_ID_MISSION_REQUEST_INT,
-    mavlink.MAVLINK_MSG_ID_MISSION_REQUEST, mavlink.MAVLINK_MSG_ID_MISSION_ACK,
-    mavlink.MAVLINK_MSG_ID_SYSTEM_TIME, mavlink.MAVLINK_MSG_ID_RADIO_STATUS,
-})
+UNSIGNED_READ_ONLY = frozenset(
+    {
+        mavlink.MAVLINK_MSG_ID_HEARTBEAT,
+        mavlink.MAVLINK_MSG_ID_PING,
+        mavlink.MAVLINK_MSG_ID_TIMESYNC,
+        mavlink.MAVLINK_MSG_ID_PARAM_REQUEST_LIST,
+        mavlink.MAVLINK_MSG_ID_PARAM_REQUEST_READ,
+        mavlink.MAVLINK_MSG_ID_MISSION_REQUEST_LIST,
+        mavlink.MAVLINK_MSG_ID_MISSION_REQUEST_INT,
+        mavlink.MAVLINK_MSG_ID_MISSION_REQUEST,
+        mavlink.MAVLINK_MSG_ID_MISSION_ACK,
+        mavlink.MAVLINK_MSG_ID_SYSTEM_TIME,
+        mavlink.MAVLINK_MSG_ID_RADIO_STATUS,
+    }
+)
 
 
 def signing_key(secret: str) -> bytes:
@@ -82,16 +90,26 @@ class SignedStreams:
         return True
 
 
-def verifying_parser(key: Optional[bytes], streams: Optional[SignedStreams] = None, *, srcSystem: int = 0,
-                     srcComponent: int = 0, allow_unsigned=None):
+def verifying_parser(
+    key: Optional[bytes],
+    streams: Optional[SignedStreams] = None,
+    *,
+    srcSystem: int = 0,
+    srcComponent: int = 0,
+    allow_unsigned=None,
+):
     """A robust pymavlink parser; with `key`, it accepts only frames signed with it and new for
     `streams` (plus the message ids `allow_unsigned` names, unsigned). Refused frames come out as
     BAD_DATA whose reason names the signature."""
     p = mavlink.MAVLink(None, srcSystem=srcSystem, srcComponent=srcComponent)
     p.robust_parsing = True
     if key is not None:
-        enable_signing(p, key, sign_outgoing=False,
-                       allow_unsigned=(lambda _mav, msg_id: msg_id in allow_unsigned) if allow_unsigned else None)
+        enable_signing(
+            p,
+            key,
+            sign_outgoing=False,
+            allow_unsigned=(lambda _mav, msg_id: msg_id in allow_unsigned) if allow_unsigned else None,
+        )
         table = streams if streams is not None else SignedStreams()
         p.check_signature = lambda msgbuf, s, c: table.accept(key, msgbuf, s, c)
     return p

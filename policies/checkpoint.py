@@ -14,7 +14,7 @@ from pathlib import Path
 
 FORMAT = "rescue-ctl/checkpoint/1"
 FULL_KEYS = ("world_rngs", "torch_rng")
-"""What a checkpoint to resume training holds besides the learner (`controller/train.py` · `_save`)."""
+"""What a checkpoint to resume training holds besides the learner (`controller/learning/train.py` · `_save`)."""
 
 
 class CheckpointError(ValueError):
@@ -29,8 +29,9 @@ def code_version() -> str:
         version = "unknown"
     try:
         here = Path(__file__).resolve().parent
-        commit = subprocess.run(["git", "-C", str(here), "rev-parse", "--short", "HEAD"],
-                                capture_output=True, text=True, timeout=5).stdout.strip()
+        commit = subprocess.run(
+            ["git", "-C", str(here), "rev-parse", "--short", "HEAD"], capture_output=True, text=True, timeout=5
+        ).stdout.strip()
     except (OSError, subprocess.SubprocessError):
         commit = ""
     return f"{version}+{commit}" if commit else version
@@ -48,7 +49,7 @@ def save(path: str | Path, meta: dict, state: dict) -> None:
 
 def load(path: str | Path, full: bool = False) -> tuple[dict, dict]:
     """(meta, state) of a checkpoint file. The state must hold a learner with its settings, and
-    with `full` (to resume training) the RNG states of `controller/train.py` as well."""
+    with `full` (to resume training) the RNG states of `controller/learning/train.py` as well."""
     path = Path(path)
     if not path.is_file():
         raise CheckpointError(f"checkpoint '{path}': no such file")
@@ -68,8 +69,9 @@ def load(path: str | Path, full: bool = False) -> tuple[dict, dict]:
         raise CheckpointError(f"checkpoint '{path}': holds no learner state with its settings (empty or partial)")
     missing = [k for k in FULL_KEYS if k not in state] if full else []
     if missing:
-        raise CheckpointError(f"checkpoint '{path}': holds no {', '.join(missing)}; "
-                              "it is a policy file, not a checkpoint to resume")
+        raise CheckpointError(
+            f"checkpoint '{path}': holds no {', '.join(missing)}; it is a policy file, not a checkpoint to resume"
+        )
     return meta, state
 
 
@@ -82,8 +84,8 @@ def check_shape(meta: dict, path: str | Path, agents: int, obs_dim: int, k_max: 
         if shape.get(key) != value:
             raise CheckpointError(
                 f"checkpoint '{path}': trained for {key} = {shape.get(key)} "
-                f"(scenario '{meta.get('scenario')}'), this scenario has {value}"
-                + (f"; use {hint}" if hint else ""))
+                f"(scenario '{meta.get('scenario')}'), this scenario has {value}" + (f"; use {hint}" if hint else "")
+            )
 
 
 def check_layout(meta: dict, path: str | Path, layout: tuple[int, ...], hint: str = "") -> None:
@@ -93,4 +95,5 @@ def check_layout(meta: dict, path: str | Path, layout: tuple[int, ...], hint: st
     if have is None or tuple(have) != tuple(layout):
         raise CheckpointError(
             f"checkpoint '{path}': its actor reads observations of layout {have}, this code's are "
-            f"{tuple(layout)}" + (f"; use {hint}" if hint else ""))
+            f"{tuple(layout)}" + (f"; use {hint}" if hint else "")
+        )

@@ -12,8 +12,7 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-from .nets import (AgentCandidateNet, AgentMLP, candidate_features, choice_weights, timestep_embedding,
-                   valid_candidates)
+from .nets import AgentCandidateNet, AgentMLP, candidate_features, choice_weights, timestep_embedding, valid_candidates
 
 TIME_DIM = 16
 
@@ -38,9 +37,18 @@ class Diffusion(nn.Module):
     Shapes: observations (A, B, obs_dim), actions (A, B, act_dim).
     """
 
-    def __init__(self, agents: int, obs_dim: int, act_dim: int, steps: int = 5,
-                 hidden: int = 256, schedule: str = "vp", candidates: tuple[int, int, int] | None = None,
-                 share_from: str = "pool", predict: str = "epsilon"):
+    def __init__(
+        self,
+        agents: int,
+        obs_dim: int,
+        act_dim: int,
+        steps: int = 5,
+        hidden: int = 256,
+        schedule: str = "vp",
+        candidates: tuple[int, int, int] | None = None,
+        share_from: str = "pool",
+        predict: str = "epsilon",
+    ):
         """`candidates` = (own features, features per GER slot, index of the validity flag among
         them) of the S25 layout selects a per-candidate ε-network (`AgentCandidateNet`, ours)
         in place of SPEC §10's one-hidden-layer MLP: x₀'s K_max + 1 scores are the candidates'
@@ -80,11 +88,9 @@ class Diffusion(nn.Module):
         self._c_x = (1.0 / alphas.sqrt()).tolist()
         self._c_eps = (betas / (1.0 - alphas_cumprod).sqrt() / alphas.sqrt()).tolist()
         self._sigma = betas.sqrt().tolist()
-        self.register_buffer("time_table", timestep_embedding(torch.arange(steps), TIME_DIM),
-                             persistent=False)
+        self.register_buffer("time_table", timestep_embedding(torch.arange(steps), TIME_DIM), persistent=False)
         # the same coefficients as (T, 1, 1, 1) columns for the no-grad chain; σ = 0 at the last step
-        self.register_buffer("_sigma_col", torch.tensor([0.0] + self._sigma[1:])[:, None, None, None],
-                             persistent=False)
+        self.register_buffer("_sigma_col", torch.tensor([0.0] + self._sigma[1:])[:, None, None, None], persistent=False)
         self.register_buffer("_c_eps_col", torch.tensor(self._c_eps)[:, None, None, None], persistent=False)
 
     def action_dim(self, obs: torch.Tensor) -> int:
@@ -119,8 +125,10 @@ class Diffusion(nn.Module):
         of the observation (`AgentCandidateNet.first_part`), and the valid candidates."""
         own, per_ger, _ = self.candidates
         k = (obs.shape[-1] - own) // per_ger  # any K_max: the network's weights do not depend on it
-        return (self.eps_net.first_part(candidate_features(obs, self.candidates, k)),
-                valid_candidates(obs, self.candidates, k))
+        return (
+            self.eps_net.first_part(candidate_features(obs, self.candidates, k)),
+            valid_candidates(obs, self.candidates, k),
+        )
 
     def _candidate_epsilon(self, x_t: torch.Tensor, cond, t: torch.Tensor | int) -> torch.Tensor:
         lead, valid = cond
@@ -128,8 +136,9 @@ class Diffusion(nn.Module):
         emb = self.time_table[t]
         emb = emb.expand(a, b, -1) if emb.dim() == 1 else emb.expand(a, -1, -1)
         # z_c = [own, GER c, is-airship | x_t[c], x_t[ς], emb(t)], the part before | in `lead`
-        rest = torch.cat([x_t[..., :c, None], x_t[..., None, c:].expand(a, b, c, 1),
-                          emb[:, :, None].expand(a, b, c, -1)], dim=-1)
+        rest = torch.cat(
+            [x_t[..., :c, None], x_t[..., None, c:].expand(a, b, c, 1), emb[:, :, None].expand(a, b, c, -1)], dim=-1
+        )
         chosen = {"pool": None, "scored": "scores"}.get(self.share_from)
         if self.share_from == "chosen":
             chosen = choice_weights(x_t[..., :c], valid)
@@ -137,8 +146,10 @@ class Diffusion(nn.Module):
 
     def q_sample(self, x0: torch.Tensor, t: torch.Tensor, noise: torch.Tensor) -> torch.Tensor:
         """Forward noising: x_t = √ᾱ_t x₀ + √(1 − ᾱ_t) ε."""
-        return (self.sqrt_alphas_cumprod[t][None, :, None] * x0
-                + self.sqrt_one_minus_alphas_cumprod[t][None, :, None] * noise)
+        return (
+            self.sqrt_alphas_cumprod[t][None, :, None] * x0
+            + self.sqrt_one_minus_alphas_cumprod[t][None, :, None] * noise
+        )
 
     def p_sample(self, x_t, obs, t: int, noise: torch.Tensor | None) -> torch.Tensor:
         """One reverse step: x_{t−1} = (x_t − β_t/√(1−ᾱ_t) ε_θ)/√α_t + √β_t z (z = 0 at the last)."""
@@ -163,8 +174,8 @@ class Diffusion(nn.Module):
         first = self.eps_net.hidden[0]
         a, n = self.act_dim, obs.shape[-1]
         w = first.weight  # (U, A + N + TIME_DIM, H), input order [x_t, o, emb] as in `epsilon`
-        h_obs = torch.baddbmm(first.bias, obs, w[:, a:a + n])  # (U, B, H)
-        h_time = torch.matmul(self.time_table, w[:, a + n:])  # (U, T, H)
+        h_obs = torch.baddbmm(first.bias, obs, w[:, a : a + n])  # (U, B, H)
+        h_time = torch.matmul(self.time_table, w[:, a + n :])  # (U, T, H)
         return w[:, :a], h_obs, h_time
 
     def _epsilon_step(self, x_t: torch.Tensor, cond, t: int) -> torch.Tensor:
@@ -174,13 +185,12 @@ class Diffusion(nn.Module):
         if self.predict != "epsilon":
             return self.epsilon(x_t, cond, t)
         w_x, h_obs, h_time = cond
-        h = torch.relu(torch.baddbmm(h_obs + h_time[:, t:t + 1], x_t, w_x))
+        h = torch.relu(torch.baddbmm(h_obs + h_time[:, t : t + 1], x_t, w_x))
         for layer in self.eps_net.hidden[1:]:
             h = torch.relu(layer(h))
         return self.eps_net.out(h)
 
-    def sample(self, obs: torch.Tensor, generator: torch.Generator | None = None,
-               clip: bool = True) -> torch.Tensor:
+    def sample(self, obs: torch.Tensor, generator: torch.Generator | None = None, clip: bool = True) -> torch.Tensor:
         """x_T ~ N(0, I), T reverse steps, then clip to [−1, 1] (out of place). Differentiable.
         `clip=False` returns the chain's end unclipped (for losses whose gradient the clip
         would cut where x₀ leaves [−1, 1])."""
@@ -228,8 +238,13 @@ class Diffusion(nn.Module):
             x = torch.baddbmm(x, h, out.weight, beta=self._c_x[t], alpha=-self._c_eps[t]).add_(step_bias[t])
         return x.clamp_(-1.0, 1.0)
 
-    def loss(self, x0: torch.Tensor, obs: torch.Tensor, weight: torch.Tensor | None = None,
-             generator: torch.Generator | None = None) -> torch.Tensor:
+    def loss(
+        self,
+        x0: torch.Tensor,
+        obs: torch.Tensor,
+        weight: torch.Tensor | None = None,
+        generator: torch.Generator | None = None,
+    ) -> torch.Tensor:
         """S37 denoising loss ‖ε − ε_θ(√ᾱ_t x₀ + √(1−ᾱ_t) ε, o, t)‖², t uniform per sample."""
         b = x0.shape[1]
         t = torch.randint(0, self.steps, (b,), generator=generator, device=x0.device)
@@ -241,4 +256,3 @@ class Diffusion(nn.Module):
 
     def extra_repr(self) -> str:
         return f"agents={self.agents}, steps={self.steps}, obs={self.obs_dim}, act={self.act_dim}"
-

@@ -10,147 +10,37 @@ this module's boundary as numpy (W, U, …); inside, tensors are (U, B, …).
 from __future__ import annotations
 
 import copy
-from dataclasses import asdict, dataclass
+from dataclasses import asdict
 
 import numpy as np
 import torch
 from torch import nn
 
-from . import settings
 from .diffusion import Diffusion
+from .maddpg_config import MADDPGConfig
 from .nets import AgentCandidateActor, AgentMLP, decision_cloning_loss, frozen, soft_update, valid_candidates
 from .replay import PrioritizedReplay
-
-
-@dataclass
-class MADDPGConfig:
-    """Settings of HG-MADDPG and MADDPG: the paper's (SPEC §9–§10) first, then what SPEC leaves
-    to us, then the research switches measured in docs/learning.md. Every research switch
-    defaults to off (the paper's learner); the shipped checkpoints turn several on
-    (`policies/recipes/shipped-*.toml`). Checkpoints store these fields by name."""
-
-    # -- the paper's settings (SPEC §9–§10, paper §VI-A) --
-    algo: str = "hg-maddpg"
-    """'hg-maddpg' (diffusion actor) or 'maddpg' (MLP actor, tanh output)."""
-    lr_actor: float = 1e-4
-    """Actor learning rate (paper §VI-A: 10⁻⁴)."""
-    lr_critic: float = 1e-4
-    """Critic learning rate (paper §VI-A: 10⁻⁴)."""
-    batch: int = 512
-    """Mini-batch size (SPEC §10 default; the paper's sweep finds 300 best)."""
-    gamma: float = 0.9
-    """Discount γ_m (SPEC §9; `train` sets the scenario's)."""
-    hidden: int = 256
-    """Hidden units of the one hidden layer of actors and critics (SPEC §10)."""
-    diffusion_steps: int = 5
-    """T of the DDPM actor (SPEC §10 default 5)."""
-    eps_start: float = 0.9
-    """ε₀ of ε-greedy exploration (paper)."""
-    eps_decay: float = 1e-4
-    """Multiplicative decay of ε per stored world-slot transition (paper's rate)."""
-
-    # -- what SPEC leaves to us: replay, targets, exploration floor, update schedule --
-    eps_min: float = 0.05
-    """Floor of ε (ours)."""
-    tau: float = 0.01
-    """Soft target update rate."""
-    buffer: int = 100_000
-    """Replay capacity in joint transitions."""
-    per_alpha: float = 0.6
-    """Priority exponent α of the prioritised replay."""
-    per_beta: float = 0.4
-    """Initial importance-weight exponent β, annealed to 1 over `per_beta_steps` updates."""
-    per_beta_steps: int = 20_000
-    """Updates over which β reaches 1."""
-    grad_clip: float = 1.0
-    """Max gradient norm of actors and critics."""
-    updates_per_step: int = 4
-    """Gradient updates per environment step (one slot in all worlds)."""
-    warmup: int = 32
-    """Joint transitions stored before the first update (batches draw with replacement)."""
-    reward_scale: float = 150.0
-    """Rewards are divided by this for learning (`train` sets V·τ of the scenario)."""
-    reward_clip: float = 10.0
-    """Scaled rewards are clipped below at −reward_clip; evaluation uses the true S22 cost."""
-    critic_layers: int = 1
-    """Hidden layers of each critic (SPEC §10: one; more is a documented, measured option)."""
-
-    # -- research switches: networks (docs/learning.md) --
-    actor_net: str = "mlp"
-    """The actor's network: 'mlp' (SPEC §10–§11) or 'candidates' (ours): hg-maddpg's ε-network
-    `nets.AgentCandidateNet`, maddpg's actor `nets.AgentCandidateActor`."""
-    actor_shared: bool = False
-    """One actor for every agent (ours, beyond the paper): weights shared across the U agents, so
-    that with the 'candidates' network it serves any U and K_max; it then sees observations in
-    fixed physical scales (`observation_scale`, set by `controller.learned.make_learner`)."""
-    candidate_hidden: int = 64
-    """Hidden units per candidate (GER slot or airship) of the 'candidates' ε-network."""
-    candidate_share: str = "pool"
-    """Where 'candidates' takes the share from: 'pool', 'chosen' or 'scored' (`Diffusion(share_from=…)`;
-    maddpg: 'pool' or 'scored')."""
-    diffusion_predict: str = "epsilon"
-    """What hg-maddpg's network outputs: 'epsilon' (SPEC §10) or 'x0' (ours; `Diffusion(predict=…)`)."""
-    critic_input: str = "x0"
-    """The critic sees the raw action 'x0' (S26) or the 'decision' it decodes to (ours, straight-through)."""
-    decision_temperature: float = 0.2
-    """Softmax temperature of the straight-through target gradient ('decision' critic only)."""
-
-    # -- research switches: cloning and demonstrations (docs/learning.md) --
-    bc_weight: float = 0.0
-    """Weight of S37's denoising loss on replay actions with a positive one-step advantage; 0: off."""
-    demo_weight: float = 0.0
-    """Weight of the behaviour-cloning loss on demonstrations (DDPG from demonstrations); 0: off."""
-    demo_loss: str = "denoise"
-    """Cloning loss: 'denoise' (S37, or squared error for MLP) or 'decision' (`nets.decision_cloning_loss`)."""
-    demo_local_margin: float = 0.0
-    """'decision' loss: push ς of local demonstrations to at least 1 + this, not to 1; 0: off."""
-    demo_q_filter: bool = True
-    """Clone a demonstration only where the critic rates it above the actor's action (Nair et al. 2018)."""
-    demo_pretrain: int = 0
-    """Updates on the demonstrations alone before the first environment step (needs demos); 0: off."""
-    demo_pretrain_lr: float = 1e-3
-    """Actor learning rate of the `demo_pretrain` updates."""
-    demo_scenarios: str = ""
-    """Comma-separated scenarios (presets or files) whose demonstrations a shared actor also clones,
-    in turn with the training scenario's (`train --demos`; ours, beyond the paper); "": none."""
-
-    def __post_init__(self) -> None:
-        for name, allowed in (("algo", ("hg-maddpg", "maddpg")), ("actor_net", ("mlp", "candidates")),
-                              ("candidate_share", ("pool", "chosen", "scored")), ("diffusion_predict", ("epsilon", "x0")),
-                              ("critic_input", ("x0", "decision")), ("demo_loss", ("denoise", "decision"))):
-            if getattr(self, name) not in allowed:
-                raise ValueError(f"{name} {getattr(self, name)!r}: expected " + " or ".join(map(repr, allowed)))
-        settings.check(self, positive=("lr_actor", "lr_critic", "batch", "hidden", "diffusion_steps", "tau",
-                                       "buffer", "per_beta_steps", "grad_clip", "updates_per_step",
-                                       "reward_scale", "reward_clip", "critic_layers", "candidate_hidden",
-                                       "decision_temperature", "demo_pretrain_lr"),
-                       nonneg=("warmup", "per_alpha", "bc_weight", "demo_weight", "demo_local_margin",
-                               "demo_pretrain"),
-                       unit=("gamma", "eps_start", "eps_decay", "eps_min", "per_beta"))
-        if self.algo != "hg-maddpg":
-            if self.diffusion_predict != "epsilon":
-                raise ValueError(f"diffusion_predict {self.diffusion_predict!r} is a setting of hg-maddpg's ε-network")
-            if self.candidate_share == "chosen":
-                raise ValueError("candidate_share 'chosen' reads x_t, a setting of hg-maddpg's ε-network")
-            if self.actor_net == "mlp" and self.candidate_share != "pool":
-                raise ValueError(f"candidate_share {self.candidate_share!r} needs actor_net 'candidates'")
-        if self.demo_scenarios and not self.actor_shared:
-            raise ValueError("demo_scenarios needs actor_shared (an actor that serves other scenarios)")
-        if self.actor_shared and self.actor_net != "candidates":
-            raise ValueError("actor_shared needs actor_net 'candidates' (the MLP's input size is one scenario's)")
 
 
 class MADDPG(nn.Module):
     """U actors and U centralised critics, updated together."""
 
-    def __init__(self, agents: int, obs_dim: int, act_dim: int, config: MADDPGConfig, seed: int = 0,
-                 layout: tuple[int, int, int] | None = None):
+    def __init__(
+        self,
+        agents: int,
+        obs_dim: int,
+        act_dim: int,
+        config: MADDPGConfig,
+        seed: int = 0,
+        layout: tuple[int, int, int] | None = None,
+    ):
         """`layout`: the S25 observation layout (own features, features per GER slot, index of
         the validity flag among them), needed by `actor_net='candidates'` and by
         `critic_input='decision'` (to decode x₀ as S26 does)."""
         super().__init__()
-        if layout is None and (config.critic_input == "decision" or config.demo_loss == "decision"
-                               or config.actor_net == "candidates"):
+        if layout is None and (
+            config.critic_input == "decision" or config.demo_loss == "decision" or config.actor_net == "candidates"
+        ):
             raise ValueError("critic_input/demo_loss 'decision' and actor_net 'candidates' need the observation layout")
         self.layout = layout
         torch.manual_seed(seed)
@@ -159,10 +49,16 @@ class MADDPG(nn.Module):
         per_candidate = config.actor_net == "candidates"
         actors = 1 if config.actor_shared else agents
         if config.algo == "hg-maddpg":
-            self.actor = Diffusion(actors, obs_dim, act_dim, config.diffusion_steps,
-                                   config.candidate_hidden if per_candidate else config.hidden,
-                                   candidates=layout if per_candidate else None,
-                                   share_from=config.candidate_share, predict=config.diffusion_predict)
+            self.actor = Diffusion(
+                actors,
+                obs_dim,
+                act_dim,
+                config.diffusion_steps,
+                config.candidate_hidden if per_candidate else config.hidden,
+                candidates=layout if per_candidate else None,
+                share_from=config.candidate_share,
+                predict=config.diffusion_predict,
+            )
         elif per_candidate:
             self.actor = AgentCandidateActor(actors, layout, config.candidate_hidden, config.candidate_share)
         else:
@@ -177,9 +73,15 @@ class MADDPG(nn.Module):
         self.critic_opt = torch.optim.Adam(self.critic.parameters(), lr=config.lr_critic)
         self.replay = PrioritizedReplay(
             config.buffer,
-            {"obs": (agents, obs_dim), "act": (agents, act_dim), "rew": (agents,),
-             "next_obs": (agents, obs_dim), "done": ()},
-            alpha=config.per_alpha, seed=seed,
+            {
+                "obs": (agents, obs_dim),
+                "act": (agents, act_dim),
+                "rew": (agents,),
+                "next_obs": (agents, obs_dim),
+                "done": (),
+            },
+            alpha=config.per_alpha,
+            seed=seed,
         )
         self.gen = torch.Generator().manual_seed(seed)
         self.rng = np.random.default_rng(seed)
@@ -189,8 +91,9 @@ class MADDPG(nn.Module):
         self.fleet_demos: dict[str, dict[str, np.ndarray]] = {}
         """Demonstrations of other scenarios (a shared actor's): name → obs, act, scale."""
 
-    def add_demos(self, obs: np.ndarray, act: np.ndarray, source: str | None = None,
-                  scale: np.ndarray | None = None) -> None:
+    def add_demos(
+        self, obs: np.ndarray, act: np.ndarray, source: str | None = None, scale: np.ndarray | None = None
+    ) -> None:
         """Keep demonstration pairs (W, U, …) for the behaviour-cloning term. `source` names
         another scenario (a shared actor only; its observations have their own U, K_max and
         `scale`): such sets are cloned in turn with this one, never seen by the critic."""
@@ -234,8 +137,9 @@ class MADDPG(nn.Module):
         if c.demo_loss == "decision":
             valid = valid_candidates(obs, self.layout, act.shape[-1] - 2)
             x0 = self.actor_x0(self.actor, obs, clip=False, scale=scale)
-            err = decision_cloning_loss(x0, act[..., :-1].argmax(dim=-1), (act[..., -1] + 1.0) / 2.0, valid,
-                                        local_margin=c.demo_local_margin)
+            err = decision_cloning_loss(
+                x0, act[..., :-1].argmax(dim=-1), (act[..., -1] + 1.0) / 2.0, valid, local_margin=c.demo_local_margin
+            )
             return (err if weight is None else err * weight).mean(), kept
         if turn or c.actor_shared:
             raise ValueError("a shared actor clones with demo_loss 'decision'")
@@ -267,8 +171,14 @@ class MADDPG(nn.Module):
         """x₀ (U, B, act) from observations (U, B, obs): the DDPM chain or tanh(MLP)."""
         return self.actor_x0(actor, obs)
 
-    def actor_x0(self, actor: nn.Module, obs: torch.Tensor, clip: bool = True,
-                 scale: torch.Tensor | None = None, noiseless: bool = False) -> torch.Tensor:
+    def actor_x0(
+        self,
+        actor: nn.Module,
+        obs: torch.Tensor,
+        clip: bool = True,
+        scale: torch.Tensor | None = None,
+        noiseless: bool = False,
+    ) -> torch.Tensor:
         """x₀ (U, B, K_max + 2) from observations (U, B, N). A shared actor sees them times
         `scale` (this scenario's `obs_scale` unless given) with the agents folded into the
         batch, so U and K_max are any. `clip=False`: the DDPM chain's end before S10's clip;
@@ -305,8 +215,7 @@ class MADDPG(nn.Module):
         c = self.config
         r = np.maximum(rew / c.reward_scale, -c.reward_clip)
         w = obs.shape[0]
-        self.replay.add(obs=obs, act=act, rew=r, next_obs=next_obs,
-                        done=np.full(w, float(done), dtype=np.float32))
+        self.replay.add(obs=obs, act=act, rew=r, next_obs=next_obs, done=np.full(w, float(done), dtype=np.float32))
         self.transitions += w
 
     # -- learning -------------------------------------------------------------------
@@ -369,8 +278,12 @@ class MADDPG(nn.Module):
         if clone_only:
             demo, demo_kept = self._demo_loss(q_filter=False)
             self._actor_step(demo)
-            return {"losses/critic": critic_loss.item(), "losses/demo": demo.item(), "charts/demo_kept": demo_kept,
-                    "charts/q_mean": q.detach().mean().item()}
+            return {
+                "losses/critic": critic_loss.item(),
+                "losses/demo": demo.item(),
+                "charts/demo_kept": demo_kept,
+                "charts/q_mean": q.detach().mean().item(),
+            }
 
         # Agent u's critic sees its own action from the actor, the others' from replay.
         own = self.policy(self.actor, obs.transpose(0, 1))  # (U, B, A)
@@ -384,15 +297,20 @@ class MADDPG(nn.Module):
             # S37 on high-value replay actions: those whose TD target beats the
             # critic's value of the actor's own action (a positive advantage).
             better = (y > q_own.detach()).float()
-            bc = self.actor.loss(act.transpose(0, 1), obs.transpose(0, 1), weight=better,
-                                 generator=self.gen)
+            bc = self.actor.loss(act.transpose(0, 1), obs.transpose(0, 1), weight=better, generator=self.gen)
         demo, demo_kept = torch.zeros(()), 0.0
         if c.demo_weight > 0 and self.demos is not None:
             demo, demo_kept = self._demo_loss(q_filter=c.demo_q_filter)
         self._actor_step(actor_loss + c.bc_weight * bc + c.demo_weight * demo)
-        return {"losses/critic": critic_loss.item(), "losses/actor": actor_loss.item(),
-                "losses/denoise": bc.item(), "losses/demo": demo.item(), "charts/demo_kept": demo_kept,
-                "charts/q_mean": q.detach().mean().item(), "charts/epsilon": self.epsilon}
+        return {
+            "losses/critic": critic_loss.item(),
+            "losses/actor": actor_loss.item(),
+            "losses/denoise": bc.item(),
+            "losses/demo": demo.item(),
+            "charts/demo_kept": demo_kept,
+            "charts/q_mean": q.detach().mean().item(),
+            "charts/epsilon": self.epsilon,
+        }
 
     def _actor_step(self, loss: torch.Tensor) -> None:
         """The actor's step on `loss`, then both soft target updates and the update count."""

@@ -34,10 +34,13 @@ SHARE_EPS = 1e-6
 
 @dataclass
 class MAPPOConfig:
-    actor_lr: float = 5e-4
-    """Adam learning rate of the actors (reference `lr`)."""
-    critic_lr: float = 5e-4
-    """Adam learning rate of the centralised values (reference `critic_lr`)."""
+    """Settings of MAPPO (SPEC §11). Those `MADDPGConfig` has as well carry its names; checkpoints
+    store these fields by name, and `settings.current_names` reads the former ones."""
+
+    lr_actor: float = 5e-4
+    """Adam learning rate of the actors (reference `lr`; former name `actor_lr`)."""
+    lr_critic: float = 5e-4
+    """Adam learning rate of the centralised values (reference and former name `critic_lr`)."""
     adam_eps: float = 1e-5
     """Adam ε (reference `opti_eps`)."""
     ppo_epochs: int = 5
@@ -58,8 +61,9 @@ class MAPPOConfig:
     """Weight of the value loss."""
     huber_delta: float = 10.0
     """Huber δ of the value loss, in normalised units."""
-    max_grad_norm: float = 10.0
-    """Global gradient-norm clip, applied to actor and critic separately."""
+    grad_clip: float = 10.0
+    """Global gradient-norm clip, applied to actor and critic separately (reference and former
+    name `max_grad_norm`)."""
     hidden: int = 256
     """Hidden units per layer (SPEC §10: one 256-unit layer)."""
     layers: int = 1
@@ -74,16 +78,32 @@ class MAPPOConfig:
     """One actor and one critic for all agents (inputs get a one-hot agent id) instead of one per agent."""
 
     def __post_init__(self) -> None:
-        settings.check(self, positive=("actor_lr", "critic_lr", "adam_eps", "ppo_epochs", "minibatches", "clip",
-                                       "huber_delta", "max_grad_norm", "hidden", "layers"),
-                       nonneg=("entropy_coef", "value_coef"), unit=("gamma", "gae_lambda"),
-                       open_unit=("value_norm_beta",))
+        settings.check(
+            self,
+            positive=(
+                "lr_actor",
+                "lr_critic",
+                "adam_eps",
+                "ppo_epochs",
+                "minibatches",
+                "clip",
+                "huber_delta",
+                "grad_clip",
+                "hidden",
+                "layers",
+            ),
+            nonneg=("entropy_coef", "value_coef"),
+            unit=("gamma", "gae_lambda"),
+            open_unit=("value_norm_beta",),
+        )
 
 
 # -- the pieces, one equation each ------------------------------------------------------
 
-def gae(reward: np.ndarray, value: np.ndarray, gamma: float, lam: float,
-        done: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+
+def gae(
+    reward: np.ndarray, value: np.ndarray, gamma: float, lam: float, done: np.ndarray | None = None
+) -> tuple[np.ndarray, np.ndarray]:
     """GAE(λ) over a rollout (T, …): returns (advantage, return), both (T, …).
 
     δ_t = r_t + γ (1 − d_t) V_{t+1} − V_t,  A_t = δ_t + γ λ (1 − d_t) A_{t+1},
@@ -97,8 +117,8 @@ def gae(reward: np.ndarray, value: np.ndarray, gamma: float, lam: float,
         done = np.zeros(reward.shape[0], bool)
         done[-1] = True
     cont = 1.0 - np.broadcast_to(
-        np.asarray(done, dtype=np.float64).reshape(np.shape(done) + (1,) * (reward.ndim - np.ndim(done))),
-        reward.shape)
+        np.asarray(done, dtype=np.float64).reshape(np.shape(done) + (1,) * (reward.ndim - np.ndim(done))), reward.shape
+    )
     adv = np.zeros_like(reward)
     next_value = np.zeros_like(reward[0])
     next_adv = np.zeros_like(reward[0])
@@ -109,8 +129,9 @@ def gae(reward: np.ndarray, value: np.ndarray, gamma: float, lam: float,
     return adv, adv + value
 
 
-def clipped_surrogate(logprob: torch.Tensor, old_logprob: torch.Tensor, advantage: torch.Tensor,
-                      clip: float) -> tuple[torch.Tensor, torch.Tensor]:
+def clipped_surrogate(
+    logprob: torch.Tensor, old_logprob: torch.Tensor, advantage: torch.Tensor, clip: float
+) -> tuple[torch.Tensor, torch.Tensor]:
     """PPO's loss −E[min(ρ A, clip(ρ, 1 − ε, 1 + ε) A)], ρ = π/π_old; returns (loss, ρ)."""
     ratio = torch.exp(logprob - old_logprob)
     surr1 = ratio * advantage
@@ -118,8 +139,9 @@ def clipped_surrogate(logprob: torch.Tensor, old_logprob: torch.Tensor, advantag
     return -torch.min(surr1, surr2).mean(), ratio
 
 
-def value_loss(value: torch.Tensor, old_value: torch.Tensor, target: torch.Tensor,
-               clip: float | None, delta: float) -> torch.Tensor:
+def value_loss(
+    value: torch.Tensor, old_value: torch.Tensor, target: torch.Tensor, clip: float | None, delta: float
+) -> torch.Tensor:
     """Huber value loss, pessimistic max with the clipped prediction (reference `cal_value_loss`)."""
     loss = F.huber_loss(value, target, reduction="none", delta=delta)
     if clip is not None:
@@ -168,6 +190,7 @@ class ValueNorm(nn.Module):
 
 # -- networks -------------------------------------------------------------------------
 
+
 class PerAgent(nn.Module):
     """An `AgentMLP` for every agent, or one shared by all with a one-hot agent id appended.
 
@@ -179,8 +202,9 @@ class PerAgent(nn.Module):
         self.agents, self.shared = agents, config.share_policy
         nets = 1 if self.shared else agents
         extra = agents if self.shared else 0
-        self.mlp = AgentMLP(nets, fan_in + extra, fan_out, config.hidden, config.layers,
-                            orthogonal=True, out_gain=out_gain)
+        self.mlp = AgentMLP(
+            nets, fan_in + extra, fan_out, config.hidden, config.layers, orthogonal=True, out_gain=out_gain
+        )
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         if not self.shared:
@@ -226,6 +250,7 @@ class Critic(nn.Module):
 
 # -- the learner ----------------------------------------------------------------------
 
+
 def _valid_targets(mask: np.ndarray) -> np.ndarray:
     """(…, K) GER-slot mask → (…, K + 1) with the airship (last) always valid (S26)."""
     return np.concatenate([mask, np.ones(mask.shape[:-1] + (1,), bool)], axis=-1)
@@ -236,8 +261,7 @@ class MAPPO:
 
     algo = "mappo"
 
-    def __init__(self, agents: int, obs_dim: int, k_max: int, config: MAPPOConfig | None = None,
-                 seed: int = 0):
+    def __init__(self, agents: int, obs_dim: int, k_max: int, config: MAPPOConfig | None = None, seed: int = 0):
         self.config = cfg = config or MAPPOConfig()
         if cfg.ppo_epochs < 1 or cfg.minibatches < 1:
             raise ValueError("ppo_epochs and minibatches must be at least 1")
@@ -249,8 +273,8 @@ class MAPPO:
         self.actor = Actor(agents, obs_dim, k_max, cfg)
         self.critic = Critic(agents, obs_dim, cfg)
         self.value_norm = ValueNorm(agents, cfg.value_norm_beta) if cfg.use_value_norm else None
-        self.actor_optim = torch.optim.Adam(self.actor.parameters(), lr=cfg.actor_lr, eps=cfg.adam_eps)
-        self.critic_optim = torch.optim.Adam(self.critic.parameters(), lr=cfg.critic_lr, eps=cfg.adam_eps)
+        self.actor_optim = torch.optim.Adam(self.actor.parameters(), lr=cfg.lr_actor, eps=cfg.adam_eps)
+        self.critic_optim = torch.optim.Adam(self.critic.parameters(), lr=cfg.lr_critic, eps=cfg.adam_eps)
         self.updates = 0  # gradient steps taken so far (train.py logs it as charts/updates)
 
     # -- value units --------------------------------------------------------------
@@ -267,8 +291,7 @@ class MAPPO:
         mask = np.asarray(mask, dtype=bool)
         u, n, k = self.agents, self.obs_dim, self.k_max
         if obs.shape[-2:] != (u, n) or mask.shape[-2:] != (u, k) or obs.shape[:-1] != mask.shape[:-1]:
-            raise ValueError(f"obs {obs.shape} / mask {mask.shape} do not match "
-                             f"(…, {u}, {n}) / (…, {u}, {k})")
+            raise ValueError(f"obs {obs.shape} / mask {mask.shape} do not match (…, {u}, {n}) / (…, {u}, {k})")
         obs = obs.reshape(-1, u, n)
         obs_t = torch.from_numpy(obs).transpose(0, 1)
         valid = torch.from_numpy(_valid_targets(mask.reshape(-1, u, k))).transpose(0, 1)
@@ -294,8 +317,9 @@ class MAPPO:
             # Gumbel-max over the valid logits only, so a masked slot can never win.
             logits = np.where(valid.numpy(), cat.logits.double().numpy(), -np.inf)
             target = torch.from_numpy(np.argmax(logits + self.rng.gumbel(size=logits.shape), axis=-1))
-            share = torch.from_numpy(self.rng.beta(beta.concentration1.double().numpy(),
-                                                   beta.concentration0.double().numpy())).float()
+            share = torch.from_numpy(
+                self.rng.beta(beta.concentration1.double().numpy(), beta.concentration0.double().numpy())
+            ).float()
         share = share.clamp(SHARE_EPS, 1.0 - SHARE_EPS)
         logprob = cat.log_prob(target) + beta.log_prob(share)
         value = self.denormalize(self.critic(state))
@@ -303,8 +327,12 @@ class MAPPO:
         def out(x: torch.Tensor) -> np.ndarray:  # (U, W) → (W, U)
             return x.T.reshape(w, self.agents).numpy().copy()
 
-        return {"target": out(target).astype(np.int64), "share": out(share).astype(np.float64),
-                "logprob": out(logprob), "value": out(value)}
+        return {
+            "target": out(target).astype(np.int64),
+            "share": out(share).astype(np.float64),
+            "logprob": out(logprob),
+            "value": out(value),
+        }
 
     # -- learning -----------------------------------------------------------------
     def update(self, rollout: dict[str, np.ndarray]) -> dict[str, float]:
@@ -349,14 +377,19 @@ class MAPPO:
                 value = self.critic(state[idx])
                 if self.value_norm is not None:
                     self.value_norm.update(returns[:, idx])  # as the reference: per minibatch, before the loss
-                v_loss = value_loss(value, old_value_n[:, idx], self.normalize(returns[:, idx]),
-                                    cfg.clip if cfg.clip_value else None, cfg.huber_delta)
+                v_loss = value_loss(
+                    value,
+                    old_value_n[:, idx],
+                    self.normalize(returns[:, idx]),
+                    cfg.clip if cfg.clip_value else None,
+                    cfg.huber_delta,
+                )
 
                 self.actor_optim.zero_grad()
                 self.critic_optim.zero_grad()
                 (pg_loss - cfg.entropy_coef * entropy + cfg.value_coef * v_loss).backward()
-                nn.utils.clip_grad_norm_(self.actor.parameters(), cfg.max_grad_norm)
-                nn.utils.clip_grad_norm_(self.critic.parameters(), cfg.max_grad_norm)
+                nn.utils.clip_grad_norm_(self.actor.parameters(), cfg.grad_clip)
+                nn.utils.clip_grad_norm_(self.critic.parameters(), cfg.grad_clip)
                 self.actor_optim.step()
                 self.critic_optim.step()
 
@@ -383,20 +416,28 @@ class MAPPO:
     def state_dict(self) -> dict:
         """Everything needed to resume exactly: networks, optimisers, value normaliser, sampler."""
         return {
-            "algo": self.algo, "config": asdict(self.config),
-            "agents": self.agents, "obs_dim": self.obs_dim, "k_max": self.k_max,
-            "actor": self.actor.state_dict(), "critic": self.critic.state_dict(),
-            "actor_optim": self.actor_optim.state_dict(), "critic_optim": self.critic_optim.state_dict(),
+            "algo": self.algo,
+            "config": asdict(self.config),
+            "agents": self.agents,
+            "obs_dim": self.obs_dim,
+            "k_max": self.k_max,
+            "actor": self.actor.state_dict(),
+            "critic": self.critic.state_dict(),
+            "actor_optim": self.actor_optim.state_dict(),
+            "critic_optim": self.critic_optim.state_dict(),
             "value_norm": self.value_norm.state_dict() if self.value_norm is not None else None,
-            "rng": self.rng.bit_generator.state, "updates": self.updates,
+            "rng": self.rng.bit_generator.state,
+            "updates": self.updates,
         }
 
     def load_state_dict(self, d: dict) -> None:
         mine = (self.algo, asdict(self.config), self.agents, self.obs_dim, self.k_max)
-        theirs = (d["algo"], d["config"], d["agents"], d["obs_dim"], d["k_max"])
+        theirs = (d["algo"], settings.current_names(d["config"]), d["agents"], d["obs_dim"], d["k_max"])
         if mine != theirs:
-            raise ValueError("checkpoint is for a different MAPPO (algo, config or sizes differ); "
-                             "build it with MAPPO.from_state_dict")
+            raise ValueError(
+                "checkpoint is for a different MAPPO (algo, config or sizes differ); "
+                "build it with MAPPO.from_state_dict"
+            )
         self.actor.load_state_dict(d["actor"])
         self.critic.load_state_dict(d["critic"])
         self.actor_optim.load_state_dict(d["actor_optim"])
@@ -408,6 +449,6 @@ class MAPPO:
 
     @classmethod
     def from_state_dict(cls, d: dict) -> "MAPPO":
-        learner = cls(d["agents"], d["obs_dim"], d["k_max"], MAPPOConfig(**d["config"]))
+        learner = cls(d["agents"], d["obs_dim"], d["k_max"], MAPPOConfig(**settings.current_names(d["config"])))
         learner.load_state_dict(d)
         return learner

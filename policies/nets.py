@@ -36,8 +36,16 @@ class AgentLinear(nn.Module):
 class AgentMLP(nn.Module):
     """input → hidden (× layers) → output per agent, ReLU between (SPEC §10: one 256-unit layer)."""
 
-    def __init__(self, agents: int, fan_in: int, fan_out: int, hidden: int = 256, layers: int = 1,
-                 orthogonal: bool = False, out_gain: float = 0.01):
+    def __init__(
+        self,
+        agents: int,
+        fan_in: int,
+        fan_out: int,
+        hidden: int = 256,
+        layers: int = 1,
+        orthogonal: bool = False,
+        out_gain: float = 0.01,
+    ):
         super().__init__()
         gain = math.sqrt(2) if orthogonal else None
         sizes = [fan_in] + [hidden] * layers
@@ -65,9 +73,9 @@ class AgentMLP(nn.Module):
 def valid_candidates(obs: torch.Tensor, layout: tuple[int, int, int], k_max: int) -> torch.Tensor:
     """(…, K_max + 1) bool from observations (…, N) with the S25 layout (own features, features
     per GER slot, index of the validity flag among them): the valid GER slots, then the airship
-    (always valid), as `controller.observation.candidate_mask` gives them."""
+    (always valid), as `controller.decision.observation.candidate_mask` gives them."""
     own, per_ger, valid_at = layout
-    flags = obs[..., own + valid_at:own + per_ger * k_max:per_ger] > 0.5
+    flags = obs[..., own + valid_at : own + per_ger * k_max : per_ger] > 0.5
     return torch.cat([flags, torch.ones(obs.shape[:-1] + (1,), dtype=torch.bool)], dim=-1)
 
 
@@ -77,7 +85,7 @@ def candidate_features(obs: torch.Tensor, layout: tuple[int, int, int], k_max: i
     own, per_ger, _ = layout
     lead = obs.shape[:-1]
     c = k_max + 1
-    gers = obs[..., own:own + per_ger * k_max].reshape(lead + (k_max, per_ger))
+    gers = obs[..., own : own + per_ger * k_max].reshape(lead + (k_max, per_ger))
     gers = torch.cat([gers, obs.new_zeros(lead + (1, per_ger))], dim=-2)
     is_air = obs.new_zeros(c, 1)
     is_air[k_max] = 1.0
@@ -89,9 +97,15 @@ def choice_weights(scores: torch.Tensor, valid: torch.Tensor, temperature: float
     return torch.softmax(scores.masked_fill(~valid, -1e9) / temperature, dim=-1)
 
 
-def decision_cloning_loss(x0: torch.Tensor, target: torch.Tensor, share: torch.Tensor,
-                          valid: torch.Tensor, temperature: float = 0.2,
-                          share_weight: float = 10.0, local_margin: float = 0.0) -> torch.Tensor:
+def decision_cloning_loss(
+    x0: torch.Tensor,
+    target: torch.Tensor,
+    share: torch.Tensor,
+    valid: torch.Tensor,
+    temperature: float = 0.2,
+    share_weight: float = 10.0,
+    local_margin: float = 0.0,
+) -> torch.Tensor:
     """Per-sample loss (…) of an actor's x₀ (…, K_max + 2) against demonstrated decisions, read
     the way S26 decodes x₀: cross-entropy of the valid scores / `temperature` on the target
     where the demonstration offloads (ς < 1; the target is moot when ς = 1), plus
@@ -146,8 +160,13 @@ class AgentCandidateNet(nn.Module):
         a, b, c, n = lead.shape
         return torch.baddbmm(self.first.bias, lead.reshape(a, b * c, n), self.first.weight[:, :n]).reshape(a, b, c, -1)
 
-    def forward(self, z: torch.Tensor, valid: torch.Tensor, chosen: torch.Tensor | str | None = None,
-                lead: torch.Tensor | None = None) -> torch.Tensor:
+    def forward(
+        self,
+        z: torch.Tensor,
+        valid: torch.Tensor,
+        chosen: torch.Tensor | str | None = None,
+        lead: torch.Tensor | None = None,
+    ) -> torch.Tensor:
         """`chosen` (A, B, C), weights summing to 1 over the candidates: the share becomes
         Σ_c chosen_c · w_ς·g_c, the share of the candidate being chosen, in place of the pool's.
         `chosen="scores"` takes the weights from this call's own scores (`choice_weights`).
@@ -195,8 +214,9 @@ class AgentCandidateActor(nn.Module):
         own, per_ger, _ = self.layout
         k = (obs.shape[-1] - own) // per_ger
         valid = valid_candidates(obs, self.layout, k)
-        return self.net(candidate_features(obs, self.layout, k), valid,
-                        "scores" if self.share_from == "scored" else None)
+        return self.net(
+            candidate_features(obs, self.layout, k), valid, "scores" if self.share_from == "scored" else None
+        )
 
 
 @contextlib.contextmanager

@@ -12,8 +12,9 @@ import torch
 
 
 class PrioritizedReplay:
-    def __init__(self, capacity: int, shapes: dict[str, tuple[int, ...]], alpha: float = 0.6,
-                 eps: float = 1e-3, seed: int = 0):
+    def __init__(
+        self, capacity: int, shapes: dict[str, tuple[int, ...]], alpha: float = 0.6, eps: float = 1e-3, seed: int = 0
+    ):
         self.capacity, self.alpha, self.eps = capacity, alpha, eps
         self.data = {k: np.zeros((capacity,) + s, dtype=np.float32) for k, s in shapes.items()}
         self.priority = np.zeros(capacity, dtype=np.float64)
@@ -49,9 +50,12 @@ class PrioritizedReplay:
 
     def state_dict(self) -> dict:
         """Tensors and plain values only, so checkpoints load with weights_only=True."""
-        return {"data": {k: torch.from_numpy(v[: self.size].copy()) for k, v in self.data.items()},
-                "priority": torch.from_numpy(self.priority[: self.size].copy()),
-                "cursor": self.cursor, "rng": self.rng.bit_generator.state}
+        return {
+            "data": {k: torch.from_numpy(v[: self.size].copy()) for k, v in self.data.items()},
+            "priority": torch.from_numpy(self.priority[: self.size].copy()),
+            "cursor": self.cursor,
+            "rng": self.rng.bit_generator.state,
+        }
 
     def load_state_dict(self, state: dict) -> None:
         n = len(state["priority"])

@@ -20,11 +20,37 @@ def check(config, *, positive=(), nonneg=(), unit=(), open_unit=()) -> None:
             continue
         if not math.isfinite(value):
             raise ValueError(f"{f.name} = {value}: must be a finite number")
-    for names, ok, say in ((positive, lambda v: v > 0, "> 0"), (nonneg, lambda v: v >= 0, "≥ 0"),
-                           (unit, lambda v: 0 <= v <= 1, "in [0, 1]"),
-                           (open_unit, lambda v: 0 < v <= 1, "in (0, 1]")):
+    for names, ok, say in (
+        (positive, lambda v: v > 0, "> 0"),
+        (nonneg, lambda v: v >= 0, "≥ 0"),
+        (unit, lambda v: 0 <= v <= 1, "in [0, 1]"),
+        (open_unit, lambda v: 0 < v <= 1, "in (0, 1]"),
+    ):
         for name in names:
             value = getattr(config, name)
             if not ok(value):
                 say_int = "≥ 1" if say == "> 0" and isinstance(value, int) else say
                 raise ValueError(f"{name} = {value}: must be {say_int}")
+
+
+RENAMED = {"actor_lr": "lr_actor", "critic_lr": "lr_critic", "max_grad_norm": "grad_clip"}
+"""Former names of settings → their names now. `MAPPOConfig` took `MADDPGConfig`'s names for the
+settings both learners have; checkpoints written before (the shipped `mappo.pt`), recipes and
+`--set` may still use the former ones."""
+
+
+def current_name(name: str) -> str:
+    """A setting's name now, given its name now or a former one (`RENAMED`)."""
+    return RENAMED.get(name, name)
+
+
+def current_names(values: dict) -> dict:
+    """`values` ({setting: value}) keyed by today's names; ValueError if a former and a current
+    name of one setting are both given."""
+    out: dict = {}
+    for key, value in values.items():
+        name = current_name(key)
+        if name in out:
+            raise ValueError(f"{key} and {name} name one setting ({key} is its former name); give {name} alone")
+        out[name] = value
+    return out

@@ -19,17 +19,17 @@ STEPS steps of 512 slots), evaluated on 200 episodes of seed 1000 (local 57.78, 
 SEED (default 0) seeds torch and the batches and moves the cloned worlds to 10**6 + SEED·10**5;
 the evaluation episodes stay those of seed 1000.
 """
+
 import json
 
 import numpy as np
 import torch
 from torch import nn
 
-from controller.registry import resolve_policy
-from controller.env import RescueEnv
-from controller.evaluate import interval, run_episodes
-from controller.observation import (Decision, candidate_layout, candidate_mask, decode_action,
-                                    encode_decision)
+from controller.decision.env import RescueEnv
+from controller.decision.observation import Decision, candidate_layout, candidate_mask, decode_action, encode_decision
+from controller.learning.evaluate import interval, run_episodes
+from controller.policy.registry import resolve_policy
 from policies.diffusion import Diffusion
 from policies.nets import candidate_features, decision_cloning_loss
 from sitl.model.scenario import load
@@ -57,8 +57,7 @@ def collect(episodes: int, first: int):
 class CandidateHead(nn.Module):
     def __init__(self, hidden: int = 128):
         super().__init__()
-        self.body = nn.Sequential(nn.Linear(OWN + PER_GER + 1, hidden), nn.ReLU(),
-                                  nn.Linear(hidden, hidden), nn.ReLU())
+        self.body = nn.Sequential(nn.Linear(OWN + PER_GER + 1, hidden), nn.ReLU(), nn.Linear(hidden, hidden), nn.ReLU())
         self.score = nn.Linear(hidden, 1)
         self.share = nn.Sequential(nn.Linear(hidden, hidden), nn.ReLU(), nn.Linear(hidden, 1))
 
@@ -80,27 +79,50 @@ def train_head(obs, target, share, mask, steps: int, rng):
         chosen = shares[torch.arange(len(i)), target[i]]
         local = mask[i].float() * (1 - off)[:, None]  # local: ς = 1 whichever target
         share_err = ((chosen - share[i].float()).pow(2) * off).sum() + (
-            ((shares - 1).pow(2) * local).sum(1) / local.sum(1).clamp(min=1)).sum()
+            ((shares - 1).pow(2) * local).sum(1) / local.sum(1).clamp(min=1)
+        ).sum()
         loss = (ce + 10 * share_err) / len(i)
         opt.zero_grad(), loss.backward(), opt.step()
 
     def policy(ctx) -> Decision:
         w, u, n = ctx.obs.shape
         with torch.no_grad():
-            logits, shares = net(torch.from_numpy(ctx.obs.reshape(w * u, n)),
-                                 torch.from_numpy(candidate_mask(ctx.mask).reshape(w * u, -1)))
+            logits, shares = net(
+                torch.from_numpy(ctx.obs.reshape(w * u, n)),
+                torch.from_numpy(candidate_mask(ctx.mask).reshape(w * u, -1)),
+            )
         t = logits.argmax(-1)
         return Decision(t.numpy().reshape(w, u), shares[torch.arange(len(t)), t].double().numpy().reshape(w, u))
+
     return {"": policy}
 
 
-def train_diffusion(obs, target, share, mask, steps: int, rng, per_candidate: bool, chain: bool,
-                    hidden: int, share_from: str, predict: str, local_margin: float = 0.0):
+def train_diffusion(
+    obs,
+    target,
+    share,
+    mask,
+    steps: int,
+    rng,
+    per_candidate: bool,
+    chain: bool,
+    hidden: int,
+    share_from: str,
+    predict: str,
+    local_margin: float = 0.0,
+):
     act = torch.from_numpy(encode_decision(Decision(target.numpy(), share.numpy()), K).astype(np.float32))
     o, a = obs.transpose(0, 1).contiguous(), act.transpose(0, 1).contiguous()  # (U, S, …)
-    net = Diffusion(o.shape[0], o.shape[2], K + 2, 5, hidden if per_candidate else 256,
-                    candidates=candidate_layout() if per_candidate else None, share_from=share_from,
-                    predict=predict)
+    net = Diffusion(
+        o.shape[0],
+        o.shape[2],
+        K + 2,
+        5,
+        hidden if per_candidate else 256,
+        candidates=candidate_layout() if per_candidate else None,
+        share_from=share_from,
+        predict=predict,
+    )
     opt = torch.optim.Adam(net.parameters(), lr=1e-3)
     gen = torch.Generator().manual_seed(0)
     for _ in range(steps):
@@ -119,7 +141,9 @@ def train_diffusion(obs, target, share, mask, steps: int, rng, per_candidate: bo
             with torch.no_grad():
                 x = net.sample_without_noise(o) if deterministic else net.sample(o, gen)
             return decode_action(x.numpy().transpose(1, 0, 2), ctx.mask)
+
         return policy
+
     return {"noisy": make(False), "deterministic": make(True)}
 
 
@@ -134,8 +158,9 @@ if __name__ == "__main__":
     ap.add_argument("--hidden", type=int, default=64, help="units per candidate of the per-candidate ε-network")
     ap.add_argument("--share", choices=("pool", "chosen", "scored"), default="pool", help="Diffusion(share_from=…)")
     ap.add_argument("--predict", choices=("epsilon", "x0"), default="epsilon", help="Diffusion(predict=…)")
-    ap.add_argument("--local-margin", type=float, default=0.0,
-                    help="chain modes: decision_cloning_loss(local_margin=…)")
+    ap.add_argument(
+        "--local-margin", type=float, default=0.0, help="chain modes: decision_cloning_loss(local_margin=…)"
+    )
     args = ap.parse_args()
     mode, episodes, steps, seed = args.mode, args.episodes, args.steps, args.seed
     torch.manual_seed(seed)
@@ -144,13 +169,35 @@ if __name__ == "__main__":
     if mode == "head":
         policies = train_head(*data, steps, rng)
     else:
-        policies = train_diffusion(*data, steps, rng, per_candidate=mode.endswith("candidates"),
-                                   chain=mode.startswith("chain"), hidden=args.hidden, share_from=args.share,
-                                   predict=args.predict, local_margin=args.local_margin)
+        policies = train_diffusion(
+            *data,
+            steps,
+            rng,
+            per_candidate=mode.endswith("candidates"),
+            chain=mode.startswith("chain"),
+            hidden=args.hidden,
+            share_from=args.share,
+            predict=args.predict,
+            local_margin=args.local_margin,
+        )
     for name, policy in policies.items():
         ep = run_episodes(SCN, lambda first: policy, 200, 1000)
-        print(json.dumps({"mode": mode, "sampler": name or None, "episodes": episodes, "steps": steps, "seed": seed,
-                          "hidden": args.hidden, "share": args.share, "predict": args.predict,
-                          "local_margin": args.local_margin,
-                          "p3_cost": interval(ep.p3_cost), "latency_s": float(np.nanmean(ep.latency_s)),
-                          "completion": float(ep.completion_rate.mean())}), flush=True)
+        print(
+            json.dumps(
+                {
+                    "mode": mode,
+                    "sampler": name or None,
+                    "episodes": episodes,
+                    "steps": steps,
+                    "seed": seed,
+                    "hidden": args.hidden,
+                    "share": args.share,
+                    "predict": args.predict,
+                    "local_margin": args.local_margin,
+                    "p3_cost": interval(ep.p3_cost),
+                    "latency_s": float(np.nanmean(ep.latency_s)),
+                    "completion": float(ep.completion_rate.mean()),
+                }
+            ),
+            flush=True,
+        )

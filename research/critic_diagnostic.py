@@ -11,15 +11,16 @@ on 200 episodes of seed 1000 of paper-fig9 and the share of decisions where gree
 `--corners`: the critic chooses instead among all K_max + 2 corners of the action space (local,
 or a full offload to each valid GER slot or the airship), the other UAVs acting from their actors.
 """
+
 import argparse
 import json
 
 import numpy as np
 import torch
 
-from controller.evaluate import interval, run_episodes
-from controller.registry import resolve_policy
-from controller.observation import Decision, candidate_mask, decode_action, encode_decision
+from controller.decision.observation import Decision, candidate_mask, decode_action, encode_decision
+from controller.learning.evaluate import interval, run_episodes
+from controller.policy.registry import resolve_policy
 from sitl.model.scenario import load
 
 torch.set_num_threads(1)
@@ -45,8 +46,8 @@ def critic_pick(path: str) -> dict:
                 q_l = learner.critic(learner._joint(obs, own_local))[..., 0]
             pick = (q_g > q_l).T.numpy()  # (W, U)
             picked.append(pick.mean())
-            return Decision(np.where(pick, g.target, loc.target),
-                            np.where(pick, g.local_share, loc.local_share))
+            return Decision(np.where(pick, g.target, loc.target), np.where(pick, g.local_share, loc.local_share))
+
         return policy
 
     ep = run_episodes(SCENARIO, make, 200, 1000)
@@ -58,8 +59,9 @@ def corner_pick(path: str) -> dict:
     k, u = SCENARIO.k_max, learner.agents
     eye = torch.eye(u)[:, None, :, None]
     # row c ≤ K: a full offload to candidate c; row K + 1: local
-    corners = torch.from_numpy(encode_decision(Decision(np.r_[np.arange(k + 1), 0][None],
-                                                        np.r_[np.zeros(k + 1), 1.0][None]), k)[0]).float()
+    corners = torch.from_numpy(
+        encode_decision(Decision(np.r_[np.arange(k + 1), 0][None], np.r_[np.zeros(k + 1), 1.0][None]), k)[0]
+    ).float()
     local_share = []
 
     def make(first_world: int):
@@ -78,17 +80,24 @@ def corner_pick(path: str) -> dict:
             d = decode_action(corners.numpy()[best], ctx.mask)
             local_share.append((d.local_share >= 1.0).mean())
             return d
+
         return policy
 
     ep = run_episodes(SCENARIO, make, 200, 1000)
-    return {"checkpoint": path, "corners": True, "p3_cost": interval(ep.p3_cost),
-            "completion": float(ep.completion_rate.mean()), "local": float(np.mean(local_share))}
+    return {
+        "checkpoint": path,
+        "corners": True,
+        "p3_cost": interval(ep.p3_cost),
+        "completion": float(ep.completion_rate.mean()),
+        "local": float(np.mean(local_share)),
+    }
 
 
 if __name__ == "__main__":
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--corners", action="store_true",
-                    help="choose among all K_max + 2 corners of the action space instead")
+    ap.add_argument(
+        "--corners", action="store_true", help="choose among all K_max + 2 corners of the action space instead"
+    )
     ap.add_argument("checkpoints", nargs="+", metavar="CHECKPOINT", help="hg-maddpg or maddpg policy files")
     args = ap.parse_args()
     pick = corner_pick if args.corners else critic_pick

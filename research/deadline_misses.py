@@ -8,14 +8,15 @@ policy's own trajectory, so both read the same observation.
 
 POLICY: a policy name (hg-maddpg, maddpg, local, …) or a checkpoint file; SEED defaults to 1000.
 """
+
 import argparse
 
 import numpy as np
 import torch
 
-from controller.baselines import POLICIES
-from controller.env import RescueEnv
-from controller.registry import resolve_policy
+from controller.decision.env import RescueEnv
+from controller.policy.baselines import POLICIES
+from controller.policy.registry import resolve_policy
 from sitl.model.scenario import load
 
 torch.set_num_threads(1)
@@ -39,9 +40,11 @@ if __name__ == "__main__":
         r = env.step(d)
         for w, u in zip(*np.nonzero(~r.outcome.success)):
             misses += 1
-            print(f"episode {w} UAV {u}: target {d.target[w, u]} ς {d.local_share[w, u]:.4f} | "
-                  f"greedy: target {g.target[w, u]} ς {g.local_share[w, u]:.4f} | "
-                  f"latency {r.outcome.latency[w, u]:.0f} s (airship = {airship})")
+            print(
+                f"episode {w} UAV {u}: target {d.target[w, u]} ς {d.local_share[w, u]:.4f} | "
+                f"greedy: target {g.target[w, u]} ς {g.local_share[w, u]:.4f} | "
+                f"latency {r.outcome.latency[w, u]:.0f} s (airship = {airship})"
+            )
         if r.done:
             break
     print(f"{misses} missed deadlines of {200 * SCN.episode.slots * SCN.uav.count} tasks")

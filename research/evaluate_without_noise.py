@@ -6,14 +6,15 @@ but the last). This runs the same evaluation with `Diffusion.sample_without_nois
 
     .venv/bin/python research/evaluate_without_noise.py CHECKPOINT [CHECKPOINT ...]
 """
+
 import argparse
 import json
 import sys
 
 import torch
 
-from controller.evaluate import interval, run_episodes
-from controller.registry import resolve_policy
+from controller.learning.evaluate import interval, run_episodes
+from controller.policy.registry import resolve_policy
 from sitl.model.scenario import load
 
 torch.set_num_threads(1)
@@ -28,5 +29,9 @@ for path in ap.parse_args().checkpoints:
     learner = policy.learner
     learner.policy = lambda actor, obs: learner.actor_x0(actor, obs, noiseless=True)
     ep = run_episodes(SCENARIO, lambda first: policy, 200, 1000)
-    print(json.dumps({"checkpoint": path, "p3_cost": interval(ep.p3_cost),
-                      "completion": float(ep.completion_rate.mean())}), flush=True)
+    print(
+        json.dumps(
+            {"checkpoint": path, "p3_cost": interval(ep.p3_cost), "completion": float(ep.completion_rate.mean())}
+        ),
+        flush=True,
+    )

@@ -13,7 +13,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from controller.experiments import run_experiment
+from controller.experiments.figures import run_experiment
 from controller.experiments.runs import PANELS, TIGHT_LATENCY_WEIGHT
 
 ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])

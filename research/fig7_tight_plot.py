@@ -21,12 +21,20 @@ import matplotlib.pyplot as plt  # noqa: E402
 from sitl.model.scenario import load  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
-METHODS = (("local", "local"), ("nearest", "nearest"), ("greedy", "greedy"), ("oracle", "oracle"),
-           ("hg-maddpg", "hg-maddpg (shipped)"), ("maddpg", "maddpg (shipped)"))
+METHODS = (
+    ("local", "local"),
+    ("nearest", "nearest"),
+    ("greedy", "greedy"),
+    ("oracle", "oracle"),
+    ("hg-maddpg", "hg-maddpg (shipped)"),
+    ("maddpg", "maddpg (shipped)"),
+)
 FLAT = {"local", "nearest", "hg-maddpg", "maddpg"}
-PANELS = (("latency_s", "tight-energy: latency vs V", "latency of successful tasks (s)"),
-          ("energy_wh", "time-average energy vs V", "energy per UAV per slot (Wh)"),
-          ("final_queue_wh", "final queue vs V (20 slots)", "energy queue Q at the end (Wh)"))
+PANELS = (
+    ("latency_s", "tight-energy: latency vs V", "latency of successful tasks (s)"),
+    ("energy_wh", "time-average energy vs V", "energy per UAV per slot (Wh)"),
+    ("final_queue_wh", "final queue vs V (20 slots)", "energy queue Q at the end (Wh)"),
+)
 
 
 def main() -> None:
@@ -40,13 +48,24 @@ def main() -> None:
         if key == "energy_wh":
             ax.axhline(budget, color="grey", linestyle="--", linewidth=1, label=f"budget Ē_u = {budget:g} Wh")
         for method, name in METHODS:
-            pts = sorted((float(r["V"]), float(r[key]), float(r[key + "_lo"]), float(r[key + "_hi"]))
-                         for r in rows if r["method"] == method)
+            pts = sorted(
+                (float(r["V"]), float(r[key]), float(r[key + "_lo"]), float(r[key + "_hi"]))
+                for r in rows
+                if r["method"] == method
+            )
             if not pts:
                 continue
             v, m, lo, hi = zip(*pts)
-            ax.errorbar(v, m, yerr=[[x - y for x, y in zip(m, lo)], [y - x for x, y in zip(m, hi)]], marker="o",
-                        markersize=3, capsize=3, label=name, linestyle=":" if method in FLAT else "-")
+            ax.errorbar(
+                v,
+                m,
+                yerr=[[x - y for x, y in zip(m, lo)], [y - x for x, y in zip(m, hi)]],
+                marker="o",
+                markersize=3,
+                capsize=3,
+                label=name,
+                linestyle=":" if method in FLAT else "-",
+            )
         ax.set_xscale("log")
         ax.set_title(title, fontsize=10)
         ax.set_xlabel("latency weight V")

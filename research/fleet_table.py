@@ -49,8 +49,23 @@ def evaluate(out: Path, episodes: int, seed: int) -> None:
             if dest.is_file():
                 continue
             dest.parent.mkdir(parents=True, exist_ok=True)
-            r = subprocess.run([*CLI, "evaluate", "--policy", policy, "--scenario", preset, "--episodes",
-                                str(episodes), "--seed", str(seed), "--json"], capture_output=True, text=True)
+            r = subprocess.run(
+                [
+                    *CLI,
+                    "evaluate",
+                    "--policy",
+                    policy,
+                    "--scenario",
+                    preset,
+                    "--episodes",
+                    str(episodes),
+                    "--seed",
+                    str(seed),
+                    "--json",
+                ],
+                capture_output=True,
+                text=True,
+            )
             if r.returncode != 0:
                 raise SystemExit(f"{preset} {policy}: exit {r.returncode}: {r.stderr.strip()[-300:]}")
             dest.write_text(r.stdout)

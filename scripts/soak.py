@@ -22,8 +22,8 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from controller.registry import resolve_policy  # noqa: E402
-from controller.runner import run_episode  # noqa: E402
+from controller.live.runner import RunOptions, run_episode  # noqa: E402
+from controller.policy.registry import resolve_policy  # noqa: E402
 from sitl.model import scenario as scenario_mod  # noqa: E402
 
 
@@ -52,11 +52,27 @@ def main() -> int:
     rss0, threads0 = None, threading.active_count()
     t0 = time.monotonic()
     for k in range(a.episodes):
-        res = run_episode(scn, "tiny", lambda: resolve_policy(a.policy, scn, k), a.policy, seed=k, slots=None,
-                          speedup=a.speedup, base_port=a.base_port, gcs=None, record=out / f"soak-{k}.mcap",
-                          failures=[], log=lambda m: None,
-                          sitl_args=("--link-loss", str(a.loss), "--link-dup", str(a.dup),
-                                     "--link-reorder", str(a.reorder), "--link-seed", str(k)))
+        options = RunOptions(
+            scn,
+            "tiny",
+            lambda: resolve_policy(a.policy, scn, k),
+            a.policy,
+            out / f"soak-{k}.mcap",
+            seed=k,
+            speedup=a.speedup,
+            base_port=a.base_port,
+            sitl_args=(
+                "--link-loss",
+                str(a.loss),
+                "--link-dup",
+                str(a.dup),
+                "--link-reorder",
+                str(a.reorder),
+                "--link-seed",
+                str(k),
+            ),
+        )
+        res = run_episode(options, log=lambda m: None)
         runs["failed" if res.error else "completed"] += 1
         if res.summary is not None:
             for st, n in res.summary.task_counts().items():
@@ -64,13 +80,26 @@ def main() -> int:
         gc.collect()
         if rss0 is None:
             rss0 = rss_mb()  # after the first episode: MAVSDK's server, torch and the imports are in
-        print(f"episode {k}: {'failed: ' + res.error if res.error else 'completed'}; tasks "
-              f"{res.summary.task_counts() if res.summary else {}}; rss {rss_mb():.0f} MiB; "
-              f"threads {threading.active_count()}", flush=True)
-    summary = {"episodes": a.episodes, "speedup": a.speedup, "loss": a.loss, "dup": a.dup, "reorder": a.reorder,
-               "runs": runs, "tasks": tasks, "rss_after_first_mib": round(rss0 or 0, 1),
-               "rss_end_mib": round(rss_mb(), 1), "threads_start": threads0, "threads_end": threading.active_count(),
-               "wall_s": round(time.monotonic() - t0, 1)}
+        print(
+            f"episode {k}: {'failed: ' + res.error if res.error else 'completed'}; tasks "
+            f"{res.summary.task_counts() if res.summary else {}}; rss {rss_mb():.0f} MiB; "
+            f"threads {threading.active_count()}",
+            flush=True,
+        )
+    summary = {
+        "episodes": a.episodes,
+        "speedup": a.speedup,
+        "loss": a.loss,
+        "dup": a.dup,
+        "reorder": a.reorder,
+        "runs": runs,
+        "tasks": tasks,
+        "rss_after_first_mib": round(rss0 or 0, 1),
+        "rss_end_mib": round(rss_mb(), 1),
+        "threads_start": threads0,
+        "threads_end": threading.active_count(),
+        "wall_s": round(time.monotonic() - t0, 1),
+    }
     print(json.dumps(summary))
     return 0 if runs["failed"] == 0 else 1
 

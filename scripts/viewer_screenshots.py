@@ -38,9 +38,14 @@ def transmitting(record: Path) -> tuple[int, tuple[float, float]]:
     with open(record, "rb") as f:
         reader = make_reader(f, decoder_factories=[DecoderFactory()])
         for _, _, message, scene in reader.iter_decoded_messages(topics=["/scene/fleet"]):
-            mids = [((e.lines[0].points[0].x + e.lines[0].points[1].x) / 2,
-                     (e.lines[0].points[0].y + e.lines[0].points[1].y) / 2)
-                    for e in scene.entities if e.id.startswith("uav/") and e.lines]
+            mids = [
+                (
+                    (e.lines[0].points[0].x + e.lines[0].points[1].x) / 2,
+                    (e.lines[0].points[0].y + e.lines[0].points[1].y) / 2,
+                )
+                for e in scene.entities
+                if e.id.startswith("uav/") and e.lines
+            ]
             updates.append((message.log_time, mids))
     spans = [(len(mids), nxt - t, (t + nxt) // 2, mids) for (t, mids), (nxt, _) in zip(updates, updates[1:]) if mids]
     if not spans:
@@ -79,8 +84,16 @@ def main(run: Path, recovered: Path, out: Path) -> None:
     cam.update(distance=30000, targetOffset=[x, y, 0], phi=45)
     zoomed = out / "zoomed-layout.json"
     zoomed.write_text(json.dumps(layout))
-    near = view(run, zoomed, out / "zoomed", "--seek", f"{t // 10**9}.{t % 10**9:09d}", "--no-settings",
-                "--no-sidebars", "--no-panels")
+    near = view(
+        run,
+        zoomed,
+        out / "zoomed",
+        "--seek",
+        f"{t // 10**9}.{t % 10**9:09d}",
+        "--no-settings",
+        "--no-sidebars",
+        "--no-panels",
+    )
     save(near / "page.png", "foxglove-3d-near.png", crop=(320, 60, 1215, 735))  # the 3D panel of page.png
 
     rec = view(recovered, LAYOUT, out / "recovered", "--no-panels", "--no-settings")

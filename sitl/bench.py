@@ -41,8 +41,15 @@ def real_time_factor(seconds: float = 3.0, preset: str = "large") -> dict:
     client.setblocking(False)
     port = client.getsockname()[1]
     # every system sends to the client (as to a GCS); the API ports go nowhere
-    fleet = Fleet(scn.uav.count, speedup=1e6, base_port=_unused_base(scn.uav.count), gcs=("127.0.0.1", port),
-                  homes=[tuple(p) for p in uav_start_positions(scn)], scenario=scn, seed=0)
+    fleet = Fleet(
+        scn.uav.count,
+        speedup=1e6,
+        base_port=_unused_base(scn.uav.count),
+        gcs=("127.0.0.1", port),
+        homes=[tuple(p) for p in uav_start_positions(scn)],
+        scenario=scn,
+        seed=0,
+    )
     received = {"frames": 0}
     stop = threading.Event()
 
@@ -81,11 +88,17 @@ def real_time_factor(seconds: float = 3.0, preset: str = "large") -> dict:
         t.join(1.0)
     client.close()
     rtf = (sim1 - sim0) / (wall1 - wall0)
-    return {"name": f"SITL real-time factor ({preset}: U={scn.uav.count}, J={scn.ger.count}, one client)",
-            "value": rtf, "unit": "× real time", "anchor": CITED_RTF_ANCHOR,
-            "anchor_note": "cited: PyFlyt / gym-pybullet-drones, 10 drones",
-            "ratio": rtf / CITED_RTF_ANCHOR, "target": "≥ 100× real time",
-            "client_frames_per_s": frames / (wall1 - wall0), "uavs_flying": int(flying)}
+    return {
+        "name": f"SITL real-time factor ({preset}: U={scn.uav.count}, J={scn.ger.count}, one client)",
+        "value": rtf,
+        "unit": "× real time",
+        "anchor": CITED_RTF_ANCHOR,
+        "anchor_note": "cited: PyFlyt / gym-pybullet-drones, 10 drones",
+        "ratio": rtf / CITED_RTF_ANCHOR,
+        "target": "≥ 100× real time",
+        "client_frames_per_s": frames / (wall1 - wall0),
+        "uavs_flying": int(flying),
+    }
 
 
 def _fly_everyone(fleet, client, scn) -> None:
@@ -101,18 +114,33 @@ def _fly_everyone(fleet, client, scn) -> None:
             if v.local_address is None:
                 continue
             to = ("127.0.0.1", v.local_address[1])
-            cmds = [(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, [1, FORCE_MAGIC, 0, 0, 0, 0, 0]),
-                    (mavlink.MAV_CMD_NAV_TAKEOFF, [0, 0, 0, float("nan"), float("nan"), float("nan"),
-                                                   scn.uav.altitude_m])]
+            cmds = [
+                (mavlink.MAV_CMD_COMPONENT_ARM_DISARM, [1, FORCE_MAGIC, 0, 0, 0, 0, 0]),
+                (mavlink.MAV_CMD_NAV_TAKEOFF, [0, 0, 0, float("nan"), float("nan"), float("nan"), scn.uav.altitude_m]),
+            ]
             for cmd, prm in cmds:
                 client.sendto(mav.command_long_encode(v.sysid, 1, cmd, 0, *prm).pack(mav), to)
         time.sleep(0.2)
     for v in fleet.vehicles:
         to = ("127.0.0.1", v.local_address[1])
-        client.sendto(mav.command_int_encode(
-            v.sysid, 1, mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, mavlink.MAV_CMD_DO_REPOSITION, 0, 0,
-            2.0, 0, 0, float("nan"), int(far[0] * 1e7), int(far[1] * 1e7), scn.uav.altitude_m
-        ).pack(mav), to)
+        client.sendto(
+            mav.command_int_encode(
+                v.sysid,
+                1,
+                mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
+                mavlink.MAV_CMD_DO_REPOSITION,
+                0,
+                0,
+                2.0,
+                0,
+                0,
+                float("nan"),
+                int(far[0] * 1e7),
+                int(far[1] * 1e7),
+                scn.uav.altitude_m,
+            ).pack(mav),
+            to,
+        )
     time.sleep(0.3)
 
 
@@ -153,9 +181,14 @@ def frame_rate(seconds: float = 2.0) -> dict:
             n = fn()
             best[name] = max(best[name], n / (time.perf_counter() - t0))
     v.sock = None
-    return {"name": "MAVLink frames handled per vehicle (receive path incl. replies)", "value": best["vehicle"],
-            "unit": "frames/s", "anchor": best["bare"], "ratio": best["vehicle"] / best["bare"],
-            "target": "report (anchor: bare pymavlink parse)"}
+    return {
+        "name": "MAVLink frames handled per vehicle (receive path incl. replies)",
+        "value": best["vehicle"],
+        "unit": "frames/s",
+        "anchor": best["bare"],
+        "ratio": best["vehicle"] / best["bare"],
+        "target": "report (anchor: bare pymavlink parse)",
+    }
 
 
 class _Discard:

@@ -91,12 +91,27 @@ class Fleet:
             from .rescue_world import MissionWorld
 
             uav = scenario.uav
-            params = {"MPC_XY_VEL_MAX": max(uav.v_max, 12.0), "MPC_XY_CRUISE": uav.v_max,
-                      "MIS_TAKEOFF_ALT": uav.altitude_m, "MPC_Z_VEL_MAX_UP": 5.0,
-                      "MPC_TKO_SPEED": 5.0, "MPC_LAND_SPEED": 3.0, **(params or {})}
-            self.rescue_world = MissionWorld(scenario, seed, self.geodesy, self.clock, base_port=base_port,
-                                        api_host=api_host, gcs=gcs, bind_host=bind_host, failures=failures,
-                                        signing_key=signing_key)
+            params = {
+                "MPC_XY_VEL_MAX": max(uav.v_max, 12.0),
+                "MPC_XY_CRUISE": uav.v_max,
+                "MIS_TAKEOFF_ALT": uav.altitude_m,
+                "MPC_Z_VEL_MAX_UP": 5.0,
+                "MPC_TKO_SPEED": 5.0,
+                "MPC_LAND_SPEED": 3.0,
+                **(params or {}),
+            }
+            self.rescue_world = MissionWorld(
+                scenario,
+                seed,
+                self.geodesy,
+                self.clock,
+                base_port=base_port,
+                api_host=api_host,
+                gcs=gcs,
+                bind_host=bind_host,
+                failures=failures,
+                signing_key=signing_key,
+            )
         self.vehicles = [
             Vehicle(
                 i + 1,
@@ -117,15 +132,24 @@ class Fleet:
         if self.rescue_world is not None:
             for i in range(count):
                 home = tuple(homes[i]) if homes is not None else (i * spacing, 0.0)
-                kw = dict(clock=self.clock, targets=[(api_host, uav_port(base_port, i)), gcs], bind_host=bind_host,
-                          signing_key=signing_key)
+                kw = dict(
+                    clock=self.clock,
+                    targets=[(api_host, uav_port(base_port, i)), gcs],
+                    bind_host=bind_host,
+                    signing_key=signing_key,
+                )
                 if px4_instances is None:  # the builtin autopilot's state, in process
                     node = PayloadNode(i + 1, position=lambda v=self.vehicles[i]: v.flight.pos, **kw)
                 else:
                     n = px4_instances[i]
-                    node = PayloadNode(i + 1, geodesy=self.geodesy, home=(*home, 0.0),
-                                       local_port=PX4_PAYLOAD_REMOTE + n,
-                                       autopilot_addr=("127.0.0.1", PX4_PAYLOAD_LOCAL + n), **kw)
+                    node = PayloadNode(
+                        i + 1,
+                        geodesy=self.geodesy,
+                        home=(*home, 0.0),
+                        local_port=PX4_PAYLOAD_REMOTE + n,
+                        autopilot_addr=("127.0.0.1", PX4_PAYLOAD_LOCAL + n),
+                        **kw,
+                    )
                 self.payloads.append(node)
             self.rescue_world.attach(self.vehicles, self.payloads)
             self.nodes += self.payloads + self.rescue_world.nodes
@@ -165,8 +189,10 @@ class Fleet:
         while not all(p.autopilot_position.home_seen for p in self.payloads):
             if time.monotonic() > deadline:
                 late = [f"uav{i}" for i, p in enumerate(self.payloads) if not p.autopilot_position.home_seen]
-                raise Px4Error(f"no home position from the PX4 of {', '.join(late)} within {timeout_s:g} s "
-                                   f"on udp {PX4_PAYLOAD_REMOTE}+i")
+                raise Px4Error(
+                    f"no home position from the PX4 of {', '.join(late)} within {timeout_s:g} s "
+                    f"on udp {PX4_PAYLOAD_REMOTE}+i"
+                )
             time.sleep(0.1)
 
     def stop(self) -> None:

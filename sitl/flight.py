@@ -17,8 +17,15 @@ from typing import Callable, Optional
 
 import numpy as np
 
-from mavlink_bridge.contract import (MODE_LAND, MODE_LOITER, MODE_MISSION, MODE_POSCTL, MODE_RTL, MODE_TAKEOFF,
-                                     PX4_MAIN_POSCTL)
+from mavlink_bridge.contract import (
+    MODE_LAND,
+    MODE_LOITER,
+    MODE_MISSION,
+    MODE_POSCTL,
+    MODE_RTL,
+    MODE_TAKEOFF,
+    PX4_MAIN_POSCTL,
+)
 from mavlink_bridge.dialect import rescue as mavlink
 from sitl.model.geodesy import Geodesy
 
@@ -50,9 +57,15 @@ class FlightModel:
     vehicle's lock around every call.
     """
 
-    def __init__(self, *, clock, geodesy: Geodesy, param: Callable[[str], float],
-                 home_enu: tuple[float, float] = (0.0, 0.0),
-                 on_item_reached: Callable[[int], None] = lambda seq: None):
+    def __init__(
+        self,
+        *,
+        clock,
+        geodesy: Geodesy,
+        param: Callable[[str], float],
+        home_enu: tuple[float, float] = (0.0, 0.0),
+        on_item_reached: Callable[[int], None] = lambda seq: None,
+    ):
         self.clock = clock
         self.geo = geodesy
         self.param = param
@@ -342,7 +355,6 @@ class FlightModel:
             self.mode = MODE_LOITER  # after an auto-disarm PX4 users see Hold
         self.hold = self.pos.copy()
 
-
     def mode_change_result(self, mode) -> int:
         if mode not in SUPPORTED_MODES:
             return mavlink.MAV_RESULT_DENIED
@@ -355,8 +367,9 @@ class FlightModel:
         self._mission_target = None
         self._mission_hold_until = None
         if self.missions[0]:
-            self.mission_state = (mavlink.MISSION_STATE_ACTIVE if self.mode == MODE_MISSION
-                                  else mavlink.MISSION_STATE_NOT_STARTED)
+            self.mission_state = (
+                mavlink.MISSION_STATE_ACTIVE if self.mode == MODE_MISSION else mavlink.MISSION_STATE_NOT_STARTED
+            )
 
     def commit_mission(self, mission_type: int, items: list) -> None:
         """Store an uploaded (or cleared) list; a new mission 0 starts from its first item."""
@@ -371,5 +384,6 @@ class FlightModel:
             if self.mode == MODE_MISSION:
                 self.enter_mode(MODE_LOITER)
         else:
-            self.mission_state = (mavlink.MISSION_STATE_ACTIVE if self.mode == MODE_MISSION
-                                  else mavlink.MISSION_STATE_NOT_STARTED)
+            self.mission_state = (
+                mavlink.MISSION_STATE_ACTIVE if self.mode == MODE_MISSION else mavlink.MISSION_STATE_NOT_STARTED
+            )

@@ -21,7 +21,7 @@ import numpy as np
 from mavlink_bridge.contract import AUTOPILOT_COMPID, PAYLOAD_COMPID
 from mavlink_bridge.dialect import rescue as mavlink
 
-from .services import CommandServer, MavNode, Telemetry
+from .services import CommandServer, MavNode, StreamServer
 
 UAV_STATE_HZ = 2.0  # wall
 
@@ -71,8 +71,9 @@ class RescuePayload:
             return None
         pos = self.position()
         slot, tx_power, bandwidth, used_wh, left_wh = self.world.uav_state(self.uav)
-        return self.mav.rescue_uav_state_encode(slot, float(pos[0]), float(pos[1]), tx_power, bandwidth,
-                                                used_wh, left_wh)
+        return self.mav.rescue_uav_state_encode(
+            slot, float(pos[0]), float(pos[1]), tx_power, bandwidth, used_wh, left_wh
+        )
 
     def _h_offload_command(self, msg, addr) -> None:
         if self.world is None:
@@ -82,9 +83,19 @@ class RescuePayload:
 
     def reject(self, msg, addr) -> None:
         """RESCUE_OFFLOAD_RESULT REJECTED for command `msg`, to its sender."""
-        self.link.send(self.mav.rescue_offload_result_encode(
-            msg.task_id, msg.slot, mavlink.RESCUE_RESULT_REJECTED, mavlink.RESCUE_TARGET_LOCAL, -1, 0,
-            msg.local_share, *([0.0] * 9)), addr)
+        self.link.send(
+            self.mav.rescue_offload_result_encode(
+                msg.task_id,
+                msg.slot,
+                mavlink.RESCUE_RESULT_REJECTED,
+                mavlink.RESCUE_TARGET_LOCAL,
+                -1,
+                0,
+                msg.local_share,
+                *([0.0] * 9),
+            ),
+            addr,
+        )
 
     def send(self, msg, addr) -> None:
         """From the link's I/O thread."""
@@ -143,9 +154,18 @@ class PayloadNode(MavNode):
 
     NAME = "payload"
 
-    def __init__(self, sysid: int, *, clock, targets: list, geodesy=None, home=(0.0, 0.0, 0.0),
-                 position: Optional[Callable[[], np.ndarray]] = None, autopilot_addr: Optional[tuple] = None,
-                 **kw):
+    def __init__(
+        self,
+        sysid: int,
+        *,
+        clock,
+        targets: list,
+        geodesy=None,
+        home=(0.0, 0.0, 0.0),
+        position: Optional[Callable[[], np.ndarray]] = None,
+        autopilot_addr: Optional[tuple] = None,
+        **kw,
+    ):
         super().__init__(sysid, clock=clock, targets=targets, compid=PAYLOAD_COMPID, **kw)
         self.autopilot_addr = autopilot_addr
         """Where the autopilot's telemetry comes from: always read, never rate-limited as a stranger's."""
@@ -154,9 +174,13 @@ class PayloadNode(MavNode):
             self.autopilot_position = position = AutopilotPosition(sysid, geodesy, home)
             self.on("GLOBAL_POSITION_INT", position.on_global_position)
             self.on("HOME_POSITION", position.on_home_position)
-        self.telemetry = Telemetry(self, {mavlink.MAVLINK_MSG_ID_HEARTBEAT: 1.0})
-        self.telemetry.provide(mavlink.MAVLINK_MSG_ID_HEARTBEAT, lambda: self.mav.heartbeat_encode(
-            mavlink.MAV_TYPE_ONBOARD_CONTROLLER, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, mavlink.MAV_STATE_ACTIVE))
+        self.telemetry = StreamServer(self, {mavlink.MAVLINK_MSG_ID_HEARTBEAT: 1.0})
+        self.telemetry.provide(
+            mavlink.MAVLINK_MSG_ID_HEARTBEAT,
+            lambda: self.mav.heartbeat_encode(
+                mavlink.MAV_TYPE_ONBOARD_CONTROLLER, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, mavlink.MAV_STATE_ACTIVE
+            ),
+        )
         self.commands = CommandServer(self)
         self.telemetry.serve_commands(self.commands)
         self.payload = RescuePayload(self, self.telemetry, position=position)

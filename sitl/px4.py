@@ -31,8 +31,13 @@ import time
 from pathlib import Path
 from typing import Optional
 
-from mavlink_bridge.contract import (PX4_GCS_LOCAL, PX4_MAX_INSTANCES, PX4_OFFBOARD_LOCAL, PX4_PAYLOAD_LOCAL,
-                                     PX4_PAYLOAD_REMOTE)
+from mavlink_bridge.contract import (
+    PX4_GCS_LOCAL,
+    PX4_MAX_INSTANCES,
+    PX4_OFFBOARD_LOCAL,
+    PX4_PAYLOAD_LOCAL,
+    PX4_PAYLOAD_REMOTE,
+)
 
 ENV_DIR = "RESCUE_PX4_DIR"
 SIH_QUAD_AIRFRAME = 10040  # PX4's sihsim_quadx
@@ -50,10 +55,24 @@ MAX_SPEED_SEVERAL = 5.0
 # is thousands of frames a second per UAV, more than a Python relay decodes and records while it flies
 # (commands were acknowledged seconds late). The controller and MAVSDK use positions, states, missions
 # and commands; the rest is turned down or off with PX4's own `mavlink stream` command.
-OFFBOARD_STREAMS = {"ATTITUDE": 2, "ATTITUDE_QUATERNION": 0, "ATTITUDE_TARGET": 0, "LOCAL_POSITION_NED": 2,
-                    "ODOMETRY": 0, "GLOBAL_POSITION_INT": 5, "ALTITUDE": 1, "DISTANCE_SENSOR": 0,
-                    "HIGHRES_IMU": 0, "POSITION_TARGET_LOCAL_NED": 0, "POSITION_TARGET_GLOBAL_INT": 1,
-                    "SERVO_OUTPUT_RAW_0": 0, "VFR_HUD": 2, "GPS_RAW_INT": 1, "TIMESYNC": 1, "NAV_CONTROLLER_OUTPUT": 1}
+OFFBOARD_STREAMS = {
+    "ATTITUDE": 2,
+    "ATTITUDE_QUATERNION": 0,
+    "ATTITUDE_TARGET": 0,
+    "LOCAL_POSITION_NED": 2,
+    "ODOMETRY": 0,
+    "GLOBAL_POSITION_INT": 5,
+    "ALTITUDE": 1,
+    "DISTANCE_SENSOR": 0,
+    "HIGHRES_IMU": 0,
+    "POSITION_TARGET_LOCAL_NED": 0,
+    "POSITION_TARGET_GLOBAL_INT": 1,
+    "SERVO_OUTPUT_RAW_0": 0,
+    "VFR_HUD": 2,
+    "GPS_RAW_INT": 1,
+    "TIMESYNC": 1,
+    "NAV_CONTROLLER_OUTPUT": 1,
+}
 SPEED_PARAMS = ("MPC_XY_CRUISE", "MPC_XY_VEL_MAX")
 DISARM_PREFLIGHT_S = 10.0  # PX4's COM_DISARM_PRFLT at 1×: disarm if no take-off follows an arm this soon
 
@@ -81,14 +100,21 @@ def max_speed(count: int) -> float:
 def check_speed(speed: float, count: int) -> None:
     limit = max_speed(count)
     if not 0.0 < speed <= limit:
-        raise Px4Error(f"--speedup {speed:g}: PX4 SITL holds at most {limit:g}× with {count} instance"
-                       f"{'s' if count > 1 else ''} on this machine's class (docs/px4.md)")
+        raise Px4Error(
+            f"--speedup {speed:g}: PX4 SITL holds at most {limit:g}× with {count} instance"
+            f"{'s' if count > 1 else ''} on this machine's class (docs/px4.md)"
+        )
 
 
 def instance_ports(n: int) -> dict[str, int]:
     """The UDP ports PX4 instance `n` binds (the ones two runs must not share)."""
-    return {"offboard": PX4_OFFBOARD_LOCAL + n, "gcs": PX4_GCS_LOCAL + n, "payload": PX4_PAYLOAD_LOCAL + n,
-            "gimbal": 13030 + n, "sih": 19450 + n}
+    return {
+        "offboard": PX4_OFFBOARD_LOCAL + n,
+        "gcs": PX4_GCS_LOCAL + n,
+        "payload": PX4_PAYLOAD_LOCAL + n,
+        "gimbal": 13030 + n,
+        "sih": 19450 + n,
+    }
 
 
 def check_free(instances: list[int]) -> None:
@@ -102,8 +128,10 @@ def check_free(instances: list[int]) -> None:
             try:
                 s.bind(("0.0.0.0" if what not in ours else "127.0.0.1", port))
             except OSError:
-                raise Px4Error(f"PX4 instance {n}: udp port {port} ({what}) is in use; is another PX4 SITL or "
-                               "rescue-ctl run on this host?") from None
+                raise Px4Error(
+                    f"PX4 instance {n}: udp port {port} ({what}) is in use; is another PX4 SITL or "
+                    "rescue-ctl run on this host?"
+                ) from None
             finally:
                 s.close()
 
@@ -119,9 +147,17 @@ class Px4Sitl:
     """One PX4 SIH instance per home (geodetic), numbered from `first_instance` (UAV i of a run is instance i;
     a test of one autopilot may take another number); see the module docstring."""
 
-    def __init__(self, build: Path, homes: list[tuple[float, float, float]], *, speed: float,
-                 airframe: int = SIH_QUAD_AIRFRAME, keep_workdir: bool = False, v_max: Optional[float] = None,
-                 first_instance: int = 0):
+    def __init__(
+        self,
+        build: Path,
+        homes: list[tuple[float, float, float]],
+        *,
+        speed: float,
+        airframe: int = SIH_QUAD_AIRFRAME,
+        keep_workdir: bool = False,
+        v_max: Optional[float] = None,
+        first_instance: int = 0,
+    ):
         self.build = Path(build).resolve()
         self.homes = homes
         self.instances = list(range(first_instance, first_instance + len(homes)))
@@ -162,9 +198,14 @@ class Px4Sitl:
     def _env(self, n: int) -> dict:
         lat, lon, alt = self.homes[self.instances.index(n)]
         env = {k: v for k, v in os.environ.items() if not k.startswith("PX4_")}
-        env.update(PX4_SIMULATOR="sihsim", PX4_SYS_AUTOSTART=str(self.airframe),
-                   PX4_SIM_SPEED_FACTOR=f"{self.speed:g}", PX4_HOME_LAT=f"{lat:.8f}", PX4_HOME_LON=f"{lon:.8f}",
-                   PX4_HOME_ALT=f"{alt:.2f}")
+        env.update(
+            PX4_SIMULATOR="sihsim",
+            PX4_SYS_AUTOSTART=str(self.airframe),
+            PX4_SIM_SPEED_FACTOR=f"{self.speed:g}",
+            PX4_HOME_LAT=f"{lat:.8f}",
+            PX4_HOME_LON=f"{lon:.8f}",
+            PX4_HOME_ALT=f"{alt:.2f}",
+        )
         if shutil.which("bc") is None:  # rcS scales its loss timeouts by the speed factor with bc
             shim = self.root / "shim"
             shim.mkdir(exist_ok=True)
@@ -184,18 +225,27 @@ class Px4Sitl:
                 wd.mkdir()
                 log = wd / "px4.log"
                 with open(log, "wb") as out:
-                    self.procs.append(subprocess.Popen(
-                        [str(px4), "-d", "-i", str(n), "-w", str(wd), str(self.build / "etc")], cwd=wd,
-                        env=self._env(n), stdin=subprocess.DEVNULL, stdout=out, stderr=subprocess.STDOUT,
-                        process_group=0))  # its own group: stop() ends PX4 and its children together
+                    self.procs.append(
+                        subprocess.Popen(
+                            [str(px4), "-d", "-i", str(n), "-w", str(wd), str(self.build / "etc")],
+                            cwd=wd,
+                            env=self._env(n),
+                            stdin=subprocess.DEVNULL,
+                            stdout=out,
+                            stderr=subprocess.STDOUT,
+                            process_group=0,
+                        )
+                    )  # its own group: stop() ends PX4 and its children together
                 self.logs.append(log)
             for n in self.instances:
                 self._wait_ready(n)
                 self._configure(n)
                 vel_max = self.limits[-1]["MPC_XY_VEL_MAX"]
                 if self.v_max is not None and self.v_max > vel_max:
-                    raise Px4Error(f"uav.v_max = {self.v_max:g} m/s: PX4 instance {n} flies at most MPC_XY_VEL_MAX "
-                                   f"= {vel_max:g} m/s; use a scenario within it (px4-tiny, docs/px4.md)")
+                    raise Px4Error(
+                        f"uav.v_max = {self.v_max:g} m/s: PX4 instance {n} flies at most MPC_XY_VEL_MAX "
+                        f"= {vel_max:g} m/s; use a scenario within it (px4-tiny, docs/px4.md)"
+                    )
         except BaseException:
             self.stop()
             raise
@@ -211,15 +261,21 @@ class Px4Sitl:
             if proc.poll() is not None or "already running for instance" in text or "returned with return" in text:
                 raise Px4Error(f"PX4 instance {n} did not start ({self.build}): {_last_line(text)}")
             if time.monotonic() > deadline:
-                raise Px4Error(f"PX4 instance {n} did not finish its startup script in {START_TIMEOUT_S:g} s: "
-                               f"{_last_line(text)}")
+                raise Px4Error(
+                    f"PX4 instance {n} did not finish its startup script in {START_TIMEOUT_S:g} s: {_last_line(text)}"
+                )
             time.sleep(0.1)
 
     def _client(self, n: int, module: str, *args: str) -> str:
         """Run PX4's command client `px4-<module>` against instance n (over /tmp/px4-sock-n)."""
         try:
-            r = subprocess.run([str(self._bin / f"px4-{module}"), "--instance", str(n), *args], capture_output=True,
-                               text=True, timeout=10.0, stdin=subprocess.DEVNULL)
+            r = subprocess.run(
+                [str(self._bin / f"px4-{module}"), "--instance", str(n), *args],
+                capture_output=True,
+                text=True,
+                timeout=10.0,
+                stdin=subprocess.DEVNULL,
+            )
         except (OSError, subprocess.TimeoutExpired) as exc:
             raise Px4Error(f"PX4 instance {n}: px4-{module} {' '.join(args)} failed: {exc}") from None
         if r.returncode != 0:

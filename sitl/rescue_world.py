@@ -95,9 +95,20 @@ class Task:
 class MissionWorld:
     """The slot-level world behind the SITL's systems; stepped by the fleet's physics thread."""
 
-    def __init__(self, scenario: Scenario, seed: int, geodesy, clock, *, base_port: int,
-                 api_host: str = "127.0.0.1", gcs=None, bind_host: str = "127.0.0.1",
-                 failures: Optional[dict[int, int]] = None, signing_key: Optional[bytes] = None):
+    def __init__(
+        self,
+        scenario: Scenario,
+        seed: int,
+        geodesy,
+        clock,
+        *,
+        base_port: int,
+        api_host: str = "127.0.0.1",
+        gcs=None,
+        bind_host: str = "127.0.0.1",
+        failures: Optional[dict[int, int]] = None,
+        signing_key: Optional[bytes] = None,
+    ):
         self.scenario = scenario
         self.seed = seed
         self.geodesy = geodesy
@@ -113,10 +124,22 @@ class MissionWorld:
         self._running = False
         self.results_sent = 0
         self._last_result: dict[int, tuple] = {}  # uav index -> (task_id, its result frame)
-        self.airship = Airship(AIRSHIP_SYSID, clock=clock, world=self, bind_host=bind_host, signing_key=signing_key,
-                               targets=[(api_host, base_port + AIRSHIP_PORT_OFFSET), gcs])
-        self.gateway = GerGateway(GATEWAY_SYSID, clock=clock, world=self, bind_host=bind_host, signing_key=signing_key,
-                                  targets=[(api_host, base_port + GATEWAY_PORT_OFFSET), gcs])
+        self.airship = Airship(
+            AIRSHIP_SYSID,
+            clock=clock,
+            world=self,
+            bind_host=bind_host,
+            signing_key=signing_key,
+            targets=[(api_host, base_port + AIRSHIP_PORT_OFFSET), gcs],
+        )
+        self.gateway = GerGateway(
+            GATEWAY_SYSID,
+            clock=clock,
+            world=self,
+            bind_host=bind_host,
+            signing_key=signing_key,
+            targets=[(api_host, base_port + GATEWAY_PORT_OFFSET), gcs],
+        )
         self.nodes = [self.airship, self.gateway]
         from .scene import BulletScene
 
@@ -142,10 +165,16 @@ class MissionWorld:
 
     def slot_status_msg(self, mav, t_ms: int):
         w = self.world
-        state = (mavlink.RESCUE_SLOT_EPISODE_DONE if w.done else
-                 mavlink.RESCUE_SLOT_RUNNING if self._running else mavlink.RESCUE_SLOT_WAITING)
-        return mav.rescue_slot_status_encode(t_ms, w.slot, self.scenario.episode.slots, state,
-                                             digest64(self.scenario.digest()), self.seed & 0xFFFFFFFF)
+        state = (
+            mavlink.RESCUE_SLOT_EPISODE_DONE
+            if w.done
+            else mavlink.RESCUE_SLOT_RUNNING
+            if self._running
+            else mavlink.RESCUE_SLOT_WAITING
+        )
+        return mav.rescue_slot_status_encode(
+            t_ms, w.slot, self.scenario.episode.slots, state, digest64(self.scenario.digest()), self.seed & 0xFFFFFFFF
+        )
 
     def ger_status_msgs(self, mav, t_ms: int) -> list:
         w = self.world
@@ -157,9 +186,21 @@ class MissionWorld:
         for j in range(j_count):
             x, y = w.ger_xy[0, j]
             lat, lon, _ = self.geodesy.to_geodetic(x, y, 0.0)
-            out.append(mav.rescue_ger_status_encode(
-                t_ms, slot, j, j_count, int(w.ger_cell[j]), float(x), float(y),
-                int(round(lat * 1e7)), int(round(lon * 1e7)), float(avail[j]), float(w.ger_fmax[0, j])))
+            out.append(
+                mav.rescue_ger_status_encode(
+                    t_ms,
+                    slot,
+                    j,
+                    j_count,
+                    int(w.ger_cell[j]),
+                    float(x),
+                    float(y),
+                    int(round(lat * 1e7)),
+                    int(round(lon * 1e7)),
+                    float(avail[j]),
+                    float(w.ger_fmax[0, j]),
+                )
+            )
         return out
 
     def subarea_msgs(self, mav) -> list:
@@ -167,15 +208,25 @@ class MissionWorld:
         b_count = w.grid.count
         with self.lock:
             visited = w.visited[0].copy()
-        return [mav.rescue_subarea_encode(b, b_count, float(w.data_bits[0, b]), float(w.intensity[0, b]),
-                                          int(visited[b])) for b in range(b_count)]
+        return [
+            mav.rescue_subarea_encode(b, b_count, float(w.data_bits[0, b]), float(w.intensity[0, b]), int(visited[b]))
+            for b in range(b_count)
+        ]
 
     def obstacle_msgs(self, mav) -> list:
         w = self.world
         z_count = self.scenario.obstacles.count
-        return [mav.rescue_obstacle_encode(z, z_count, float(w.obstacle_xy[0, z, 0]), float(w.obstacle_xy[0, z, 1]),
-                                           float(w.obstacle_radius[0, z]), float(w.obstacle_height[0, z]))
-                for z in range(z_count)]
+        return [
+            mav.rescue_obstacle_encode(
+                z,
+                z_count,
+                float(w.obstacle_xy[0, z, 0]),
+                float(w.obstacle_xy[0, z, 1]),
+                float(w.obstacle_radius[0, z]),
+                float(w.obstacle_height[0, z]),
+            )
+            for z in range(z_count)
+        ]
 
     def energy_used_wh(self, u: int) -> float:
         return float(self.world.energy_used_wh[0, u])
@@ -184,8 +235,13 @@ class MissionWorld:
         """RESCUE_UAV_STATE's fields but the position: slot, P_u, B_u, energy used and left (Wh)."""
         w = self.world
         used = self.energy_used_wh(u)
-        return (w.slot, float(w.tx_power[0, u]), float(w.bandwidth[0, u]), used,
-                max(self.scenario.uav.battery_wh - used, 0.0))
+        return (
+            w.slot,
+            float(w.tx_power[0, u]),
+            float(w.bandwidth[0, u]),
+            used,
+            max(self.scenario.uav.battery_wh - used, 0.0),
+        )
 
     def battery_fraction(self, u: int) -> float:
         cap = self.scenario.uav.battery_wh
@@ -205,16 +261,22 @@ class MissionWorld:
                 return
             if u in self.tasks and self.tasks[u].task_id == msg.task_id:
                 return
-            ok = (not w.done and msg.slot == w.slot and not self._running and u not in self.tasks
-                  and 0 <= msg.subarea < w.grid.count and 0 <= msg.candidate <= k_max
-                  and np.isfinite(msg.local_share) and 0.0 <= msg.local_share <= 1.0)
+            ok = (
+                not w.done
+                and msg.slot == w.slot
+                and not self._running
+                and u not in self.tasks
+                and 0 <= msg.subarea < w.grid.count
+                and 0 <= msg.candidate <= k_max
+                and np.isfinite(msg.local_share)
+                and 0.0 <= msg.local_share <= 1.0
+            )
             if ok and msg.candidate < k_max:
                 ok = w.cell_gers[msg.subarea, msg.candidate] >= 0
             if not ok:
                 payload.reject(msg, addr)
                 return
-            self.tasks[u] = Task(u, msg.task_id, msg.slot, msg.subarea, msg.candidate,
-                                 float(msg.local_share), addr)
+            self.tasks[u] = Task(u, msg.task_id, msg.slot, msg.subarea, msg.candidate, float(msg.local_share), addr)
             if self._first_command is None:
                 self._first_command = (self.clock.time, time.monotonic())
 
@@ -256,8 +318,9 @@ class MissionWorld:
             t.start = now
             t.t_local = float(latency.local_time(t.share, data, intensity, uav.compute_hz))
             t.bits_left = (1.0 - t.share) * data
-            t.t_comp = float(latency.remote_compute_time(t.share, data, intensity, t.remote_hz)) \
-                if t.share < 1.0 else 0.0
+            t.t_comp = (
+                float(latency.remote_compute_time(t.share, data, intensity, t.remote_hz)) if t.share < 1.0 else 0.0
+            )
             if t.share >= 1.0:
                 t.t_tran = 0.0
             t.n_g = n_g
@@ -275,8 +338,9 @@ class MissionWorld:
         distance = float(geometry.path_lengths(pts)[-1])
         speed = distance / scn.episode.slot_s
         centres = legs.segment_centres(pts, distance, scn.uav.detection_segments)
-        e_dete = float(energy.detection_energy(scn.uav.detection_j_per_m, centres, w.obstacle_xy[0],
-                                               scn.uav.sensing_radius_m))
+        e_dete = float(
+            energy.detection_energy(scn.uav.detection_j_per_m, centres, w.obstacle_xy[0], scn.uav.sensing_radius_m)
+        )
         return float(energy.propulsion_energy(scn.uav.propulsion_coeff, speed)), e_dete
 
     def _rate(self, t: Task) -> float:
@@ -291,15 +355,17 @@ class MissionWorld:
             rx = np.array([[[[gx, gy, scn.ger.height_m]]]])
         d = w.realised_draws()
         idx = np.array([[[t.candidate]]])
-        draws = ChannelDraws(*(a[:, t.uav:t.uav + 1] for a in
-                               (d.fading_los, d.fading_nlos, d.shadow_los_db, d.shadow_nlos_db))).gather(idx)
+        draws = ChannelDraws(
+            *(a[:, t.uav : t.uav + 1] for a in (d.fading_los, d.fading_nlos, d.shadow_los_db, d.shadow_nlos_db))
+        ).gather(idx)
         los = None
         if scn.channel.los == "geometric":  # ray casts in the pybullet scene (§4 geometric LoS)
             los = self.scene.line_of_sight(tx.reshape(1, 3), np.broadcast_to(rx, tx.shape).reshape(1, 3))
         gain = link_gain(self._view, tx, rx, draws, always_los=np.array([[[t.airship]]]), los=los)
         bw = float(offload.airship_share(t.airship, t.n_g, scn.airship.bandwidth_hz, float(w.bandwidth[0, t.uav])))
-        return float(channel.rate(bw, float(w.tx_power[0, t.uav]), gain[0, 0, 0],
-                                  channel.dbm_to_w(scn.channel.noise_dbm)))
+        return float(
+            channel.rate(bw, float(w.tx_power[0, t.uav]), gain[0, 0, 0], channel.dbm_to_w(scn.channel.noise_dbm))
+        )
 
     def _advance_tasks(self, dt: float) -> None:
         now = self.clock.time
@@ -316,8 +382,11 @@ class MissionWorld:
                 else:
                     t.bits_left -= sent
             if t.t_tran is not None:
-                t.latency = float(latency.completion_time(
-                    t.t_local, latency.remote_time(t.t_tran, t.t_comp), self.scenario.episode.latency_mode))
+                t.latency = float(
+                    latency.completion_time(
+                        t.t_local, latency.remote_time(t.t_tran, t.t_comp), self.scenario.episode.latency_mode
+                    )
+                )
                 if now - t.start >= t.latency:
                     self._finish(t)
         if all(t.done for t in self.tasks.values()):
@@ -338,9 +407,23 @@ class MissionWorld:
         rate = (1.0 - t.share) * data / t.t_tran if offloads and t.t_tran > 0 else 0.0
         p = self.payloads[t.uav]
         msg = p.mav.rescue_offload_result_encode(
-            t.task_id, t.slot, mavlink.RESCUE_RESULT_LATE if late else mavlink.RESCUE_RESULT_OK, served,
-            t.ger if served == GER else -1, int(t.fallback and offloads), t.share, rate,
-            t.t_local, t.t_tran, t.t_comp, t.latency, e_tran, e_comp, t.e_prop, t.e_dete)
+            t.task_id,
+            t.slot,
+            mavlink.RESCUE_RESULT_LATE if late else mavlink.RESCUE_RESULT_OK,
+            served,
+            t.ger if served == GER else -1,
+            int(t.fallback and offloads),
+            t.share,
+            rate,
+            t.t_local,
+            t.t_tran,
+            t.t_comp,
+            t.latency,
+            e_tran,
+            e_comp,
+            t.e_prop,
+            t.e_dete,
+        )
         p.queue(msg, t.reply_to)
         self._last_result[t.uav] = (t.task_id, msg)
         self.results_sent += 1

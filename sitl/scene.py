@@ -82,8 +82,7 @@ class BulletScene:
             raise
 
     # -- building ---------------------------------------------------------------------
-    def _body(self, kind: str, geom: int, position, orientation=(0, 0, 0, 1), visual=None,
-              **size) -> int:
+    def _body(self, kind: str, geom: int, position, orientation=(0, 0, 0, 1), visual=None, **size) -> int:
         """One static body of a given shape and collision group; its visual the same shape
         unless given."""
         cid = self.client
@@ -92,11 +91,15 @@ class BulletScene:
             visual_size = dict(size)
             if geom in (p.GEOM_CYLINDER, p.GEOM_CAPSULE):  # pybullet names it length here
                 visual_size["length"] = visual_size.pop("height")
-            visual = p.createVisualShape(geom, rgbaColor=_COLOURS[kind], physicsClientId=cid,
-                                         **visual_size)
-        body = p.createMultiBody(baseMass=0, baseCollisionShapeIndex=shape,
-                                 baseVisualShapeIndex=visual, basePosition=list(position),
-                                 baseOrientation=list(orientation), physicsClientId=cid)
+            visual = p.createVisualShape(geom, rgbaColor=_COLOURS[kind], physicsClientId=cid, **visual_size)
+        body = p.createMultiBody(
+            baseMass=0,
+            baseCollisionShapeIndex=shape,
+            baseVisualShapeIndex=visual,
+            basePosition=list(position),
+            baseOrientation=list(orientation),
+            physicsClientId=cid,
+        )
         group = OBSTACLE_GROUP if kind == "obstacle" else MARKER_GROUP
         p.setCollisionFilterGroupMask(body, -1, group, -1, physicsClientId=cid)
         return body
@@ -106,39 +109,48 @@ class BulletScene:
         # A plane has no visual in pybullet: show the zone as a thin slab under z = 0.
         zone = (scn.zone.width_m, scn.zone.height_m)
         ground_visual = p.createVisualShape(
-            p.GEOM_BOX, halfExtents=[zone[0] / 2, zone[1] / 2, 0.05],
+            p.GEOM_BOX,
+            halfExtents=[zone[0] / 2, zone[1] / 2, 0.05],
             visualFramePosition=[zone[0] / 2, zone[1] / 2, -0.05],
-            rgbaColor=_COLOURS["ground"], physicsClientId=self.client,
+            rgbaColor=_COLOURS["ground"],
+            physicsClientId=self.client,
         )
         self.ground_id = self._body("ground", p.GEOM_PLANE, (0.0, 0.0, 0.0), visual=ground_visual)
         centre = np.asarray(world.obstacle_xy[index], dtype=float)
         radius = np.asarray(world.obstacle_radius[index], dtype=float)
         height = np.asarray(world.obstacle_height[index], dtype=float)
         # Centred at half height so that the solid stands on z = 0, as in sitl.model.
-        self.obstacle_ids = np.array([
-            self._body("obstacle", p.GEOM_CYLINDER, (x, y, h / 2), radius=r, height=h)
-            for (x, y), r, h in zip(centre.tolist(), radius.tolist(), height.tolist())
-        ], dtype=np.int64)
+        self.obstacle_ids = np.array(
+            [
+                self._body("obstacle", p.GEOM_CYLINDER, (x, y, h / 2), radius=r, height=h)
+                for (x, y), r, h in zip(centre.tolist(), radius.tolist(), height.tolist())
+            ],
+            dtype=np.int64,
+        )
         self._top = float(height.max(initial=0.0)) + _ABOVE_M
 
         half_h = max(scn.ger.height_m / 2, GER_MIN_HALF_HEIGHT_M)
         extents = [GER_HALF_WIDTH_M, GER_HALF_WIDTH_M, half_h]
-        self.ger_ids = np.array([
-            self._body("ger", p.GEOM_BOX, (x, y, half_h), halfExtents=extents)
-            for x, y in np.asarray(world.ger_xy[index], dtype=float).tolist()
-        ], dtype=np.int64)
+        self.ger_ids = np.array(
+            [
+                self._body("ger", p.GEOM_BOX, (x, y, half_h), halfExtents=extents)
+                for x, y in np.asarray(world.ger_xy[index], dtype=float).tolist()
+            ],
+            dtype=np.int64,
+        )
 
         # Capsules lie along their z axis: turn it onto x.
         along_x = p.getQuaternionFromEuler([0.0, np.pi / 2, 0.0])
-        self.airship_id = self._body("airship", p.GEOM_CAPSULE, scn.airship_xyz, along_x,
-                                     radius=AIRSHIP_RADIUS_M, height=AIRSHIP_LENGTH_M)
+        self.airship_id = self._body(
+            "airship", p.GEOM_CAPSULE, scn.airship_xyz, along_x, radius=AIRSHIP_RADIUS_M, height=AIRSHIP_LENGTH_M
+        )
 
         self._altitude = scn.uav.altitude_m
         uav_xy = np.asarray(world.uav_xy[index], dtype=float)
-        self.uav_ids = np.array([
-            self._body("uav", p.GEOM_SPHERE, (x, y, self._altitude), radius=UAV_RADIUS_M)
-            for x, y in uav_xy.tolist()
-        ], dtype=np.int64)
+        self.uav_ids = np.array(
+            [self._body("uav", p.GEOM_SPHERE, (x, y, self._altitude), radius=UAV_RADIUS_M) for x, y in uav_xy.tolist()],
+            dtype=np.int64,
+        )
 
     # -- moving bodies ----------------------------------------------------------------
     def set_uav_positions(self, xyz: np.ndarray) -> None:
@@ -151,8 +163,9 @@ class BulletScene:
 
     def uav_positions(self) -> np.ndarray:
         """Where the UAV bodies are, (U, 3)."""
-        return np.array([p.getBasePositionAndOrientation(b, physicsClientId=self.client)[0]
-                         for b in self.uav_ids.tolist()]).reshape(-1, 3)
+        return np.array(
+            [p.getBasePositionAndOrientation(b, physicsClientId=self.client)[0] for b in self.uav_ids.tolist()]
+        ).reshape(-1, 3)
 
     # -- line of sight ----------------------------------------------------------------
     def _first_obstacle(self, ray_from: np.ndarray, ray_to: np.ndarray) -> np.ndarray:
@@ -162,12 +175,13 @@ class BulletScene:
         """
         hit = np.zeros(len(ray_from), dtype=bool)
         for s in range(0, len(ray_from), self.ray_batch):
-            a, b = ray_from[s:s + self.ray_batch], ray_to[s:s + self.ray_batch]
-            res = p.rayTestBatch(a.tolist(), b.tolist(), collisionFilterMask=OBSTACLE_GROUP,
-                                 physicsClientId=self.client)
+            a, b = ray_from[s : s + self.ray_batch], ray_to[s : s + self.ray_batch]
+            res = p.rayTestBatch(
+                a.tolist(), b.tolist(), collisionFilterMask=OBSTACLE_GROUP, physicsClientId=self.client
+            )
             if len(res) != len(a):
                 raise RuntimeError(f"pybullet returned {len(res)} results for {len(a)} rays")
-            hit[s:s + len(a)] = np.isin([r[0] for r in res], self.obstacle_ids)
+            hit[s : s + len(a)] = np.isin([r[0] for r in res], self.obstacle_ids)
         return hit
 
     def line_of_sight(self, tx: np.ndarray, rx: np.ndarray) -> np.ndarray:

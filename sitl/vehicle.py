@@ -11,13 +11,15 @@ unmodified:
   GPS_RAW_INT, VFR_HUD, ALTITUDE, SYSTEM_TIME; rates settable with
   MAV_CMD_SET_MESSAGE_INTERVAL, one-shots with MAV_CMD_REQUEST_MESSAGE;
 * COMMAND_LONG / COMMAND_INT, answered by exactly one COMMAND_ACK addressed to
-  the sender (system, component and UDP address);
+  the sender (system, component and UDP address); the handlers, with the mode and
+  arming logic, are in `sitl.vehicle_commands`;
 * SET_MODE (answered with a COMMAND_ACK for DO_SET_MODE, as PX4 does); the
   mission protocol (INT and legacy float items, upload, download, CLEAR_ALL,
   SET_CURRENT, MISSION_ITEM_REACHED / MISSION_CURRENT in flight) for mission,
   fence and rally lists;
 * a small parameter server (PX4 names; INT32 values byte-wise encoded as PX4
-  does), PING and TIMESYNC;
+  does), PING and TIMESYNC; its table, the stream rates and the identity
+  constants are in `sitl.vehicle_profile`;
 * nothing of the rescue mission: the payload (`sitl.payload`) is a component of its
   own beside the autopilot, as it is beside a PX4.
 
@@ -43,118 +45,31 @@ from typing import Callable, Optional
 
 import numpy as np
 
-from mavlink_bridge.contract import (MODE_LAND, MODE_LOITER, MODE_MISSION, MODE_POSCTL, MODE_RTL, MODE_TAKEOFF,
-                                     PX4_MAIN_AUTO, px4_custom_mode, px4_decode_custom_mode)
+from mavlink_bridge.contract import MODE_MISSION, PX4_MAIN_AUTO, px4_custom_mode
 from mavlink_bridge.dialect import rescue as mavlink
 from sitl.model.geodesy import Geodesy
 
 from .clock import SimClock
-from .flight import FlightModel, normalise_mode
-from .services import CommandServer, MavNode, MissionServer, ParamServer, Telemetry
-from .services.frames import GLOBAL_FRAMES_AMSL, finite
+from .flight import FlightModel
+from .services import CommandServer, MavNode, MissionServer, ParamServer, StreamServer
 from .services.link import answer_timesync
 from .services.telemetry import heartbeat_msg
-
-# --------------------------------------------------------------------------- constants
-_SENSORS = (
-    mavlink.MAV_SYS_STATUS_SENSOR_3D_GYRO
-    | mavlink.MAV_SYS_STATUS_SENSOR_3D_ACCEL
-    | mavlink.MAV_SYS_STATUS_SENSOR_3D_MAG
-    | mavlink.MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE
-    | mavlink.MAV_SYS_STATUS_SENSOR_GPS
-    | mavlink.MAV_SYS_STATUS_SENSOR_ANGULAR_RATE_CONTROL
-    | mavlink.MAV_SYS_STATUS_SENSOR_ATTITUDE_STABILIZATION
-    | mavlink.MAV_SYS_STATUS_SENSOR_YAW_POSITION
-    | mavlink.MAV_SYS_STATUS_SENSOR_Z_ALTITUDE_CONTROL
-    | mavlink.MAV_SYS_STATUS_SENSOR_XY_POSITION_CONTROL
-    | mavlink.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS
-    | mavlink.MAV_SYS_STATUS_AHRS
-    | mavlink.MAV_SYS_STATUS_SENSOR_BATTERY
-    | mavlink.MAV_SYS_STATUS_PREARM_CHECK
+from .vehicle_commands import FORCE_MAGIC as FORCE_MAGIC
+from .vehicle_commands import MANUAL_CONTROL_TIMEOUT_S as MANUAL_CONTROL_TIMEOUT_S
+from .vehicle_commands import MAV_RESULT_CANCELLED as MAV_RESULT_CANCELLED
+from .vehicle_commands import VehicleCommands
+from .vehicle_profile import (
+    _SENSORS,
+    CAPABILITIES,
+    DEFAULT_PARAMS,
+    DEFAULT_STREAMS,
+    FLIGHT_SW_VERSION,
+    OWN_LIMITS,  # noqa: F401  (importable from here, beside PARAM_BOUNDS)
+    PARAM_BOUNDS,
 )
 
-CAPABILITIES = (
-    mavlink.MAV_PROTOCOL_CAPABILITY_MISSION_INT
-    | mavlink.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
-    | mavlink.MAV_PROTOCOL_CAPABILITY_MAVLINK2
-    | mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT
-    | mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE
-    | mavlink.MAV_PROTOCOL_CAPABILITY_MISSION_FENCE
-    | mavlink.MAV_PROTOCOL_CAPABILITY_MISSION_RALLY
-)
-# PX4 1.15.0 release (major.minor.patch.type, type 0xFF = release)
-FLIGHT_SW_VERSION = (1 << 24) | (15 << 16) | (0 << 8) | 0xFF
 
-FORCE_MAGIC = 21196  # MAV_CMD_COMPONENT_ARM_DISARM param2: force
-# PX4 v1.16 refuses POSCTL while armed unless manual control (RC or MANUAL_CONTROL) is present;
-# the builtin counts a MANUAL_CONTROL seen within this many wall seconds as present.
-MANUAL_CONTROL_TIMEOUT_S = 1.0
-MAV_RESULT_CANCELLED = 6  # common.xml MAV_RESULT 6, missing from the dialect's older copy: PX4's DO_LAND_START answer
-
-# name -> (default, MAV_PARAM_TYPE); PX4 names. NAV_ACC_RAD defaults to 2 m here
-# (PX4: 10 m) so waypoints are met closely in the kinematic model.
-DEFAULT_PARAMS: dict[str, tuple[float, int]] = {
-    "MIS_TAKEOFF_ALT": (2.5, mavlink.MAV_PARAM_TYPE_REAL32),
-    "MPC_XY_CRUISE": (5.0, mavlink.MAV_PARAM_TYPE_REAL32),
-    "MPC_XY_VEL_MAX": (12.0, mavlink.MAV_PARAM_TYPE_REAL32),
-    "MPC_Z_VEL_MAX_UP": (3.0, mavlink.MAV_PARAM_TYPE_REAL32),
-    "MPC_Z_VEL_MAX_DN": (1.5, mavlink.MAV_PARAM_TYPE_REAL32),
-    "MPC_TKO_SPEED": (1.5, mavlink.MAV_PARAM_TYPE_REAL32),
-    "MPC_LAND_SPEED": (0.7, mavlink.MAV_PARAM_TYPE_REAL32),
-    "MPC_ACC_HOR": (3.0, mavlink.MAV_PARAM_TYPE_REAL32),
-    "RTL_RETURN_ALT": (60.0, mavlink.MAV_PARAM_TYPE_REAL32),
-    "NAV_ACC_RAD": (2.0, mavlink.MAV_PARAM_TYPE_REAL32),
-    "COM_DISARM_LAND": (2.0, mavlink.MAV_PARAM_TYPE_REAL32),
-    "BAT1_CAPACITY": (5000.0, mavlink.MAV_PARAM_TYPE_REAL32),
-    "BAT1_N_CELLS": (4, mavlink.MAV_PARAM_TYPE_INT32),
-    "MAV_SYS_ID": (1, mavlink.MAV_PARAM_TYPE_INT32),
-    "SYS_AUTOSTART": (10015, mavlink.MAV_PARAM_TYPE_INT32),
-}
-# name -> (min, max) a PARAM_SET must respect. Where PX4 v1.16's parameter metadata (the build's
-# etc/extras/parameters.json.xz) gives a minimum, a maximum or an enum's values, the bound is PX4's
-# (tests/test_px4_conformance.py checks it against a build); OWN_LIMITS names the bounds PX4 leaves
-# open, which are ours: what the kinematic model can fly, so that one write cannot freeze a UAV.
-PARAM_BOUNDS: dict[str, tuple[float, float]] = {
-    "MIS_TAKEOFF_ALT": (0.0, 80.0),
-    "MPC_XY_CRUISE": (3.0, 20.0),
-    "MPC_XY_VEL_MAX": (0.0, 20.0),
-    "MPC_Z_VEL_MAX_UP": (0.5, 8.0),
-    "MPC_Z_VEL_MAX_DN": (0.5, 4.0),
-    "MPC_TKO_SPEED": (1.0, 5.0),
-    "MPC_LAND_SPEED": (0.6, 4.0),
-    "MPC_ACC_HOR": (2.0, 15.0),
-    "RTL_RETURN_ALT": (0.0, 150.0),
-    "NAV_ACC_RAD": (0.05, 200.0),
-    "COM_DISARM_LAND": (-1.0, 20.0),
-    "BAT1_CAPACITY": (-1.0, 100000.0),
-    "BAT1_N_CELLS": (0, 16),
-    "MAV_SYS_ID": (1, 250),
-    "SYS_AUTOSTART": (0, 9999999),
-}
-OWN_LIMITS: dict[str, tuple[str, ...]] = {
-    "MIS_TAKEOFF_ALT": ("max",), "MPC_LAND_SPEED": ("max",), "RTL_RETURN_ALT": ("max",),
-    "COM_DISARM_LAND": ("min", "max"),  # PX4: ≤ 0 disables the auto-disarm, any positive time is allowed
-}
-# default stream rates, Hz of wall-clock time
-DEFAULT_STREAMS: dict[int, float] = {
-    mavlink.MAVLINK_MSG_ID_HEARTBEAT: 1.0,
-    mavlink.MAVLINK_MSG_ID_SYS_STATUS: 2.0,
-    mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: 2.0,
-    mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: 10.0,
-    mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED: 10.0,
-    mavlink.MAVLINK_MSG_ID_ATTITUDE: 10.0,
-    mavlink.MAVLINK_MSG_ID_ATTITUDE_QUATERNION: 10.0,
-    mavlink.MAVLINK_MSG_ID_GPS_RAW_INT: 2.0,
-    mavlink.MAVLINK_MSG_ID_VFR_HUD: 4.0,
-    mavlink.MAVLINK_MSG_ID_ALTITUDE: 4.0,
-    mavlink.MAVLINK_MSG_ID_BATTERY_STATUS: 1.0,
-    mavlink.MAVLINK_MSG_ID_HOME_POSITION: 0.5,
-    mavlink.MAVLINK_MSG_ID_MISSION_CURRENT: 1.0,
-    mavlink.MAVLINK_MSG_ID_SYSTEM_TIME: 1.0,
-}
-
-
-class Vehicle(MavNode):
+class Vehicle(VehicleCommands, MavNode):
     """One simulated PX4 quadrotor answering MAVLink 2 over UDP.
 
     `start()` opens the socket and starts the I/O thread; physics is advanced by
@@ -177,14 +92,20 @@ class Vehicle(MavNode):
         params: Optional[dict[str, float]] = None,
         signing_key: Optional[bytes] = None,
     ):
-        super().__init__(sysid, clock=clock, targets=[api_addr, gcs_addr], bind_host=bind_host,
-                         local_port=local_port, signing_key=signing_key)
+        super().__init__(
+            sysid,
+            clock=clock,
+            targets=[api_addr, gcs_addr],
+            bind_host=bind_host,
+            local_port=local_port,
+            signing_key=signing_key,
+        )
         self.geo = geodesy
-        self.params = ParamServer(self, DEFAULT_PARAMS, {"MAV_SYS_ID": sysid, **(params or {})},
-                                  bounds=PARAM_BOUNDS)
-        self.flight = FlightModel(clock=clock, geodesy=geodesy, param=self.params.value, home_enu=home_enu,
-                                  on_item_reached=self._item_reached)
-        self.telemetry = Telemetry(self, DEFAULT_STREAMS)
+        self.params = ParamServer(self, DEFAULT_PARAMS, {"MAV_SYS_ID": sysid, **(params or {})}, bounds=PARAM_BOUNDS)
+        self.flight = FlightModel(
+            clock=clock, geodesy=geodesy, param=self.params.value, home_enu=home_enu, on_item_reached=self._item_reached
+        )
+        self.telemetry = StreamServer(self, DEFAULT_STREAMS)
         self.commands = CommandServer(self)
         self.mission_server = MissionServer(self, self.flight, self._mission_current_msg)
         self.energy_used_wh: Optional[Callable[[], float]] = None
@@ -294,9 +215,19 @@ class Vehicle(MavNode):
     def _sys_status_msg(self):
         f = self.flight
         return self.mav.sys_status_encode(
-            _SENSORS, _SENSORS, _SENSORS, 200,
-            int(self._voltage() * 1000), int(self._current_a() * 100), int(round(f.battery * 100)),
-            0, 0, 0, 0, 0, 0,
+            _SENSORS,
+            _SENSORS,
+            _SENSORS,
+            200,
+            int(self._voltage() * 1000),
+            int(self._current_a() * 100),
+            int(round(f.battery * 100)),
+            0,
+            0,
+            0,
+            0,
+            0,
+            0,
         )
 
     def _global_position_msg(self):
@@ -305,9 +236,15 @@ class Vehicle(MavNode):
         vn, ve, vd = self._ned(f.vel)
         hdg = int(round(math.degrees(f.yaw) * 100)) % 36000
         return self.mav.global_position_int_encode(
-            self.time_boot_ms(), int(round(lat * 1e7)), int(round(lon * 1e7)), int(round(h * 1000)),
+            self.time_boot_ms(),
+            int(round(lat * 1e7)),
+            int(round(lon * 1e7)),
+            int(round(h * 1000)),
             int(round((f.pos[2] - f.home[2]) * 1000)),
-            int(round(vn * 100)), int(round(ve * 100)), int(round(vd * 100)), hdg,
+            int(round(vn * 100)),
+            int(round(ve * 100)),
+            int(round(vd * 100)),
+            hdg,
         )
 
     def _tilt(self) -> tuple[float, float]:
@@ -333,8 +270,16 @@ class Vehicle(MavNode):
         sp = float(np.hypot(f.vel[0], f.vel[1]))
         cog = int(round(math.degrees(math.atan2(f.vel[0], f.vel[1])) * 100)) % 36000 if sp > 0.3 else 65535
         return self.mav.gps_raw_int_encode(
-            int(self.clock.time * 1e6), mavlink.GPS_FIX_TYPE_3D_FIX, int(round(lat * 1e7)), int(round(lon * 1e7)),
-            int(round(h * 1000)), 70, 90, int(round(sp * 100)), cog, 16,
+            int(self.clock.time * 1e6),
+            mavlink.GPS_FIX_TYPE_3D_FIX,
+            int(round(lat * 1e7)),
+            int(round(lon * 1e7)),
+            int(round(h * 1000)),
+            70,
+            90,
+            int(round(sp * 100)),
+            cog,
+            16,
         )
 
     def _vfr_hud_msg(self):
@@ -356,8 +301,14 @@ class Vehicle(MavNode):
         volts[0] = int(self._voltage() * 1000)
         cap = self.params.get("BAT1_CAPACITY", 5000.0)
         return self.mav.battery_status_encode(
-            0, mavlink.MAV_BATTERY_FUNCTION_ALL, mavlink.MAV_BATTERY_TYPE_LIPO, 2500, volts,
-            int(self._current_a() * 100), int((1.0 - f.battery) * cap), self._energy_consumed_hj(),
+            0,
+            mavlink.MAV_BATTERY_FUNCTION_ALL,
+            mavlink.MAV_BATTERY_TYPE_LIPO,
+            2500,
+            volts,
+            int(self._current_a() * 100),
+            int((1.0 - f.battery) * cap),
+            self._energy_consumed_hj(),
             int(round(f.battery * 100)),
         )
 
@@ -372,8 +323,17 @@ class Vehicle(MavNode):
         lat, lon, h = self.geo.to_geodetic(*f.home)
         n, e, d = self._ned(f.home)
         return self.mav.home_position_encode(
-            int(round(lat * 1e7)), int(round(lon * 1e7)), int(round(h * 1000)), n, e, d,
-            [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0, int(self.clock.time * 1e6),
+            int(round(lat * 1e7)),
+            int(round(lon * 1e7)),
+            int(round(h * 1000)),
+            n,
+            e,
+            d,
+            [1.0, 0.0, 0.0, 0.0],
+            0.0,
+            0.0,
+            0.0,
+            int(self.clock.time * 1e6),
         )
 
     def _mission_current_msg(self):
@@ -386,171 +346,18 @@ class Vehicle(MavNode):
 
     def _autopilot_version_msg(self):
         return self.mav.autopilot_version_encode(
-            CAPABILITIES, FLIGHT_SW_VERSION, 0, 0, 1, [0] * 8, [0] * 8, [0] * 8, 0x26AC, 0x0011,
+            CAPABILITIES,
+            FLIGHT_SW_VERSION,
+            0,
+            0,
+            1,
+            [0] * 8,
+            [0] * 8,
+            [0] * 8,
+            0x26AC,
+            0x0011,
             0x52455343_00000000 + self.sysid,
         )
-
-
-    # ------------------------------------------------------------------ commands and modes
-    def _h_set_mode(self, msg, addr) -> None:
-        """SET_MODE as PX4 takes it: the DO_SET_MODE command it stands for, answered by its COMMAND_ACK."""
-        main, sub = px4_decode_custom_mode(msg.custom_mode)
-        with self.lock:
-            result = self._cmd_set_mode((float(msg.base_mode), float(main), float(sub)), mavlink.MAV_FRAME_GLOBAL, [])
-        self.send(self.mav.command_ack_encode(mavlink.MAV_CMD_DO_SET_MODE, result, 0, 0, msg.get_srcSystem(),
-                                              msg.get_srcComponent()), addr)
-
-    def _h_manual_control(self, msg, addr) -> None:
-        if msg.target == self.sysid:
-            self._manual_control_at = time.monotonic()
-
-    def _manual_control_present(self) -> bool:
-        t = self._manual_control_at
-        return t is not None and time.monotonic() - t < MANUAL_CONTROL_TIMEOUT_S
-
-    def _serve_commands(self) -> None:
-        c, t = self.commands, self.telemetry
-        t.serve_commands(c)
-        for cmd, handler in {
-            mavlink.MAV_CMD_COMPONENT_ARM_DISARM: self._cmd_arm_disarm,
-            mavlink.MAV_CMD_NAV_TAKEOFF: self._cmd_takeoff,
-            mavlink.MAV_CMD_NAV_LAND: lambda p, frame, reply: self._cmd_mode(MODE_LAND),
-            mavlink.MAV_CMD_NAV_RETURN_TO_LAUNCH: lambda p, frame, reply: self._cmd_mode(MODE_RTL),
-            mavlink.MAV_CMD_DO_SET_MODE: self._cmd_set_mode,
-            mavlink.MAV_CMD_DO_LAND_START: self._cmd_land_start,
-            mavlink.MAV_CMD_DO_REPOSITION: self._cmd_reposition,
-            mavlink.MAV_CMD_DO_CHANGE_SPEED: self._cmd_change_speed,
-            mavlink.MAV_CMD_MISSION_START: self._cmd_mission_start,
-            mavlink.MAV_CMD_DO_SET_MISSION_CURRENT: self._cmd_set_mission_current,
-            mavlink.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES:
-                lambda p, frame, reply: t.reply_with(mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION, reply),
-            mavlink.MAV_CMD_GET_HOME_POSITION:
-                lambda p, frame, reply: t.reply_with(mavlink.MAVLINK_MSG_ID_HOME_POSITION, reply),
-            mavlink.MAV_CMD_DO_SET_HOME: self._cmd_set_home,
-        }.items():
-            c.register(cmd, handler, needs=_NEEDS.get(cmd, ()))
-
-    def _cmd_arm_disarm(self, p, frame, reply) -> int:
-        f = self.flight
-        force = abs(p[1] - FORCE_MAGIC) < 0.5
-        if p[0] >= 0.5:
-            if f.armed:
-                return mavlink.MAV_RESULT_ACCEPTED
-            if not force and (f.in_air or f.battery < 0.05):
-                return mavlink.MAV_RESULT_DENIED
-            f.arm()
-            return mavlink.MAV_RESULT_ACCEPTED
-        if not f.armed:
-            return mavlink.MAV_RESULT_ACCEPTED
-        if f.in_air and not force:
-            return mavlink.MAV_RESULT_DENIED
-        f.disarm()
-        return mavlink.MAV_RESULT_ACCEPTED
-
-    def _cmd_takeoff(self, p, frame, reply) -> int:
-        f = self.flight
-        if not f.armed:
-            return mavlink.MAV_RESULT_TEMPORARILY_REJECTED
-        if finite(p[6]):
-            alt = (p[6] - self.geo.h0) if frame in GLOBAL_FRAMES_AMSL else p[6]
-            f.takeoff_alt = max(0.5, float(alt) - f.home[2])
-        else:
-            f.takeoff_alt = None
-        f.enter_mode(MODE_TAKEOFF)
-        return mavlink.MAV_RESULT_ACCEPTED
-
-    def _cmd_mode(self, mode) -> int:
-        self.flight.enter_mode(mode)
-        return mavlink.MAV_RESULT_ACCEPTED
-
-    def _cmd_set_mode(self, p, frame, reply) -> int:
-        if not int(p[0]) & mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
-            return mavlink.MAV_RESULT_DENIED
-        mode = normalise_mode(int(p[1]), int(p[2]) if finite(p[2]) else 0)
-        if mode == MODE_POSCTL and self.flight.armed and not self._manual_control_present():
-            return mavlink.MAV_RESULT_TEMPORARILY_REJECTED  # PX4: position mode needs manual control when armed
-        res = self.flight.mode_change_result(mode)
-        if res == mavlink.MAV_RESULT_ACCEPTED:
-            self.flight.enter_mode(mode)
-        return res
-
-    def _cmd_reposition(self, p, frame, reply) -> int:
-        f = self.flight
-        if not f.in_air:
-            return mavlink.MAV_RESULT_TEMPORARILY_REJECTED
-        tgt = f.pos.copy()
-        if finite(p[4]) and finite(p[5]):
-            tgt[0], tgt[1], _ = self.geo.to_enu(p[4], p[5], self.geo.h0)
-        if finite(p[6]):
-            tgt[2] = (p[6] - self.geo.h0) if frame in GLOBAL_FRAMES_AMSL else f.home[2] + p[6]
-        tgt[2] = max(tgt[2], 0.5)
-        if finite(p[0]) and p[0] > 0:
-            f.speed_override = float(p[0])
-        f.enter_mode(MODE_LOITER)
-        f.hold = tgt
-        return mavlink.MAV_RESULT_ACCEPTED
-
-    def _cmd_change_speed(self, p, frame, reply) -> int:
-        self.flight.change_speed(p[1])
-        return mavlink.MAV_RESULT_ACCEPTED
-
-    def _cmd_mission_start(self, p, frame, reply) -> int:
-        f = self.flight
-        items = f.missions[0]
-        if not items:
-            return mavlink.MAV_RESULT_DENIED
-        first = int(p[0]) if finite(p[0]) else 0
-        if 0 < first < len(items) or (first == 0 and f.mission_state == mavlink.MISSION_STATE_COMPLETE):
-            f.set_current(first)
-        f.enter_mode(MODE_MISSION)
-        return mavlink.MAV_RESULT_ACCEPTED
-
-    def _cmd_land_start(self, p, frame, reply) -> int:
-        """PX4's navigator: fly the mission on from the first item with a position after its (first)
-        DO_LAND_START marker; CANCELLED when the mission has no such landing sequence."""
-        f = self.flight
-        items = f.missions[0]
-        marks = [i for i, it in enumerate(items) if it.command == mavlink.MAV_CMD_DO_LAND_START]
-        nav = [i for i in range(marks[0] + 1, len(items)) if items[i].command <= mavlink.MAV_CMD_NAV_LAST] \
-            if marks else []
-        if not nav:
-            return MAV_RESULT_CANCELLED
-        f.set_current(nav[0])
-        f.enter_mode(MODE_MISSION)
-        return mavlink.MAV_RESULT_ACCEPTED
-
-    def _cmd_set_mission_current(self, p, frame, reply) -> int:
-        f = self.flight
-        seq = int(p[0]) if finite(p[0]) else -1
-        if seq != -1 and not 0 <= seq < len(f.missions[0]):
-            return mavlink.MAV_RESULT_DENIED
-        if seq != -1:
-            f.set_current(seq)
-        reply.append((self._mission_current_msg(), False))
-        return mavlink.MAV_RESULT_ACCEPTED
-
-    def _cmd_set_home(self, p, frame, reply) -> int:
-        f = self.flight
-        if f.in_air:
-            return mavlink.MAV_RESULT_DENIED
-        if p[0] >= 0.5:
-            f.home = f.pos.copy()
-        elif finite(p[4]) and finite(p[5]):
-            e, n, _ = self.geo.to_enu(p[4], p[5], self.geo.h0)
-            f.home = np.array([e, n, 0.0])
-        else:
-            return mavlink.MAV_RESULT_DENIED
-        reply.append((self._home_msg(), False))
-        return mavlink.MAV_RESULT_ACCEPTED
-
-
-# the command parameters (0-based) a handler needs finite; the others may be NaN ("not given")
-_NEEDS = {
-    mavlink.MAV_CMD_COMPONENT_ARM_DISARM: (0,),
-    mavlink.MAV_CMD_DO_SET_MODE: (0, 1),
-    mavlink.MAV_CMD_DO_CHANGE_SPEED: (1,),
-    mavlink.MAV_CMD_DO_SET_HOME: (0,),
-}
 
 
 def _wrap(a: float) -> float:
@@ -561,5 +368,9 @@ def _euler_to_quat(roll: float, pitch: float, yaw: float) -> tuple[float, float,
     cr, sr = math.cos(roll / 2), math.sin(roll / 2)
     cp, sp = math.cos(pitch / 2), math.sin(pitch / 2)
     cy, sy = math.cos(yaw / 2), math.sin(yaw / 2)
-    return (cr * cp * cy + sr * sp * sy, sr * cp * cy - cr * sp * sy,
-            cr * sp * cy + sr * cp * sy, cr * cp * sy - sr * sp * cy)
+    return (
+        cr * cp * cy + sr * sp * sy,
+        sr * cp * cy - cr * sp * sy,
+        cr * sp * cy + sr * cp * sy,
+        cr * cp * sy - sr * sp * cy,
+    )

@@ -1,7 +1,7 @@
 """Every bad input the command line meets: exit 2, one line naming the problem, no traceback,
 nothing started, nothing existing overwritten (DESIGN.md: command-line contract).
 
-Most cases run `controller.cli.main` in this process (the same entry point as the installed
+Most cases run `controller.cli.app.main` in this process (the same entry point as the installed
 command, without paying the torch import per case); the ones whose point is the process itself
 (the SITL and `run --sitl` must refuse before anything starts) are real subprocesses.
 """
@@ -17,7 +17,7 @@ from pathlib import Path
 
 import pytest
 
-from controller.cli import main
+from controller.cli.app import main
 from mavlink_bridge.recorder import Recorder
 from policies import checkpoint
 
@@ -26,8 +26,8 @@ from policies import checkpoint
 
 @pytest.fixture(scope="module")
 def files(tmp_path_factory) -> dict[str, Path]:
-    from controller.env import RescueEnv
-    from controller.train import _meta
+    from controller.decision.env import RescueEnv
+    from controller.learning.train import _meta
     from sitl.model.scenario import load
 
     d = tmp_path_factory.mktemp("bad-input")
@@ -50,9 +50,16 @@ def files(tmp_path_factory) -> dict[str, Path]:
             rec.raw("uav0", "rx", os.urandom(60))
     data = (d / "rec.mcap").read_bytes()
     (d / "cut.mcap").write_bytes(data[: len(data) // 2])
-    return {"dir": d, "empty": d / "empty-state.pt", "resume_empty": d / "resume-empty",
-            "trained": trained, "figs": figs, "stats": d / "stats.json", "rec": d / "rec.mcap",
-            "cut": d / "cut.mcap"}
+    return {
+        "dir": d,
+        "empty": d / "empty-state.pt",
+        "resume_empty": d / "resume-empty",
+        "trained": trained,
+        "figs": figs,
+        "stats": d / "stats.json",
+        "rec": d / "rec.mcap",
+        "cut": d / "cut.mcap",
+    }
 
 
 def _in_process(args: list[str], capsys) -> str:
@@ -66,8 +73,7 @@ def _in_process(args: list[str], capsys) -> str:
 
 
 def _subprocess(args: list[str]) -> str:
-    proc = subprocess.run([sys.executable, "-m", "controller.cli", *args], capture_output=True, text=True,
-                          timeout=60)
+    proc = subprocess.run([sys.executable, "-m", "controller.cli", *args], capture_output=True, text=True, timeout=60)
     assert proc.returncode == 2, proc.stderr[-2000:]
     lines = [ln for ln in proc.stderr.splitlines() if ln.strip()]
     assert len(lines) == 1 and "Traceback" not in proc.stderr, proc.stderr[-2000:]
@@ -84,38 +90,63 @@ IN_PROCESS = [
     (["evaluate", "--seed", "-1", "--scenario", "tiny"], "'--seed'"),
     (["train", "--seed", "-1", "--scenario", "tiny", "--out", "{dir}/t-seed"], "'--seed'"),
     (["evaluate", "--policy", "{empty}", "--scenario", "tiny"], "holds no learner state"),
-    (["train", "--algo", "maddpg", "--resume", "--out", "{resume_empty}", "--scenario", "tiny",
-      "--episodes", "1", "--worlds", "1"], "holds no learner state"),
+    (
+        [
+            "train",
+            "--algo",
+            "maddpg",
+            "--resume",
+            "--out",
+            "{resume_empty}",
+            "--scenario",
+            "tiny",
+            "--episodes",
+            "1",
+            "--worlds",
+            "1",
+        ],
+        "holds no learner state",
+    ),
     (["train", "--out", "/proc/nope", "--scenario", "tiny"], "--out = /proc/nope: cannot be created"),
     (["experiment", "fig10", "--out", "/proc/nope"], "--out = /proc/nope: cannot be created"),
     (["train", "--set", "batch=-1", "--scenario", "tiny", "--out", "{dir}/t-batch"], "batch = -1: must be ≥ 1"),
     (["train", "--set", "gamma=nan", "--scenario", "tiny", "--out", "{dir}/t-gamma"], "gamma = nan: must be a finite"),
-    (["train", "--algo", "mappo", "--set", "clip=-0.2", "--scenario", "tiny", "--out", "{dir}/t-clip"],
-     "clip = -0.2: must be > 0"),
+    (
+        ["train", "--algo", "mappo", "--set", "clip=-0.2", "--scenario", "tiny", "--out", "{dir}/t-clip"],
+        "clip = -0.2: must be > 0",
+    ),
     (["train", "--lr", "nan", "--scenario", "tiny", "--out", "{dir}/t-lr"], "'--lr': nan: must be a finite number"),
     (["train", "--bc-weight", "nan", "--scenario", "tiny", "--out", "{dir}/t-bc"], "'--bc-weight': nan"),
-    (["train", "--demos", "greedy", "--demo-weight", "inf", "--scenario", "tiny", "--out", "{dir}/t-dw"],
-     "'--demo-weight': inf"),
-    (["train", "--out", "{trained}", "--scenario", "tiny"], "already holds checkpoint.pt, policy.pt, scalars.csv; add --resume"),
+    (
+        ["train", "--demos", "greedy", "--demo-weight", "inf", "--scenario", "tiny", "--out", "{dir}/t-dw"],
+        "'--demo-weight': inf",
+    ),
+    (
+        ["train", "--out", "{trained}", "--scenario", "tiny"],
+        "already holds checkpoint.pt, policy.pt, scalars.csv; add --resume",
+    ),
     (["experiment", "fig10", "--out", "{figs}"], "already holds fig10.png; add --overwrite"),
     (["sweep", "--out", "{figs}"], "already holds sweep.csv; add --overwrite"),
     (["sweep", "--out", "/proc/nope/s"], "--out = /proc/nope/s: cannot be created"),
     (["replay", "{rec}", "--to", "999.1.1.1:14550"], "host '999.1.1.1' is not an IPv4 address"),
     (["replay", "{cut}", "--to", "127.0.0.1:9"], "cut short (no footer) (summarised and sent"),
-    (["run", "--connect", "udpin://10.9.9.9:14540", "--scenario", "tiny", "--policy", "greedy"],
-     "'10.9.9.9' is not an IPv4 address of this machine"),
-    (["run", "--connect", "udpin://127.0.0.1:70000", "--scenario", "tiny", "--policy", "greedy"],
-     "expected udpin://HOST:PORT"),
+    (
+        ["run", "--connect", "udpin://10.9.9.9:14540", "--scenario", "tiny", "--policy", "greedy"],
+        "'10.9.9.9' is not an IPv4 address of this machine",
+    ),
+    (
+        ["run", "--connect", "udpin://127.0.0.1:70000", "--scenario", "tiny", "--policy", "greedy"],
+        "expected udpin://HOST:PORT",
+    ),
     (["sitl", "--api-host", "999.1.1.1", "--scenario", "tiny"], "host '999.1.1.1' is not an IPv4 address"),
     (["run", "--sitl", "--policy", "{empty}", "--scenario", "tiny"], "holds no learner state"),
-    (["run", "--sitl", "--live", "--live-port", "70000", "--scenario", "tiny", "--policy", "greedy"],
-     "'--live-port'"),
-    (["run", "--sitl", "--live", "--live-port", "-1", "--scenario", "tiny", "--policy", "greedy"],
-     "'--live-port'"),
-    (["run", "--sitl", "--record", "/proc/nope/x.mcap", "--scenario", "tiny", "--policy", "greedy"],
-     "--record = /proc/nope/x.mcap: its folder /proc/nope cannot be created"),
-    (["run", "--sitl", "--gcs", "999.1.1.1:14550", "--scenario", "tiny", "--policy", "greedy"],
-     "host '999.1.1.1'"),
+    (["run", "--sitl", "--live", "--live-port", "70000", "--scenario", "tiny", "--policy", "greedy"], "'--live-port'"),
+    (["run", "--sitl", "--live", "--live-port", "-1", "--scenario", "tiny", "--policy", "greedy"], "'--live-port'"),
+    (
+        ["run", "--sitl", "--record", "/proc/nope/x.mcap", "--scenario", "tiny", "--policy", "greedy"],
+        "--record = /proc/nope/x.mcap: its folder /proc/nope cannot be created",
+    ),
+    (["run", "--sitl", "--gcs", "999.1.1.1:14550", "--scenario", "tiny", "--policy", "greedy"], "host '999.1.1.1'"),
 ]
 
 
@@ -150,8 +181,11 @@ def test_processes_refuse_before_starting(args, fragment, files):
 
 def test_nothing_existing_is_overwritten(files, capsys):
     """The refused cases above leave the files they would have replaced as they were."""
-    for args in (["train", "--out", str(files["trained"]), "--scenario", "tiny"],
-                 ["experiment", "fig10", "--out", str(files["figs"])], ["sweep", "--out", str(files["figs"])]):
+    for args in (
+        ["train", "--out", str(files["trained"]), "--scenario", "tiny"],
+        ["experiment", "fig10", "--out", str(files["figs"])],
+        ["sweep", "--out", str(files["figs"])],
+    ):
         _in_process(args, capsys)
     for name in ("checkpoint.pt", "policy.pt", "scalars.csv"):
         assert (files["trained"] / name).read_bytes() == b"precious " + name.encode()
@@ -161,7 +195,7 @@ def test_nothing_existing_is_overwritten(files, capsys):
 
 
 def test_an_empty_existing_folder_is_a_fine_train_out(tmp_path):
-    from controller.cli_checks import UsageProblem, train_out
+    from controller.cli.checks import UsageProblem, train_out
 
     assert train_out(tmp_path, resume=False) == tmp_path
     (tmp_path / "scalars.csv").write_text("episodes\n")
@@ -172,19 +206,22 @@ def test_an_empty_existing_folder_is_a_fine_train_out(tmp_path):
 # -- scenario files ----------------------------------------------------------------------------
 
 
-@pytest.mark.parametrize("body, fragment", [
-    ("[zone]\norigin_alt_m = nan\n", "zone.origin_alt_m = NaN: Input should be a finite number"),
-    ("[zone]\nwidth_m = inf\n", "zone.width_m = Infinity: Input should be a finite number"),
-    ("[zone]\norigin_alt_m = -20000.0\n", "zone.origin_alt_m = -20000.0"),
-    ("[zone]\nheight_m = 1e9\n", "zone.height_m"),
-    ("[uav]\ntx_power_w = [0.01, inf]\n", "uav.tx_power_w = [0.01, Infinity]: element 1"),
-    ("[uav]\nbattery_wh = -inf\n", "uav.battery_wh"),
-    ("[channel]\nnoise_dbm = nan\n", "channel.noise_dbm"),
-    ("[airship]\nposition_m = [100.0, 100.0, nan]\n", "airship.position_m"),
-    ("[ger]\ncount = 10000\n", "ger.count = 10000: Input should be less than or equal to 1000"),
-    ("[obstacles]\ncount = 100000\n", "obstacles.count"),
-    ("[subareas]\ncount = 5000\n", "subareas.count"),
-])
+@pytest.mark.parametrize(
+    "body, fragment",
+    [
+        ("[zone]\norigin_alt_m = nan\n", "zone.origin_alt_m = NaN: Input should be a finite number"),
+        ("[zone]\nwidth_m = inf\n", "zone.width_m = Infinity: Input should be a finite number"),
+        ("[zone]\norigin_alt_m = -20000.0\n", "zone.origin_alt_m = -20000.0"),
+        ("[zone]\nheight_m = 1e9\n", "zone.height_m"),
+        ("[uav]\ntx_power_w = [0.01, inf]\n", "uav.tx_power_w = [0.01, Infinity]: element 1"),
+        ("[uav]\nbattery_wh = -inf\n", "uav.battery_wh"),
+        ("[channel]\nnoise_dbm = nan\n", "channel.noise_dbm"),
+        ("[airship]\nposition_m = [100.0, 100.0, nan]\n", "airship.position_m"),
+        ("[ger]\ncount = 10000\n", "ger.count = 10000: Input should be less than or equal to 1000"),
+        ("[obstacles]\ncount = 100000\n", "obstacles.count"),
+        ("[subareas]\ncount = 5000\n", "subareas.count"),
+    ],
+)
 def test_scenario_validate_refuses_non_finite_and_out_of_range(tmp_path, body, fragment, capsys):
     path = tmp_path / "bad.toml"
     path.write_text(body)
@@ -205,7 +242,7 @@ def test_every_preset_is_still_valid():
 def test_a_sitl_child_that_exits_ends_the_flight_at_once():
     """`run --sitl` used to wait out MAVSDK's 30 s discovery and report "found UAVs []"; now the
     child's exit cancels the flight, and its error line is the run's error."""
-    from controller.runner import _SitlExited, _unless_sitl_exits
+    from controller.live.runner import _SitlExited, _unless_sitl_exits
 
     child = subprocess.Popen([sys.executable, "-c", "import sys; sys.exit(2)"])
 
@@ -225,16 +262,25 @@ def test_run_reports_the_sitl_childs_own_error(tmp_path):
     """A SITL child that refuses its command line (here a scenario path it cannot read, while the
     parent holds the resolved scenario) ends the run with the child's one line, not with MAVSDK's
     discovery time-out; nothing was heard or sent, so no stub recording is left."""
-    from controller.registry import resolve_policy
-    from controller.runner import run_episode
-    from sitl.model.scenario import load
     from ports import free_port_block
+
+    from controller.live.runner import RunOptions, run_episode
+    from controller.policy.registry import resolve_policy
+    from sitl.model.scenario import load
 
     scn = load("tiny")
     record = tmp_path / "run.mcap"
-    res = run_episode(scn, str(tmp_path / "gone.toml"), lambda: resolve_policy("greedy", scn, 0), "greedy",
-                      seed=0, slots=1, speedup=1.0, base_port=free_port_block(above=scn.uav.count, below=10),
-                      gcs=None, record=record, failures=[], log=lambda m: None)
+    options = RunOptions(
+        scn,
+        str(tmp_path / "gone.toml"),
+        lambda: resolve_policy("greedy", scn, 0),
+        "greedy",
+        record,
+        seed=0,
+        slots=1,
+        base_port=free_port_block(above=scn.uav.count, below=10),
+    )
+    res = run_episode(options, log=lambda m: None)
     assert res.error.startswith("the SITL exited with code 2: rescue-ctl: scenario "), res.error
     assert "gone.toml': no such file" in res.error and "MAVSDK found" not in res.error
     assert res.record is None and not record.exists()

@@ -25,14 +25,15 @@ import sys
 from pathlib import Path
 
 import pytest
-
-from controller.evaluate import evaluate
 from ports import free_port_block
+
+from controller.learning.evaluate import evaluate
 from sitl.model.scenario import load
 
 GOLDEN = Path(__file__).parent / "golden"
 POLICIES = ("local", "random", "nearest", "greedy", "oracle", "hg-maddpg", "maddpg", "mappo")
 SCENARIOS = ("paper-fig9", "default")
+
 
 @pytest.mark.parametrize("scenario", SCENARIOS)
 @pytest.mark.parametrize("policy", POLICIES)
@@ -74,9 +75,30 @@ def test_live_run_makes_the_stored_decisions(tmp_path):
     expected = json.loads((GOLDEN / "run-greedy-seed1.json").read_text())
     base = free_port_block(above=4, below=10)
     proc = subprocess.run(
-        [sys.executable, "-m", "controller.cli", "run", "--sitl", "--json", "--policy", "greedy", "--seed", "1",
-         "--speedup", "200", "--base-port", str(base), "--gcs", "none", "--record", str(tmp_path / "run.mcap")],
-        capture_output=True, text=True, timeout=300)
+        [
+            sys.executable,
+            "-m",
+            "controller.cli",
+            "run",
+            "--sitl",
+            "--json",
+            "--policy",
+            "greedy",
+            "--seed",
+            "1",
+            "--speedup",
+            "200",
+            "--base-port",
+            str(base),
+            "--gcs",
+            "none",
+            "--record",
+            str(tmp_path / "run.mcap"),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
     assert proc.returncode == 0, proc.stderr[-2000:]
     out = json.loads(proc.stdout)
     assert out["slot_model"] == expected["slot_model"]

@@ -6,8 +6,8 @@ import copy
 
 import numpy as np
 
-from controller.bench import _uav_loop_runner
-from controller.env import RescueEnv
+from controller.bench.figures import _uav_loop_runner
+from controller.decision.env import RescueEnv
 from sitl.model.scenario import load
 
 
@@ -21,8 +21,7 @@ def test_uav_loop_anchor_matches_the_batched_world():
     twin.reset()
     pushed = False
     for _ in range(scn.episode.slots):
-        actions = np.concatenate([rng_b.uniform(-1, 1, (1, 1, twin.act_size))
-                                  for _ in range(scn.uav.count)], axis=1)
+        actions = np.concatenate([rng_b.uniform(-1, 1, (1, 1, twin.act_size)) for _ in range(scn.uav.count)], axis=1)
         pushed |= bool(twin.step_action(actions).outcome.separation_pushed.any())
     assert not pushed  # the anchor skips the push; this seed never needs one
     assert env.world.done and twin.world.done

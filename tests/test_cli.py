@@ -9,13 +9,14 @@ from pathlib import Path
 
 import pytest
 
-from controller.evaluate import evaluate
+from controller.learning.evaluate import evaluate
 from sitl.model.scenario import PRESETS, load
 
 
 def cli(*args: str, timeout: float = 300) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "controller.cli", *args],
-                          capture_output=True, text=True, timeout=timeout)
+    return subprocess.run(
+        [sys.executable, "-m", "controller.cli", *args], capture_output=True, text=True, timeout=timeout
+    )
 
 
 def _one_line_error(result: subprocess.CompletedProcess) -> str:
@@ -30,13 +31,13 @@ def _one_line_error(result: subprocess.CompletedProcess) -> str:
     "body, expect",
     [
         ("[uav]\ncount = 3\nspeed = 30.0\n", ["uav.speed", "unknown key", "v_max"]),
-        ("[uav]\ncount = \"three\"\n", ["uav.count", '"three"', "integer"]),
+        ('[uav]\ncount = "three"\n', ["uav.count", '"three"', "integer"]),
         ("[uav]\nv_max = -5.0\n", ["uav.v_max", "-5.0", "greater than 0"]),
         ("[uav]\ncount = 0\n", ["uav.count", "0", "greater than or equal to 1"]),
         ("[uav]\ncount = 20\n", ["uav.count = 20", "subareas.count = 15"]),
         ("[uav]\ntx_power_w = [0.2, 0.1]\n", ["uav.tx_power_w", "low end 0.2 exceeds high end 0.1"]),
         ("[ger]\ncompute_hz = [-1.0, 5e12]\n", ["ger.compute_hz", "≥ 0"]),
-        ("[episode]\nlatency_mode = \"fast\"\n", ["episode.latency_mode", "'sum' or 'parallel'"]),
+        ('[episode]\nlatency_mode = "fast"\n', ["episode.latency_mode", "'sum' or 'parallel'"]),
         ("[[uav]]\n", ["uav"]),
         ("not toml = = 1\n", ["not valid TOML"]),
     ],
@@ -91,8 +92,7 @@ def test_bad_flags_exit_2_with_one_line(args, fragment):
 
 def test_local_latency_matches_the_closed_form():
     """Local-only mean latency = E[D]·E[C]/f_u = 38.5 s (closed form) within its 95 % interval."""
-    result = cli("evaluate", "--policy", "local", "--scenario", "default",
-                 "--episodes", "200", "--json")
+    result = cli("evaluate", "--policy", "local", "--scenario", "default", "--episodes", "200", "--json")
     assert result.returncode == 0, result.stderr
     report = json.loads(result.stdout)
     lat = report["metrics"]["latency_s"]
@@ -110,8 +110,9 @@ def test_local_latency_matches_the_closed_form():
 
 def test_p3_cost_orders_oracle_greedy_random_on_paper_fig9():
     scn = load("paper-fig9")
-    cost = {p: evaluate(scn, p, episodes=64, seed=1)["metrics"]["p3_cost"]["mean"]
-            for p in ("oracle", "greedy", "random")}
+    cost = {
+        p: evaluate(scn, p, episodes=64, seed=1)["metrics"]["p3_cost"]["mean"] for p in ("oracle", "greedy", "random")
+    }
     assert cost["oracle"] <= cost["greedy"] <= cost["random"], cost
 
 
@@ -139,8 +140,7 @@ def test_bench_quick_prints_ratios():
     names = [f["name"] for f in figures]
     assert any("env throughput paper-fig9" in n for n in names)
     assert any("area selection" in n for n in names)
-    for needle in ("SITL real-time factor", "MAVLink frames handled", "MCAP recorder throughput",
-                   "recording overhead"):
+    for needle in ("SITL real-time factor", "MAVLink frames handled", "MCAP recorder throughput", "recording overhead"):
         assert any(needle in n for n in names), (needle, names)
     for f in figures:
         assert f["ratio"] > 0 and f["value"] > 0 and f["anchor"] > 0

@@ -11,14 +11,12 @@ throughout:
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 import pytest
 
-from controller import areas as areas_mod
-from controller import queues
-from controller.observation import Decision, action_size, decode_action, encode_decision
+from controller.decision import areas as areas_mod
+from controller.decision import queues
+from controller.decision.observation import Decision, action_size, decode_action, encode_decision
 from sitl.model import channel, energy, geometry, latency, scenario
 from sitl.model.view import WorldView
 from sitl.model.world import ChannelDraws, link_gain
@@ -92,9 +90,7 @@ def test_s8_channel_gain():
     # With the numbers above: p = 0.967692 (45°), l^L = 1.426237e−8, l^NL = 4.488815e−10:
     #   0.967692·1.426237e−8 = 1.380158e−8;  0.032308·4.488815e−10 = 1.45025e−11
     #   sum = 1.381608e−8
-    assert channel.channel_gain(0.967692, 1.426237e-8, 4.488815e-10) == pytest.approx(
-        1.381608e-8, rel=REL
-    )
+    assert channel.channel_gain(0.967692, 1.426237e-8, 4.488815e-10) == pytest.approx(1.381608e-8, rel=REL)
 
 
 def test_dbm_to_w():
@@ -123,9 +119,7 @@ def _tiny_view(**over) -> WorldView:
     (5000, 15000), (15000, 15000), (25000, 15000). Tiny: 2 UAVs, 4 GERs: one in
     each of the cells 0–3, none in cells 4 and 5.
     """
-    scn = scenario.from_dict(
-        {"base": "tiny", "zone": {"width_m": 30000.0, "height_m": 20000.0}, **over.pop("scn", {})}
-    )
+    scn = scenario.from_dict({"base": "tiny", "zone": {"width_m": 30000.0, "height_m": 20000.0}, **over.pop("scn", {})})
     fields = dict(
         scenario=scn,
         grid=geometry.Grid(30000.0, 20000.0, 3, 2),
@@ -228,8 +222,7 @@ def test_s10_to_s14_chain():
     share = np.array([0.25, 0.9])
     t_local = latency.local_time(share, 8e11, 250.0, 5e12)
     t_remote = latency.remote_time(
-        latency.transmission_time(share, 8e11, 2e10),
-        latency.remote_compute_time(share, 8e11, 250.0, 1e13),
+        latency.transmission_time(share, 8e11, 2e10), latency.remote_compute_time(share, 8e11, 250.0, 1e13)
     )
     assert t_local == pytest.approx([10.0, 36.0])
     assert t_remote == pytest.approx([45.0, 6.0])
@@ -483,10 +476,7 @@ def test_s24_visited_never_chosen_even_with_tiny_candidate_span():
     # (1e11 − 2e11)/8 = −1.25e10, far below the +1e6 penalty. SPEC §8: 4 ≥ U = 2 unvisited
     # remain, so only unvisited cells may be chosen, and visited columns stay ≥ 1e6.
     visited = np.array([[True, False, True, False, False, False]])
-    view = _tiny_view(
-        visited=visited,
-        subarea_data_bits=np.array([[1e11, 2e11, 1e11, 2e11, 2e11, 2e11 + 8]]),
-    )
+    view = _tiny_view(visited=visited, subarea_data_bits=np.array([[1e11, 2e11, 1e11, 2e11, 2e11, 2e11 + 8]]))
     assert (areas_mod.area_costs(view)[0, :, [0, 2]] >= 1e6).all()
     pick = areas_mod.select_areas(view)[0]
     assert not visited[0, pick].any()
@@ -511,8 +501,9 @@ def test_grid_cell_of():
     # (0, 0) → 0; (15000, 20000) → col 1, row 1 → 6; (49999, 49999) → 4 + 2·5 = 14;
     # (50000, 50000) on the far edge → clipped to 14; (−5, −5) → 0; (45000, 100) → 4;
     # (100, 16700) → row 1 → 5
-    pts = np.array([[0, 0], [15000, 20000], [49999, 49999], [50000, 50000], [-5, -5],
-                    [45000, 100], [100, 16700]], float)
+    pts = np.array(
+        [[0, 0], [15000, 20000], [49999, 49999], [50000, 50000], [-5, -5], [45000, 100], [100, 16700]], float
+    )
     assert DEFAULT_GRID.cell_of(pts).tolist() == [0, 6, 14, 14, 0, 4, 5]
 
 
@@ -550,10 +541,15 @@ def test_circle_entry_hand_cases():
 
 
 def _hits(p0, p1, height, centre=(0.0, 0.0), radius=10.0):
-    return bool(geometry.segment_hits_cylinders(
-        np.array(p0, float), np.array(p1, float),
-        np.array([centre], float), np.array([radius]), np.array([height], float),
-    )[0])
+    return bool(
+        geometry.segment_hits_cylinders(
+            np.array(p0, float),
+            np.array(p1, float),
+            np.array([centre], float),
+            np.array([radius]),
+            np.array([height], float),
+        )[0]
+    )
 
 
 def test_segment_hits_cylinders_hand_cases():
@@ -602,8 +598,11 @@ def _seg_point_distance(a, b, p):
 
 def _plan(start, goal, centres, radii, blocking):
     return geometry.plan_path(
-        np.array([[start]], float), np.array([[goal]], float),
-        np.array([[centres]], float), np.array([[radii]], float), np.array([[blocking]], bool),
+        np.array([[start]], float),
+        np.array([[goal]], float),
+        np.array([[centres]], float),
+        np.array([[radii]], float),
+        np.array([[blocking]], bool),
     )[0, 0]
 
 
@@ -642,8 +641,7 @@ def test_plan_path_cut_before_a_second_disc():
     # Leg (395,105)–(605,105) enters the second disc at x = 400: t = 5/210 = .0238095;
     # cut at t − 1e−3 = .0228095 → x = 395 + .0228095·210 = 399.79; later vertices collapse.
     path = _plan((0, 0), (1000, 0), [(500, 0), (500, 105)], [100.0, 100.0], [True, True])
-    assert path == pytest.approx(np.array([[0, 0], [395, 105], [399.79, 105], [399.79, 105]]),
-                                 abs=1e-6)
+    assert path == pytest.approx(np.array([[0, 0], [395, 105], [399.79, 105], [399.79, 105]]), abs=1e-6)
     for k in range(3):
         for c in [(500, 0), (500, 105)]:
             assert _seg_point_distance(path[k], path[k + 1], c) >= 100.0
@@ -680,9 +678,7 @@ def test_s26_airship_and_share_bounds():
     #   the share input is clipped to 1 → ς = (1 + 1)/2 = 1
     # x₀ = [0.3, −0.2, 0.5, 0.4, 0.0], all valid → slot 2 (0.5); ς = 0.5
     mask = np.array([[[True, False, True], [False, False, False], [True, True, True]]])
-    x = np.array([[[-0.9, 1.0, -0.8, -0.3, -1.0],
-                   [1.0, 1.0, 1.0, -1.0, 1.5],
-                   [0.3, -0.2, 0.5, 0.4, 0.0]]])
+    x = np.array([[[-0.9, 1.0, -0.8, -0.3, -1.0], [1.0, 1.0, 1.0, -1.0, 1.5], [0.3, -0.2, 0.5, 0.4, 0.0]]])
     d = decode_action(x, mask)
     assert d.target.tolist() == [[3, 3, 2]]
     assert d.local_share[0] == pytest.approx([0.0, 1.0, 0.5])
@@ -695,8 +691,7 @@ def test_s26_encode_decision_round_trip():
     assert action_size(3) == 5
     dec = Decision(np.array([[0, 3, 2]]), np.array([[0.25, 1.0, 0.6]]))
     x = encode_decision(dec, 3)
-    assert x[0] == pytest.approx(np.array([[1, -1, -1, -1, -0.5], [-1, -1, -1, 1, 1],
-                                           [-1, -1, 1, -1, 0.2]]))
+    assert x[0] == pytest.approx(np.array([[1, -1, -1, -1, -0.5], [-1, -1, -1, 1, 1], [-1, -1, 1, -1, 0.2]]))
     back = decode_action(x, np.ones((1, 3, 3), bool))
     assert back.target.tolist() == [[0, 3, 2]]
     assert back.local_share[0] == pytest.approx([0.25, 1.0, 0.6])

@@ -8,12 +8,19 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from controller.baselines import make_policy
-from controller.env import RescueEnv
-from controller.evaluate import evaluate
-from controller.experiments import (
-    EVAL_SEED_OFFSET, EXPERIMENTS, LABELS, METHODS, PANELS, Budget, reward_of, run_experiment,
+from controller.decision.env import RescueEnv
+from controller.experiments.figures import (
+    EVAL_SEED_OFFSET,
+    EXPERIMENTS,
+    LABELS,
+    METHODS,
+    PANELS,
+    Budget,
+    reward_of,
+    run_experiment,
 )
+from controller.learning.evaluate import evaluate
+from controller.policy.baselines import make_policy
 from sitl.model.scenario import load
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
@@ -43,12 +50,27 @@ def test_fig9_files(fig9):
     out, paths = fig9
     _check_files(paths, out, "fig9")
     columns, rows = _rows(paths[1])
-    for col in ("panel", "parameter", "setting", "method", "seed", "eval_seed", "train_episodes",
-                "latency_s", "latency_s_lo", "latency_s_hi", "completion_rate", "n"):
+    for col in (
+        "panel",
+        "parameter",
+        "setting",
+        "method",
+        "seed",
+        "eval_seed",
+        "train_episodes",
+        "latency_s",
+        "latency_s_lo",
+        "latency_s_hi",
+        "completion_rate",
+        "n",
+    ):
         assert col in columns
-    expected = {(panel, sweep.show(v), m, "0")
-                for panel, sweep in zip("abc", PANELS["fig9"]) for v in sweep.quick_values
-                for m in METHODS}
+    expected = {
+        (panel, sweep.show(v), m, "0")
+        for panel, sweep in zip("abc", PANELS["fig9"])
+        for v in sweep.quick_values
+        for m in METHODS
+    }
     got = [(r["panel"], r["setting"], r["method"], r["seed"]) for r in rows]
     assert len(got) == len(set(got)) == len(expected)  # one row per (setting, method, seed)
     assert set(got) == expected
@@ -58,8 +80,7 @@ def test_fig9_files(fig9):
         assert 0.0 <= float(r["completion_rate"]) <= 1.0
         lat, lo, hi = float(r["latency_s"]), float(r["latency_s_lo"]), float(r["latency_s_hi"])
         assert 0.0 < lat and lo <= lat <= hi
-        assert (r["train_episodes"] == str(TINY.train_episodes)) == (r["method"] in
-                                                                      ("hg-maddpg", "maddpg", "mappo"))
+        assert (r["train_episodes"] == str(TINY.train_episodes)) == (r["method"] in ("hg-maddpg", "maddpg", "mappo"))
     md = paths[2].read_text()
     for m in METHODS:
         assert f"| {LABELS[m]} " in md or f" {LABELS[m]} |" in md
@@ -125,10 +146,15 @@ def test_unknown_experiment(tmp_path):
         run_experiment("fig11", tmp_path, quick=True, seeds=1)
 
 
-@pytest.mark.parametrize("fig, budget", [
-    ("fig5", TINY), ("fig6", TINY), ("fig8", TINY),
-    ("fig7", Budget(train_episodes=32, eval_episodes=8, worlds=16, checkpoints=2, quick=True)),
-])
+@pytest.mark.parametrize(
+    "fig, budget",
+    [
+        ("fig5", TINY),
+        ("fig6", TINY),
+        ("fig8", TINY),
+        ("fig7", Budget(train_episodes=32, eval_episodes=8, worlds=16, checkpoints=2, quick=True)),
+    ],
+)
 @pytest.mark.slow
 def test_training_figures_write_their_files(fig, budget, tmp_path):
     paths = run_experiment(fig, tmp_path, quick=True, seeds=1, budget=budget, log=lambda s: None)

@@ -16,11 +16,11 @@ from pathlib import Path
 
 import pytest
 from mcap.reader import make_reader
+from ports import free_port_block
 
-from controller.liveness import StallClock, all_silent, silent_uavs
+from controller.live.liveness import StallClock, all_silent, silent_uavs
 from mavlink_bridge.contract import DEFAULT_BASE_PORT, DEFAULT_GCS, port_plan, uav_port
 from mavlink_bridge.replay import summarise
-from ports import free_port_block
 
 CLI = [sys.executable, "-m", "controller.cli"]
 
@@ -61,13 +61,31 @@ def test_the_port_plan_stays_off_the_ground_station_port_for_any_fleet():
     assert [uav_port(DEFAULT_BASE_PORT, i) for i in (0, 9, 10)] == [14540, 14549, 14570]
 
 
-@pytest.mark.parametrize("args, needle", [
-    (["--base-port", "14545"], "uav5's port 14550 is the ground-station port"),
-    (["--base-port", "65530"], "must lie in 1024…65535"),
-])
+@pytest.mark.parametrize(
+    "args, needle",
+    [
+        (["--base-port", "14545"], "uav5's port 14550 is the ground-station port"),
+        (["--base-port", "65530"], "must lie in 1024…65535"),
+    ],
+)
 def test_a_port_plan_that_clashes_is_exit_2(args, needle, tmp_path):
-    proc = subprocess.run([*CLI, "run", "--sitl", "--scenario", "large", "--policy", "greedy",
-                           "--record", str(tmp_path / "r.mcap"), *args], capture_output=True, text=True, timeout=60)
+    proc = subprocess.run(
+        [
+            *CLI,
+            "run",
+            "--sitl",
+            "--scenario",
+            "large",
+            "--policy",
+            "greedy",
+            "--record",
+            str(tmp_path / "r.mcap"),
+            *args,
+        ],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
     assert proc.returncode == 2 and needle in proc.stderr, proc.stderr
     assert len(proc.stderr.strip().splitlines()) == 1 and not (tmp_path / "r.mcap").exists()
 
@@ -77,9 +95,26 @@ def test_a_port_in_use_is_exit_2_naming_it(tmp_path):
     taken = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     taken.bind(("127.0.0.1", base + 1))
     try:
-        proc = subprocess.run([*CLI, "run", "--sitl", "--scenario", "tiny", "--policy", "greedy", "--gcs", "none",
-                               "--base-port", str(base), "--record", str(tmp_path / "r.mcap")],
-                              capture_output=True, text=True, timeout=60)
+        proc = subprocess.run(
+            [
+                *CLI,
+                "run",
+                "--sitl",
+                "--scenario",
+                "tiny",
+                "--policy",
+                "greedy",
+                "--gcs",
+                "none",
+                "--base-port",
+                str(base),
+                "--record",
+                str(tmp_path / "r.mcap"),
+            ],
+            capture_output=True,
+            text=True,
+            timeout=60,
+        )
     finally:
         taken.close()
     assert proc.returncode == 2, proc.stderr
@@ -89,8 +124,22 @@ def test_a_port_in_use_is_exit_2_naming_it(tmp_path):
 
 # --------------------------------------------------------------------------- live runs
 def _run(tmp: Path, *extra: str, base: int, record: str = "run.mcap") -> list[str]:
-    return [*CLI, "run", "--sitl", "--scenario", "tiny", "--policy", "greedy", "--base-port", str(base),
-            "--gcs", "none", "--record", str(tmp / record), *extra]
+    return [
+        *CLI,
+        "run",
+        "--sitl",
+        "--scenario",
+        "tiny",
+        "--policy",
+        "greedy",
+        "--base-port",
+        str(base),
+        "--gcs",
+        "none",
+        "--record",
+        str(tmp / record),
+        *extra,
+    ]
 
 
 class _Lines(threading.Thread):
@@ -125,8 +174,12 @@ def test_a_stalled_controller_declares_no_uav_lost(tmp_path):
     """SIGSTOP of the controller for 3 s (twice LOST_AFTER_S) while its legs fly: every link falls
     silent at once and the sockets queue up; nothing is lost and the decisions stay the slot model's."""
     base = free_port_block(above=4, below=10)
-    proc = subprocess.Popen(_run(tmp_path, "--speedup", "50", "--slots", "2", "--json", base=base), stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True)
+    proc = subprocess.Popen(
+        _run(tmp_path, "--speedup", "50", "--slots", "2", "--json", base=base),
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     err, stdout = _Lines(proc.stderr), _Lines(proc.stdout)
     try:
         assert err.wait_for("slot 0: legs started", 120), "".join(err.lines)[-3000:]
@@ -154,8 +207,12 @@ def test_a_stalled_controller_declares_no_uav_lost(tmp_path):
 def test_every_uav_lost_is_one_line_exit_1_and_a_complete_recording(tmp_path):
     base = free_port_block(above=4, below=10)
     try:
-        proc = subprocess.run(_run(tmp_path, "--speedup", "200", "--fail", "uav0@slot1", "--fail", "uav1@slot1",
-                                   base=base), capture_output=True, text=True, timeout=300)
+        proc = subprocess.run(
+            _run(tmp_path, "--speedup", "200", "--fail", "uav0@slot1", "--fail", "uav1@slot1", base=base),
+            capture_output=True,
+            text=True,
+            timeout=300,
+        )
     except subprocess.TimeoutExpired as exc:
         pytest.fail(f"no end after 300 s: {(exc.stderr or b'')[-3000:]!r}")
     assert proc.returncode == 1, proc.stderr[-3000:]
@@ -172,8 +229,12 @@ def test_every_uav_lost_is_one_line_exit_1_and_a_complete_recording(tmp_path):
 @pytest.mark.interop
 def test_a_lost_uavs_task_fails_with_a_reason_and_its_area_returns_to_the_pool(tmp_path):
     base = free_port_block(above=4, below=10)
-    proc = subprocess.run(_run(tmp_path, "--speedup", "100", "--fail", "uav1@slot1", "--json", base=base),
-                          capture_output=True, text=True, timeout=300)
+    proc = subprocess.run(
+        _run(tmp_path, "--speedup", "100", "--fail", "uav1@slot1", "--json", base=base),
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
     assert proc.returncode == 0, proc.stderr[-3000:]
     s = json.loads(proc.stdout)["summary"]
     statuses = [list(zip(r["status"], r["reason"])) for r in s["slots"]]
@@ -190,11 +251,28 @@ def test_a_lost_uavs_task_fails_with_a_reason_and_its_area_returns_to_the_pool(t
 @pytest.mark.interop
 def test_a_killed_sitl_ends_connect_promptly_naming_the_silent_systems(tmp_path):
     base = free_port_block(above=4, below=10)
-    sitl = subprocess.Popen([*CLI, "sitl", "--scenario", "tiny", "--speedup", "20", "--base-port", str(base),
-                             "--gcs", "none"], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    run = subprocess.Popen([*CLI, "run", "--connect", f"udpin://127.0.0.1:{base}", "--scenario", "tiny",
-                            "--policy", "greedy", "--record", str(tmp_path / "c.mcap")],
-                           stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    sitl = subprocess.Popen(
+        [*CLI, "sitl", "--scenario", "tiny", "--speedup", "20", "--base-port", str(base), "--gcs", "none"],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
+    run = subprocess.Popen(
+        [
+            *CLI,
+            "run",
+            "--connect",
+            f"udpin://127.0.0.1:{base}",
+            "--scenario",
+            "tiny",
+            "--policy",
+            "greedy",
+            "--record",
+            str(tmp_path / "c.mcap"),
+        ],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     err = _Lines(run.stderr)
     try:
         assert err.wait_for("slot 0: legs started", 120), "".join(err.lines)[-3000:]
@@ -220,9 +298,23 @@ def test_a_killed_sitl_ends_connect_promptly_naming_the_silent_systems(tmp_path)
 @pytest.mark.interop
 def test_a_run_that_hears_nothing_leaves_no_stub(tmp_path):
     base = free_port_block(above=4, below=10)
-    proc = subprocess.run([*CLI, "run", "--connect", f"udpin://127.0.0.1:{base}", "--scenario", "tiny",
-                           "--policy", "greedy", "--record", str(tmp_path / "n.mcap")],
-                          capture_output=True, text=True, timeout=120)
+    proc = subprocess.run(
+        [
+            *CLI,
+            "run",
+            "--connect",
+            f"udpin://127.0.0.1:{base}",
+            "--scenario",
+            "tiny",
+            "--policy",
+            "greedy",
+            "--record",
+            str(tmp_path / "n.mcap"),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert proc.returncode == 1, proc.stderr[-2000:]
     assert not (tmp_path / "n.mcap").exists()
     assert "recording:" not in proc.stdout and "no recording kept" in proc.stdout
@@ -303,13 +395,33 @@ class LossyProxy(threading.Thread):
 def _connect_run(tmp: Path, name: str, sitl_args: list[str], proxy: dict | None = None) -> dict:
     base = free_port_block(above=4, below=10)
     outer = free_port_block(above=4, below=10) if proxy else base
-    sitl = subprocess.Popen([*CLI, "sitl", "--scenario", "tiny", "--speedup", "100", "--base-port", str(base),
-                             "--gcs", "none", *sitl_args], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    sitl = subprocess.Popen(
+        [*CLI, "sitl", "--scenario", "tiny", "--speedup", "100", "--base-port", str(base), "--gcs", "none", *sitl_args],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
     px = LossyProxy(base, outer, 2, **proxy) if proxy else None
     try:
-        run = subprocess.run([*CLI, "run", "--connect", f"udpin://127.0.0.1:{outer}", "--scenario", "tiny",
-                              "--policy", "nearest", "--slots", "2", "--record", str(tmp / f"{name}.mcap"), "--json"],
-                             capture_output=True, text=True, timeout=400)
+        run = subprocess.run(
+            [
+                *CLI,
+                "run",
+                "--connect",
+                f"udpin://127.0.0.1:{outer}",
+                "--scenario",
+                "tiny",
+                "--policy",
+                "nearest",
+                "--slots",
+                "2",
+                "--record",
+                str(tmp / f"{name}.mcap"),
+                "--json",
+            ],
+            capture_output=True,
+            text=True,
+            timeout=400,
+        )
     finally:
         sitl.terminate()
         sitl.wait(20)
@@ -335,9 +447,14 @@ def test_twenty_percent_loss_dup_and_reorder_give_the_loss_free_figures(tmp_path
     clean = _connect_run(tmp_path, "clean", [])
     assert clean["returncode"] == 0, clean["stderr"][-3000:]
     bad = {"loss": 0.2, "dup": 0.05, "reorder": 0.05}
-    runs = {"injector": _connect_run(tmp_path, "injector", ["--link-loss", "0.2", "--link-dup", "0.05",
-                                                            "--link-reorder", "0.05", "--link-seed", "7"]),
-            "proxy": _connect_run(tmp_path, "proxy", [], proxy={**bad, "seed": 7})}
+    runs = {
+        "injector": _connect_run(
+            tmp_path,
+            "injector",
+            ["--link-loss", "0.2", "--link-dup", "0.05", "--link-reorder", "0.05", "--link-seed", "7"],
+        ),
+        "proxy": _connect_run(tmp_path, "proxy", [], proxy={**bad, "seed": 7}),
+    }
     assert runs["proxy"]["proxy"]["lost"] > 100  # the proxy did drop what it should
     for name, out in runs.items():
         assert out["returncode"] == 0, (name, out["stderr"][-3000:])
@@ -354,12 +471,30 @@ def test_a_uav_silent_for_a_while_is_lost_then_readmitted(tmp_path):
     both ways): uav1 is lost, its task fails and its subarea stays unvisited; heard again, it is
     re-admitted at slot 1 and flies the rest of the episode."""
     base, outer = free_port_block(above=4, below=10), free_port_block(above=4, below=10)
-    sitl = subprocess.Popen([*CLI, "sitl", "--scenario", "tiny", "--speedup", "50", "--base-port", str(base),
-                             "--gcs", "none"], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    sitl = subprocess.Popen(
+        [*CLI, "sitl", "--scenario", "tiny", "--speedup", "50", "--base-port", str(base), "--gcs", "none"],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
     px = LossyProxy(base, outer, 2, loss=0.0, dup=0.0, reorder=0.0, seed=0)
-    run = subprocess.Popen([*CLI, "run", "--connect", f"udpin://127.0.0.1:{outer}", "--scenario", "tiny",
-                            "--policy", "greedy", "--record", str(tmp_path / "b.mcap"), "--json"],
-                           stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    run = subprocess.Popen(
+        [
+            *CLI,
+            "run",
+            "--connect",
+            f"udpin://127.0.0.1:{outer}",
+            "--scenario",
+            "tiny",
+            "--policy",
+            "greedy",
+            "--record",
+            str(tmp_path / "b.mcap"),
+            "--json",
+        ],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     err, stdout = _Lines(run.stderr), _Lines(run.stdout)
     try:
         assert err.wait_for("slot 0: legs started", 120), "".join(err.lines)[-3000:]
@@ -376,10 +511,16 @@ def test_a_uav_silent_for_a_while_is_lost_then_readmitted(tmp_path):
     text = "".join(err.lines)
     assert run.returncode == 0, text[-3000:]
     s = json.loads(out)["summary"]
-    assert s["lost"]["uav1"]["slot"] == 0 and s["lost"]["uav1"].get("readmitted_slot") == 1, (s["lost"], [(r["alive"], r["status"], r["reason"]) for r in s["slots"]], text[-2000:])
+    assert s["lost"]["uav1"]["slot"] == 0 and s["lost"]["uav1"].get("readmitted_slot") == 1, (
+        s["lost"],
+        [(r["alive"], r["status"], r["reason"]) for r in s["slots"]],
+        text[-2000:],
+    )
     first, rest = s["slots"][0], s["slots"][1:]
     assert (first["status"][1], first["reason"][1]) == ("failed", "uav lost")
-    assert all(r["alive"] == [True, True] and "failed" not in r["status"] for r in rest), [(r["alive"], r["status"], r["reason"]) for r in s["slots"]]
+    assert all(r["alive"] == [True, True] and "failed" not in r["status"] for r in rest), [
+        (r["alive"], r["status"], r["reason"]) for r in s["slots"]
+    ]
     assert "uav1 heard again: re-admitted at slot 1" in text, text
 
 
@@ -389,18 +530,40 @@ def test_two_sitls_on_one_base_port_are_named(tmp_path):
     """Two SITLs sending to the same base port: the relay keeps the first sender of each system and the
     controller names the links where a second one sends (in /events and on stderr)."""
     base = free_port_block(above=4, below=10)
-    sitls = [subprocess.Popen([*CLI, "sitl", "--scenario", "tiny", "--speedup", "50", "--base-port", str(base),
-                               "--gcs", "none"], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-             for _ in range(2)]
+    sitls = [
+        subprocess.Popen(
+            [*CLI, "sitl", "--scenario", "tiny", "--speedup", "50", "--base-port", str(base), "--gcs", "none"],
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.DEVNULL,
+        )
+        for _ in range(2)
+    ]
     try:
-        run = subprocess.run([*CLI, "run", "--connect", f"udpin://127.0.0.1:{base}", "--scenario", "tiny",
-                              "--policy", "greedy", "--slots", "1", "--record", str(tmp_path / "two.mcap")],
-                             capture_output=True, text=True, timeout=300)
+        run = subprocess.run(
+            [
+                *CLI,
+                "run",
+                "--connect",
+                f"udpin://127.0.0.1:{base}",
+                "--scenario",
+                "tiny",
+                "--policy",
+                "greedy",
+                "--slots",
+                "1",
+                "--record",
+                str(tmp_path / "two.mcap"),
+            ],
+            capture_output=True,
+            text=True,
+            timeout=300,
+        )
     finally:
         for p in sitls:
             p.terminate()
             p.wait(20)
     assert "Traceback" not in run.stderr
-    assert "two senders on one link, only the first is heard: uav0 (system 1 from 127.0.0.1:" in run.stderr, \
-        run.stderr[-3000:]
+    assert "two senders on one link, only the first is heard: uav0 (system 1 from 127.0.0.1:" in run.stderr, run.stderr[
+        -3000:
+    ]
     assert any(b"two senders on one link" in e for e in _events(tmp_path / "two.mcap"))

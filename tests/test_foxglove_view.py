@@ -12,7 +12,6 @@ import pytest
 from mavlink_bridge.recorder import Recorder
 from tests.test_recorder import _free_tcp_port, _WsClient, read_all
 
-
 _VIEWER_TYPES = {"boolean", "string", "number", "integer", "object", "array"}
 
 
@@ -48,8 +47,12 @@ def test_json_schemas_have_one_type_per_field_and_array_item():
 def test_summary_message_has_no_nulls():
     from mavlink_bridge.recorder import summary_message
 
-    summary = {"scenario": "tiny", "slots": [{"slot": 0, "latency_s": [1.5, None]}],
-               "mean_latency_s": float("nan"), "rejected": {}}
+    summary = {
+        "scenario": "tiny",
+        "slots": [{"slot": 0, "latency_s": [1.5, None]}],
+        "mean_latency_s": float("nan"),
+        "rejected": {},
+    }
     msg = summary_message(summary)
     assert msg["slots"][0]["latency_s"] == [1.5, 0.0] and msg["slots"][0]["answered"] == [True, False]
     assert (msg["mean_latency_s"], msg["answered"]) == (0.0, 1)
@@ -63,9 +66,19 @@ def test_every_channel_is_advertised_before_the_first_message(tmp_path):
     with Recorder(tmp_path / "early.mcap", live_port=port, vehicles=["uav0", "uav1"]):
         client = _WsClient(port)
         try:
-            expected = {"/mavlink/raw", "/scene", "/tf", "/events", "/uav0/fix", "/uav1/fix",
-                        "/controller/decisions", "/controller/latency", "/controller/queues",
-                        "/controller/summary", "/mavlink/decoded"}
+            expected = {
+                "/mavlink/raw",
+                "/scene",
+                "/tf",
+                "/events",
+                "/uav0/fix",
+                "/uav1/fix",
+                "/controller/decisions",
+                "/controller/latency",
+                "/controller/queues",
+                "/controller/summary",
+                "/mavlink/decoded",
+            }
             topics: set[str] = set()
             deadline = time.monotonic() + 10
             while not expected <= topics:
@@ -74,8 +87,7 @@ def test_every_channel_is_advertised_before_the_first_message(tmp_path):
                 if opcode == 1 and (msg := json.loads(payload))["op"] == "advertise":
                     topics |= {c["topic"] for c in msg["channels"]}
                     schemas = {c["topic"]: c.get("schemaName") for c in msg["channels"]}
-                    assert schemas.get("/controller/summary", "rescue.ControllerSummary") == \
-                        "rescue.ControllerSummary"
+                    assert schemas.get("/controller/summary", "rescue.ControllerSummary") == "rescue.ControllerSummary"
         finally:
             client.close()
 
@@ -85,11 +97,23 @@ def test_fleet_is_one_scene_and_one_transform_message_with_every_uav(tmp_path):
 
     path = tmp_path / "fleet.mcap"
     with Recorder(path, vehicles=["uav0", "uav1"]) as rec:
-        rec.scene(subareas=[(0, 0, 25000, 50000), (25000, 0, 50000, 50000)], gers=[(100.0, 100.0, 0.5)],
-                  airship=(25000.0, 25000.0, 600.0))
-        rec.fleet({"uav0": VehicleView((1000.0, 0.0, 50.0), track=[(0.0, 0.0, 50.0)], area=(0, 0, 25000, 50000),
-                                       link_to=(100.0, 100.0, 0.5), label="uav0 → ger0"),
-                   "uav1": VehicleView((30000.0, 5000.0, 50.0), track=[(30000.0, 0.0, 50.0)])})
+        rec.scene(
+            subareas=[(0, 0, 25000, 50000), (25000, 0, 50000, 50000)],
+            gers=[(100.0, 100.0, 0.5)],
+            airship=(25000.0, 25000.0, 600.0),
+        )
+        rec.fleet(
+            {
+                "uav0": VehicleView(
+                    (1000.0, 0.0, 50.0),
+                    track=[(0.0, 0.0, 50.0)],
+                    area=(0, 0, 25000, 50000),
+                    link_to=(100.0, 100.0, 0.5),
+                    label="uav0 → ger0",
+                ),
+                "uav1": VehicleView((30000.0, 5000.0, 50.0), track=[(30000.0, 0.0, 50.0)]),
+            }
+        )
     msgs = read_all(path)
     (tf,) = [v for t, _, v in msgs if t == "/tf"]
     assert [(x.child_frame_id, x.translation.x) for x in tf.transforms] == [("uav0", 1000.0), ("uav1", 30000.0)]
@@ -124,11 +148,14 @@ def test_trajectories_are_thinned_keeping_both_ends():
     assert thin(pts[:5], keep=100) == pts[:5]
 
 
-@pytest.mark.parametrize("offered, answered", [
-    ("foxglove.websocket.v1", "foxglove.websocket.v1"),  # Lichtblick, older Foxglove Studio
-    ("foxglove.sdk.v1", "foxglove.sdk.v1"),  # current Foxglove
-    ("foxglove.websocket.v1, foxglove.sdk.v1", "foxglove.sdk.v1"),
-])
+@pytest.mark.parametrize(
+    "offered, answered",
+    [
+        ("foxglove.websocket.v1", "foxglove.websocket.v1"),  # Lichtblick, older Foxglove Studio
+        ("foxglove.sdk.v1", "foxglove.sdk.v1"),  # current Foxglove
+        ("foxglove.websocket.v1, foxglove.sdk.v1", "foxglove.sdk.v1"),
+    ],
+)
 def test_live_view_takes_either_subprotocol_name(tmp_path, offered, answered):
     port = _free_tcp_port()
     with Recorder(tmp_path / "proto.mcap", live_port=port) as rec:

@@ -15,16 +15,35 @@ from pathlib import Path
 import pytest
 
 GOLDEN = Path(__file__).parent / "golden" / "help.txt"
-COMMANDS = [[], ["scenario"], ["scenario", "show"], ["scenario", "validate"], ["evaluate"], ["train"], ["sitl"],
-            ["run"], ["replay"], ["experiment"], ["sweep"], ["recover"], ["bench"]]
+COMMANDS = [
+    [],
+    ["scenario"],
+    ["scenario", "show"],
+    ["scenario", "validate"],
+    ["evaluate"],
+    ["train"],
+    ["sitl"],
+    ["run"],
+    ["replay"],
+    ["experiment"],
+    ["sweep"],
+    ["recover"],
+    ["bench"],
+]
 
 
 def help_text() -> str:
     env = {**os.environ, "COLUMNS": "120", "TERM": "dumb", "NO_COLOR": "1"}
     parts = []
     for words in COMMANDS:
-        proc = subprocess.run([sys.executable, "-m", "controller.cli", *words, "--help"], capture_output=True,
-                              text=True, env=env, cwd=Path(__file__).resolve().parent.parent, timeout=120)
+        proc = subprocess.run(
+            [sys.executable, "-m", "controller.cli", *words, "--help"],
+            capture_output=True,
+            text=True,
+            env=env,
+            cwd=Path(__file__).resolve().parent.parent,
+            timeout=120,
+        )
         parts.append(f"=== rescue-ctl {' '.join(words)} --help (exit {proc.returncode})\n{proc.stdout + proc.stderr}\n")
     return "".join(parts)
 

@@ -10,19 +10,17 @@ from __future__ import annotations
 
 import copy
 
-import pytest
-
 import numpy as np
+import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from controller.baselines import POLICIES, make_policy
-from controller.env import RescueEnv
+from controller.decision.env import RescueEnv
+from controller.policy.baselines import POLICIES, make_policy
 from sitl.model import geometry
 from sitl.model.scenario import from_dict, load
 
-SETTINGS = settings(max_examples=25, deadline=None, derandomize=True,
-                    suppress_health_check=[HealthCheck.too_slow])
+SETTINGS = settings(max_examples=25, deadline=None, derandomize=True, suppress_health_check=[HealthCheck.too_slow])
 
 
 @st.composite
@@ -52,8 +50,9 @@ def _rollout(scn, policy_name: str, seed: int, worlds: int = 4):
 
 
 @SETTINGS
-@given(scn=scenarios(), seed=st.integers(0, 2**31 - 1),
-       policy=st.sampled_from(["random", "nearest", "greedy", "oracle"]))
+@given(
+    scn=scenarios(), seed=st.integers(0, 2**31 - 1), policy=st.sampled_from(["random", "nearest", "greedy", "oracle"])
+)
 def test_slot_invariants(scn, seed, policy):
     env, steps = _rollout(scn, policy, seed)
     u, b, i = scn.uav.count, scn.subareas.count, scn.episode.slots
@@ -79,8 +78,11 @@ def test_slot_invariants(scn, seed, policy):
         tall = ctx.view.obstacle_height > scn.uav.altitude_m
         for k in range(o.path.shape[-2] - 1):
             hit, _, _ = geometry.circle_entry(
-                o.path[:, :, None, k], o.path[:, :, None, k + 1],
-                ctx.view.obstacle_xy[:, None], ctx.view.obstacle_radius[:, None])
+                o.path[:, :, None, k],
+                o.path[:, :, None, k + 1],
+                ctx.view.obstacle_xy[:, None],
+                ctx.view.obstacle_radius[:, None],
+            )
             assert not (hit & tall[:, None]).any()
         assert (o.distance <= scn.uav.v_max * scn.episode.slot_s + 1e-6).all()
         # Every leg stays inside the rescue zone.
@@ -132,8 +134,9 @@ def test_separation_stops_the_later_uav_on_its_own_path():
     from sitl.model.legs import _keep_separation
 
     # UAV 0: (0,0) → (1000,0); UAV 1: (1000,-1000) → (1000,0), both 1000 m long.
-    path = np.array([[[[0, 0], [0, 0], [0, 0], [1000, 0]]],
-                     [[[1000, -1000], [1000, -1000], [1000, -1000], [1000, 0]]]], float)[None]
+    path = np.array(
+        [[[[0, 0], [0, 0], [0, 0], [1000, 0]]], [[[1000, -1000], [1000, -1000], [1000, -1000], [1000, 0]]]], float
+    )[None]
     cum = geometry.path_lengths(path)
     distance = np.full((1, 2, 1), 1000.0)
     new, pushed = _keep_separation(path, cum, distance, 100.0, samples=1000)
@@ -151,8 +154,9 @@ def test_a_stopped_uav_is_costed_on_its_shorter_leg():
     stops ≥ D short, flies less and is charged less propulsion energy."""
     from sitl.model.world import ChannelDraws, evaluate_slot
 
-    scn = from_dict({"base": "tiny", "uav": {"start_xy": [[25000.0, 100.0], [25050.0, 36100.0]]},
-                     "obstacles": {"count": 0}}, "test")
+    scn = from_dict(
+        {"base": "tiny", "uav": {"start_xy": [[25000.0, 100.0], [25050.0, 36100.0]]}, "obstacles": {"count": 0}}, "test"
+    )
     view = RescueEnv(scn, 1, seed=0).world.view()
     areas = np.array([[4, 1]])  # centres (25000, 37500) and (25000, 12500): both out of reach
     target = np.full((1, 2, 1), scn.k_max)  # the airship: legs go to the cell centres
@@ -166,8 +170,7 @@ def test_a_stopped_uav_is_costed_on_its_shorter_leg():
     assert gap(kept) >= scn.uav.min_separation_m
     assert kept.distance[0, 1, 0] < free.distance[0, 1, 0]
     assert kept.e_prop[0, 1, 0] < free.e_prop[0, 1, 0]
-    on_leg = geometry.segment_distance(kept.end_xy[0, 1, 0], np.array([25050.0, 36100.0]),
-                                       np.array([25000.0, 12500.0]))
+    on_leg = geometry.segment_distance(kept.end_xy[0, 1, 0], np.array([25050.0, 36100.0]), np.array([25000.0, 12500.0]))
     assert on_leg < 1e-6  # stopped on its own leg, not pushed sideways
 
 
@@ -181,8 +184,7 @@ def test_planned_legs_are_the_legs_the_slot_model_flies():
     d = make_policy("random", 2)(env.context())
     target, share = d.target[..., None], np.clip(d.local_share, 0, 1)[..., None]
     legs = plan_legs(env.view, env.areas, target, share, keep_separation=True)
-    out = evaluate_slot(env.view, env.areas, target, share, ChannelDraws.mean(target.shape, scn),
-                        keep_separation=True)
+    out = evaluate_slot(env.view, env.areas, target, share, ChannelDraws.mean(target.shape, scn), keep_separation=True)
     assert (legs.path == out.path).all() and (legs.speed == out.speed).all()
     assert (legs.pushed == out.separation_pushed).all()
 
@@ -223,8 +225,8 @@ def test_airship_rule_per_task_equals_the_batched_rule():
 
 def test_a_lost_uav_keeps_its_area_and_the_others_are_matched_without_it():
     """The decision path with an alive mask: S24 over the live UAVs, a placeholder for the lost one."""
-    from controller.areas import select_areas
-    from controller.decision import decide
+    from controller.decision.areas import select_areas
+    from controller.decision.slot import decide
 
     scn = load("default")
     env = RescueEnv(scn, 1, seed=3)

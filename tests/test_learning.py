@@ -13,22 +13,20 @@ import pytest
 import torch
 from torch import nn
 
-from controller.env import RescueEnv
-from controller.learned import load_policy
-from controller.observation import Decision, decode_action, encode_decision
-from controller.train import make_learner, train
+from controller.decision.env import RescueEnv
+from controller.decision.observation import Decision, decode_action, encode_decision
+from controller.learning.train import train
+from controller.policy.learned import load_policy, make_learner
 from policies import checkpoint
 from policies.diffusion import Diffusion, vp_beta_schedule
 from policies.maddpg import MADDPG, MADDPGConfig
-from policies.nets import (AgentCandidateNet, AgentLinear, AgentMLP, choice_weights, decision_cloning_loss,
-                           frozen)
+from policies.nets import AgentCandidateNet, AgentLinear, AgentMLP, choice_weights, decision_cloning_loss, frozen
 from policies.replay import PrioritizedReplay
 from sitl.model.scenario import load
 
 
 def cli(*args: str) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "controller.cli", *args],
-                          capture_output=True, text=True, timeout=600)
+    return subprocess.run([sys.executable, "-m", "controller.cli", *args], capture_output=True, text=True, timeout=600)
 
 
 # -- networks ---------------------------------------------------------------------
@@ -214,13 +212,17 @@ def test_candidate_net_computes_its_formula_with_or_without_a_precomputed_lead()
     (w1, b1), (w2, b2), (w3, b3) = [(m.weight, m.bias) for m in (net.first, net.second, net.out)]
     pool = lambda x: x.masked_fill(~valid[None, ..., None], float("-inf")).amax(dim=2)  # noqa: E731
     h = torch.relu(torch.einsum("abci,aio->abco", z, w1) + b1[:, None])
-    g = torch.relu(torch.einsum("abci,aio->abco", torch.cat([h, pool(h)[:, :, None].expand_as(h)], -1), w2)
-                   + b2[:, None])
+    g = torch.relu(
+        torch.einsum("abci,aio->abco", torch.cat([h, pool(h)[:, :, None].expand_as(h)], -1), w2) + b2[:, None]
+    )
     per = torch.einsum("abci,aio->abco", g, w3) + b3[:, None]
     pooled_share = (torch.einsum("abi,aio->abo", pool(g), w3) + b3)[..., 1:]
     weights = torch.softmax(torch.randn(2, 5, 4), dim=-1)
-    for chosen, share in ((None, pooled_share), (weights, (weights * per[..., 1]).sum(-1, keepdim=True)),
-                          ("scores", (choice_weights(per[..., 0], valid) * per[..., 1]).sum(-1, keepdim=True))):
+    for chosen, share in (
+        (None, pooled_share),
+        (weights, (weights * per[..., 1]).sum(-1, keepdim=True)),
+        ("scores", (choice_weights(per[..., 0], valid) * per[..., 1]).sum(-1, keepdim=True)),
+    ):
         want = torch.cat([per[..., 0], share], dim=-1)
         torch.testing.assert_close(net(z, valid, chosen), want)
         torch.testing.assert_close(net(z[..., 6:], valid, chosen, lead=net.first_part(z[..., :6])), want)
@@ -231,7 +233,7 @@ def test_candidate_diffusion_samples_through_the_chain():
     k, own, per = 3, 4, 4  # obs = own 4 + 3 GER slots of (dx, dy, compute, valid)
     d = Diffusion(2, own + per * k, k + 2, steps=5, hidden=16, candidates=(own, per, 3))
     obs = torch.randn(2, 32, own + per * k)
-    obs[..., own + 3::per] = (torch.rand(2, 32, k) > 0.3).float()
+    obs[..., own + 3 :: per] = (torch.rand(2, 32, k) > 0.3).float()
     x = d.sample(obs, generator=torch.Generator().manual_seed(1))
     with torch.no_grad():
         x_ng = d.sample(obs, generator=torch.Generator().manual_seed(1))
@@ -343,6 +345,7 @@ def test_train_writes_a_loadable_checkpoint_and_resumes_exactly(tmp_path: Path):
     split = tmp_path / "split"
     train("hg-maddpg", scn, episodes=8, seed=3, out=split, worlds=4)
     train("hg-maddpg", scn, episodes=16, seed=3, out=split, worlds=4, resume=True)
+
     def untimed(path: Path) -> list[dict]:
         rows = list(csv.DictReader(path.open()))
         return [{k: v for k, v in r.items() if k not in ("charts/updates_per_s", "charts/wall_s")} for r in rows]
@@ -361,18 +364,26 @@ DECISION_CLONING = {"demo_loss": "decision", "lr_actor": 1e-3, "demo_q_filter": 
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("algo, extra", [
-    ("hg-maddpg", {}), ("maddpg", {}), ("maddpg", DECISION_CLONING),
-    ("hg-maddpg", {**DECISION_CLONING, "actor_net": "candidates", "candidate_share": "chosen",
-                   "diffusion_predict": "x0"})])
+@pytest.mark.parametrize(
+    "algo, extra",
+    [
+        ("hg-maddpg", {}),
+        ("maddpg", {}),
+        ("maddpg", DECISION_CLONING),
+        (
+            "hg-maddpg",
+            {**DECISION_CLONING, "actor_net": "candidates", "candidate_share": "chosen", "diffusion_predict": "x0"},
+        ),
+    ],
+)
 def test_demonstrations_seed_replay_and_clone_the_heuristic(tmp_path: Path, algo: str, extra: dict):
     """--demos greedy: its transitions are in the replay and the demonstration set, encoded so
     that they decode back to greedy's decisions, and the behaviour-cloning term is trained
     (S37 / squared error, or the decision loss through the sampler)."""
-    from controller.baselines import make_policy
-    from controller.env import RescueEnv
-    from controller.observation import decode_action
-    from controller.train import _store_demos, make_learner
+    from controller.decision.env import RescueEnv
+    from controller.decision.observation import decode_action
+    from controller.learning.train import _store_demos
+    from controller.policy.baselines import make_policy
 
     scn = load("tiny")
     learner = make_learner(algo, scn, 0, {"demo_weight": 1.0, "batch": 16, **extra})
@@ -383,6 +394,7 @@ def test_demonstrations_seed_replay_and_clone_the_heuristic(tmp_path: Path, algo
     d = make_policy("greedy")(env.context())
     back = decode_action(learner.demos["act"][:4], env.context().mask)
     assert (back.target == d.target).all() and np.allclose(back.local_share, d.local_share)
+
     def mean_loss() -> float:
         return float(np.mean([learner._demo_loss(q_filter=False)[0].item() for _ in range(20)]))
 
@@ -401,12 +413,30 @@ def test_demo_pretrain_clones_before_the_first_step(tmp_path: Path):
     """demo_pretrain: the critic and the cloning term train before any environment step, at
     demo_pretrain_lr; training then goes on at lr_actor, and policy-pretrained.pt is the clone."""
     scn, out = load("tiny"), tmp_path / "pre"
-    settings = {**DECISION_CLONING, "actor_net": "candidates", "candidate_share": "chosen",
-                "diffusion_predict": "x0", "batch": 16, "lr_actor": 1e-5, "demo_weight": 1.0,
-                "demo_pretrain": 60, "demo_pretrain_lr": 3e-3}
+    settings = {
+        **DECISION_CLONING,
+        "actor_net": "candidates",
+        "candidate_share": "chosen",
+        "diffusion_predict": "x0",
+        "batch": 16,
+        "lr_actor": 1e-5,
+        "demo_weight": 1.0,
+        "demo_pretrain": 60,
+        "demo_pretrain_lr": 3e-3,
+    }
     calls: list = []
-    row = train("hg-maddpg", scn, episodes=4, seed=0, out=out, worlds=4, overrides=settings,
-                demos="greedy", demo_episodes=8, progress=lambda n, r: calls.append((n, r.get("pretrain"))))
+    row = train(
+        "hg-maddpg",
+        scn,
+        episodes=4,
+        seed=0,
+        out=out,
+        worlds=4,
+        overrides=settings,
+        demos="greedy",
+        demo_episodes=8,
+        progress=lambda n, r: calls.append((n, r.get("pretrain"))),
+    )
     assert calls == [(0, 60), (4, None)]
     rows = list(csv.DictReader((out / "scalars.csv").open()))
     assert [r["episodes"] for r in rows] == ["0", "4"]
@@ -416,7 +446,7 @@ def test_demo_pretrain_clones_before_the_first_step(tmp_path: Path):
     assert meta["episodes"] == 0
     assert load_policy(str(out / "policy-pretrained.pt"), scn).algo == "hg-maddpg"
     # the same pre-training by hand: the cloning loss falls, and the learning rate comes back
-    from controller.train import _store_demos
+    from controller.learning.train import _store_demos
 
     learner = make_learner("hg-maddpg", scn, 0, settings)
     _store_demos(learner, scn, "greedy", episodes=8, worlds=4, seed=0)
@@ -451,8 +481,7 @@ def test_bad_checkpoints_are_clear_errors(tmp_path: Path):
 @pytest.mark.parametrize("algo", ["hg-maddpg", "maddpg", "mappo"])
 def test_cli_train_tiny_20_episodes(tmp_path: Path, algo: str):
     out = tmp_path / algo
-    r = cli("train", "--algo", algo, "--scenario", "tiny", "--episodes", "20", "--worlds", "4",
-            "--out", str(out))
+    r = cli("train", "--algo", algo, "--scenario", "tiny", "--episodes", "20", "--worlds", "4", "--out", str(out))
     assert r.returncode == 0, r.stderr
     for name in ("policy.pt", "checkpoint.pt", "scalars.csv"):
         assert (out / name).is_file()
@@ -460,8 +489,7 @@ def test_cli_train_tiny_20_episodes(tmp_path: Path, algo: str):
     assert len(rows) == 1 + 5
     last = dict(zip(rows[0].split(","), rows[-1].split(",")))
     assert int(last["charts/updates"]) > 0
-    r = cli("evaluate", "--policy", str(out / "policy.pt"), "--scenario", "tiny",
-            "--episodes", "8", "--json")
+    r = cli("evaluate", "--policy", str(out / "policy.pt"), "--scenario", "tiny", "--episodes", "8", "--json")
     assert r.returncode == 0, r.stderr
 
 
@@ -477,24 +505,28 @@ def test_cli_train_bad_input(tmp_path: Path):
     assert r.returncode == 2 and "hg-maddpg only" in r.stderr
     r = cli("train", "--lr", "-1", "--out", str(tmp_path))
     assert r.returncode == 2 and "--lr" in r.stderr
-    for bad, says in ((["--set", "nonsense=1"], "--set 'nonsense=1'"), (["--set", "gamma=high"], "gamma takes a float"),
-                      (["--set", "actor_net=transformer"], "actor_net 'transformer'"),
-                      (["--algo", "maddpg", "--set", "candidate_share=chosen"], "hg-maddpg's ε-network"),
-                      (["--set", "actor_shared=true"], "actor_shared needs actor_net 'candidates'"),
-                      (["--algo", "maddpg", "--set", "diffusion_predict=x0"], "hg-maddpg's ε-network"),
-                      (["--algo", "mappo", "--set", "demo_weight=1"], "mappo's settings"),
-                      (["--set", "demo_pretrain=100"], "add --demos"),
-                      (["--set", "demo_local_margin=-0.1"], "demo_local_margin = -0.1: must be ≥ 0")):
+    for bad, says in (
+        (["--set", "nonsense=1"], "--set 'nonsense=1'"),
+        (["--set", "gamma=high"], "gamma takes a float"),
+        (["--set", "actor_net=transformer"], "actor_net 'transformer'"),
+        (["--algo", "maddpg", "--set", "candidate_share=chosen"], "hg-maddpg's ε-network"),
+        (["--set", "actor_shared=true"], "actor_shared needs actor_net 'candidates'"),
+        (["--algo", "maddpg", "--set", "diffusion_predict=x0"], "hg-maddpg's ε-network"),
+        (["--algo", "mappo", "--set", "demo_weight=1"], "mappo's settings"),
+        (["--set", "demo_pretrain=100"], "add --demos"),
+        (["--set", "demo_local_margin=-0.1"], "demo_local_margin = -0.1: must be ≥ 0"),
+    ):
         r = cli("train", *bad, "--out", str(tmp_path / "set"))
         assert r.returncode == 2 and says in r.stderr and "Traceback" not in r.stderr, r.stderr
     assert not (tmp_path / "set").exists()
 
 
 def test_set_overrides_are_typed_by_the_config():
-    from controller.train import parse_overrides
+    from controller.policy.algorithms import parse_overrides
 
-    got = parse_overrides("hg-maddpg", ["gamma=0", "updates_per_step=16", "demo-q-filter=false",
-                                        "actor_net=candidates"])
+    got = parse_overrides(
+        "hg-maddpg", ["gamma=0", "updates_per_step=16", "demo-q-filter=false", "actor_net=candidates"]
+    )
     assert got == {"gamma": 0.0, "updates_per_step": 16, "demo_q_filter": False, "actor_net": "candidates"}
     assert isinstance(got["updates_per_step"], int) and isinstance(got["gamma"], float)
     assert parse_overrides("mappo", ["clip=0.1"]) == {"clip": 0.1}
@@ -503,8 +535,8 @@ def test_set_overrides_are_typed_by_the_config():
 @pytest.mark.parametrize("algo", ["hg-maddpg", "maddpg", "mappo"])
 def test_shipped_checkpoints_beat_random(algo: str):
     """Each shipped checkpoint loads on paper-fig9 and beats `random` on P3 cost."""
-    from controller.evaluate import evaluate
-    from controller.registry import checkpoint_path
+    from controller.learning.evaluate import evaluate
+    from controller.policy.names import checkpoint_path
 
     meta, _ = checkpoint.load(checkpoint_path(algo))
     assert meta["algo"] == algo and meta["scenario"] == "paper-fig9"
@@ -527,7 +559,7 @@ def test_shipped_actors_serve_every_fleet(algo: str, preset: str):
     """The shipped HG-MADDPG and MADDPG actors (trained on paper-fig9, cloned on tiny and large
     too) decide on scenarios of other U and K_max; there they beat `random` (the tables of
     docs/results.md compare them with local, greedy and the oracle on 100+ episodes)."""
-    from controller.evaluate import evaluate
+    from controller.learning.evaluate import evaluate
 
     scn = load(preset)
     learned = evaluate(scn, algo, episodes=16, seed=5)
@@ -540,8 +572,10 @@ def test_a_shared_actor_is_one_network_for_any_fleet_and_candidate_count():
     """actor_shared: one weight set (agents = 1) serves U = 2, K_max = 1 and U = 10, K_max = 6; the
     same observation row gives the same x₀ whichever fleet it sits in (parameters shared across
     agents, so no agent index enters)."""
-    for algo, extra in (("hg-maddpg", {"candidate_share": "chosen", "diffusion_predict": "x0"}),
-                        ("maddpg", {"candidate_share": "scored"})):
+    for algo, extra in (
+        ("hg-maddpg", {"candidate_share": "chosen", "diffusion_predict": "x0"}),
+        ("maddpg", {"candidate_share": "scored"}),
+    ):
         cfg = {"actor_net": "candidates", "actor_shared": True, "candidate_hidden": 16, **extra}
         small = make_learner(algo, load("tiny"), 0, cfg)
         big = make_learner(algo, load("large"), 1, cfg)
@@ -560,11 +594,21 @@ def test_fleet_demonstrations_clone_other_scenarios_into_one_actor(tmp_path: Pat
     """demo_scenarios: the shared actor also clones greedy on other fleets; the policy it writes
     loads on those (and any other) scenarios, where the non-shared one is exit 2."""
     out = tmp_path / "fleet"
-    over = {"actor_net": "candidates", "actor_shared": True, "candidate_hidden": 16, "candidate_share": "scored",
-            "demo_loss": "decision", "demo_weight": 1.0, "demo_pretrain": 6, "demo_scenarios": "large",
-            "batch": 32, "updates_per_step": 1}
-    train("maddpg", load("tiny"), episodes=4, seed=0, out=out, worlds=4, overrides=over,
-          demos="greedy", demo_episodes=4)
+    over = {
+        "actor_net": "candidates",
+        "actor_shared": True,
+        "candidate_hidden": 16,
+        "candidate_share": "scored",
+        "demo_loss": "decision",
+        "demo_weight": 1.0,
+        "demo_pretrain": 6,
+        "demo_scenarios": "large",
+        "batch": 32,
+        "updates_per_step": 1,
+    }
+    train(
+        "maddpg", load("tiny"), episodes=4, seed=0, out=out, worlds=4, overrides=over, demos="greedy", demo_episodes=4
+    )
     meta, state = checkpoint.load(out / "checkpoint.pt", full=True)
     assert state["learner"]["fleet_demos"]["large"]["obs"].shape[1:] == (10, 11 + 4 * load("large").k_max)
     for preset in ("large", "default"):
@@ -577,8 +621,17 @@ def test_fleet_demonstrations_clone_other_scenarios_into_one_actor(tmp_path: Pat
     from sitl.model.scenario import ScenarioError
 
     with pytest.raises(ScenarioError, match="nowhere"):
-        train("maddpg", load("tiny"), episodes=4, seed=0, out=tmp_path / "bad", worlds=4,
-              overrides={**over, "demo_scenarios": "large,nowhere"}, demos="greedy", demo_episodes=4)
+        train(
+            "maddpg",
+            load("tiny"),
+            episodes=4,
+            seed=0,
+            out=tmp_path / "bad",
+            worlds=4,
+            overrides={**over, "demo_scenarios": "large,nowhere"},
+            demos="greedy",
+            demo_episodes=4,
+        )
     assert not (tmp_path / "bad").exists()
 
 

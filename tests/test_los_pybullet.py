@@ -59,9 +59,7 @@ def build_scene(cid: int, centre: np.ndarray, radius: np.ndarray, height: np.nda
     p.resetSimulation(physicsClientId=cid)
     ids = []
     for (x, y), r, h in zip(centre, radius, height):
-        shape = p.createCollisionShape(
-            p.GEOM_CYLINDER, radius=float(r), height=float(h), physicsClientId=cid
-        )
+        shape = p.createCollisionShape(p.GEOM_CYLINDER, radius=float(r), height=float(h), physicsClientId=cid)
         ids.append(
             p.createMultiBody(
                 baseMass=0,
@@ -80,9 +78,7 @@ def bullet_cast(cid: int, p0: np.ndarray, p1: np.ndarray) -> np.ndarray:
     """
     out = np.empty(len(p0), dtype=np.int64)
     for s in range(0, len(p0), BATCH):
-        res = p.rayTestBatch(
-            p0[s : s + BATCH].tolist(), p1[s : s + BATCH].tolist(), physicsClientId=cid
-        )
+        res = p.rayTestBatch(p0[s : s + BATCH].tolist(), p1[s : s + BATCH].tolist(), physicsClientId=cid)
         assert len(res) == len(p0[s : s + BATCH]), "pybullet dropped rays from the batch"
         out[s : s + BATCH] = [r[0] for r in res]
     return out
@@ -123,10 +119,12 @@ def solid_hits(p0, p1, centre, radius, z_lo, z_hi) -> np.ndarray:
     miss2 = radius**2 - np.sum(closest * closest, axis=-1)  # ≥ 0 where the line meets the disc
     half = np.sqrt(np.maximum(miss2, 0.0) / safe)
     in_disc = np.sum(f * f, axis=-1) <= radius**2
-    lo = np.maximum(lo, np.where(still, np.where(in_disc, -np.inf, np.inf),
-                                 np.where(miss2 >= 0, t_star - half, np.inf)))
-    hi = np.minimum(hi, np.where(still, np.where(in_disc, np.inf, -np.inf),
-                                 np.where(miss2 >= 0, t_star + half, -np.inf)))
+    lo = np.maximum(
+        lo, np.where(still, np.where(in_disc, -np.inf, np.inf), np.where(miss2 >= 0, t_star - half, np.inf))
+    )
+    hi = np.minimum(
+        hi, np.where(still, np.where(in_disc, np.inf, -np.inf), np.where(miss2 >= 0, t_star + half, -np.inf))
+    )
     return lo <= hi
 
 
@@ -166,8 +164,7 @@ def _aimed(rng, n, centre, radius, height, surface: bool):
     else:
         rho = r * np.sqrt(rng.random(n))
         zt = rng.uniform(Z_MIN, h)
-    target = np.concatenate([c + rho[:, None] * np.stack([np.cos(theta), np.sin(theta)], -1),
-                             zt[:, None]], axis=-1)
+    target = np.concatenate([c + rho[:, None] * np.stack([np.cos(theta), np.sin(theta)], -1), zt[:, None]], axis=-1)
     start = np.concatenate([rng.uniform(0.0, SIDE, (n, 2)), rng.uniform(Z_MIN, Z_MAX, (n, 1))], -1)
     if surface:  # skim: nearly level through the target
         start[:, 2] = np.clip(zt + rng.uniform(-20, 20, n), Z_MIN, Z_MAX)
@@ -213,10 +210,13 @@ def make_segments(rng, centre, radius, height, n=N_SEG):
 def test_reference_agrees_with_known_cases():
     """Sanity of the reference itself on hand-worked segments (cylinder r 100, h 50 at 0)."""
     c, r, h = np.zeros((1, 2)), np.array([100.0]), np.array([50.0])
-    p0 = np.array([[-500, 0, 10], [-500, 0, 60], [0, 0, 200], [0, 150, 200], [-500, -500, 10],
-                   [-500, 0, 10], [-300, 0, 100]], float)
-    p1 = np.array([[500, 0, 10], [500, 0, 60], [0, 0, 60], [0, 150, 1], [500, 500, 10],
-                   [-200, 0, 10], [300, 0, 0.5]], float)
+    p0 = np.array(
+        [[-500, 0, 10], [-500, 0, 60], [0, 0, 200], [0, 150, 200], [-500, -500, 10], [-500, 0, 10], [-300, 0, 100]],
+        float,
+    )
+    p1 = np.array(
+        [[500, 0, 10], [500, 0, 60], [0, 0, 60], [0, 150, 1], [500, 500, 10], [-200, 0, 10], [300, 0, 0.5]], float
+    )
     want = np.array([True, False, False, False, True, False, True])
     np.testing.assert_array_equal(solid_hits(p0, p1, c, r, 0.0, h)[:, 0], want)
 
@@ -272,8 +272,7 @@ def test_numpy_los_matches_pybullet_raycast(bullet, seed):
     assert hits >= 0.25 * n_rob and misses >= 0.25 * n_rob, (hits, misses)
     bad = np.flatnonzero(robust & (~numpy_clear != bullet_blocked))
     detail = [
-        (p0[j].tolist(), p1[j].tolist(), "numpy_blocked", bool(~numpy_clear[j]),
-         "bullet_body", int(first_body[j]))
+        (p0[j].tolist(), p1[j].tolist(), "numpy_blocked", bool(~numpy_clear[j]), "bullet_body", int(first_body[j]))
         for j in bad[:5]
     ]
     assert ref_pairs_ok.all(), "numpy disagrees with the interval reference on robust pairs"
@@ -309,8 +308,7 @@ def single_case(draw):
     return np.array([[cx, cy]]), np.array([r]), np.array([h]), p0[None], p1[None]
 
 
-@settings(max_examples=150, derandomize=True, deadline=None,
-          suppress_health_check=[HealthCheck.filter_too_much])
+@settings(max_examples=150, derandomize=True, deadline=None, suppress_health_check=[HealthCheck.filter_too_much])
 @given(single_case())
 def test_single_cylinder_segment_matches_pybullet(bullet, case):
     centre, radius, height, p0, p1 = case

@@ -42,6 +42,7 @@ def _toy_rollout(learner: MAPPO, rng: np.random.Generator, worlds: int = 64, slo
 
 # -- GAE ------------------------------------------------------------------------------
 
+
 def test_gae_hand_worked():
     # r = (1, 2, 3), V = (0.5, 1.0, 1.5), γ = 0.9, λ = 0.5, terminal after slot 3:
     # δ₂ = 3 − 1.5 = 1.5                      A₂ = 1.5
@@ -56,8 +57,7 @@ def test_gae_hand_worked():
     np.testing.assert_allclose(ret, [5.23, 4.7, 3.0])
     # A terminal slot in the middle cuts the bootstrap: two episodes (1, 2) and (3).
     # A₁ = 2 − 1.0 = 1.0, A₀ = 1 + 0.9·1.0 − 0.5 + 0.45·1.0 = 1.85, A₂ = 1.5.
-    adv, _ = gae(np.array([1.0, 2.0, 3.0]), np.array([0.5, 1.0, 1.5]), 0.9, 0.5,
-                 done=np.array([False, True, True]))
+    adv, _ = gae(np.array([1.0, 2.0, 3.0]), np.array([0.5, 1.0, 1.5]), 0.9, 0.5, done=np.array([False, True, True]))
     np.testing.assert_allclose(adv, [1.85, 1.0, 1.5])
 
 
@@ -70,6 +70,7 @@ def test_gae_batched_axes_match_scalar():
 
 
 # -- value normalisation --------------------------------------------------------------
+
 
 def test_value_norm_round_trip_and_stats():
     norm = ValueNorm(U)
@@ -125,6 +126,7 @@ def test_value_head_tracks_returns_in_return_units():
 
 # -- acting ---------------------------------------------------------------------------
 
+
 def test_masked_targets_never_sampled():
     learner = MAPPO(U, N, K, SMALL, seed=0)
     with torch.no_grad():  # make the masked slots the actor's favourites
@@ -176,6 +178,7 @@ def test_bad_shapes_raise():
 
 # -- the clipped objective ------------------------------------------------------------
 
+
 def test_clipped_surrogate_gradient():
     adv = torch.tensor([1.0, -2.0, 0.5, 3.0])
     old = torch.tensor([-1.0, -0.5, -2.0, -0.1])
@@ -197,8 +200,12 @@ def test_ratio_is_one_before_the_first_step():
     ro = _toy_rollout(learner, np.random.default_rng(8), worlds=16)
     obs, valid, _ = learner._inputs(ro["obs"], ro["mask"])
     with torch.no_grad():
-        logprob, _ = learner.actor.evaluate(obs, valid, learner._to_agent_first(ro["target"], torch.int64),
-                                            learner._to_agent_first(ro["share"], torch.float32))
+        logprob, _ = learner.actor.evaluate(
+            obs,
+            valid,
+            learner._to_agent_first(ro["target"], torch.int64),
+            learner._to_agent_first(ro["share"], torch.float32),
+        )
     old = learner._to_agent_first(ro["logprob"], torch.float32)
     torch.testing.assert_close(torch.exp(logprob - old), torch.ones_like(old), atol=1e-5, rtol=0)
     logs = learner.update(ro)
@@ -207,6 +214,7 @@ def test_ratio_is_one_before_the_first_step():
 
 
 # -- learning and checkpoints ---------------------------------------------------------
+
 
 def test_learns_toy_problem():
     learner = MAPPO(U, N, K, SMALL, seed=0)
@@ -254,15 +262,21 @@ def test_shared_policy_runs():
 
 # -- the real environment -------------------------------------------------------------
 
+
 def test_one_episode_on_the_env():
-    from controller.env import RescueEnv
-    from controller.observation import Decision
+    from controller.decision.env import RescueEnv
+    from controller.decision.observation import Decision
     from sitl.model.scenario import load
 
     env = RescueEnv(load("tiny"), 8, seed=0)
     obs, mask = env.reset(seed=0)
-    learner = MAPPO(env.scenario.uav.count, env.obs_size, env.k_max,
-                    MAPPOConfig(hidden=64, gamma=env.scenario.episode.discount), seed=0)
+    learner = MAPPO(
+        env.scenario.uav.count,
+        env.obs_size,
+        env.k_max,
+        MAPPOConfig(hidden=64, gamma=env.scenario.episode.discount),
+        seed=0,
+    )
     keys = ("obs", "mask", "target", "share", "logprob", "value", "reward")
     ro = {k: [] for k in keys}
     done = False
@@ -279,3 +293,27 @@ def test_one_episode_on_the_env():
     logs = learner.update(rollout)
     assert all(np.isfinite(v) for k, v in logs.items() if k != "losses/explained_variance")
     assert logs["charts/updates"] > 0
+
+
+# -- settings' former names (policies/settings.py RENAMED) -----------------------------
+
+
+def test_a_state_with_the_former_setting_names_loads():
+    """Checkpoints written before MAPPOConfig took MADDPGConfig's names store actor_lr,
+    critic_lr and max_grad_norm; they still build and load the same learner."""
+    learner = MAPPO(U, N, K, MAPPOConfig(hidden=32, lr_actor=1e-3, grad_clip=5.0), seed=0)
+    state = learner.state_dict()
+    config = dict(state["config"])
+    former = {"lr_actor": "actor_lr", "lr_critic": "critic_lr", "grad_clip": "max_grad_norm"}
+    state["config"] = {former.get(k, k): v for k, v in config.items()}
+    restored = MAPPO.from_state_dict(state)
+    assert restored.config == learner.config
+    learner.load_state_dict(state)
+
+
+def test_former_and_current_name_of_one_setting_together_is_refused():
+    from policies.settings import current_names
+
+    assert current_names({"actor_lr": 1e-3, "clip": 0.1}) == {"lr_actor": 1e-3, "clip": 0.1}
+    with pytest.raises(ValueError, match="actor_lr and lr_actor name one setting"):
+        current_names({"lr_actor": 1e-3, "actor_lr": 1e-3})

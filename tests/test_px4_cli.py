@@ -1,6 +1,6 @@
 """`--autopilot px4` refuses what PX4 cannot fly, before anything starts: exit 2 and one line.
 
-In process (`controller.cli.main`, as tests/test_bad_input.py does) except where a PX4 has to be
+In process (`controller.cli.app.main`, as tests/test_bad_input.py does) except where a PX4 has to be
 started to find out (a build that does not start, an instance's port in use).
 """
 
@@ -11,9 +11,9 @@ import subprocess
 import sys
 
 import pytest
-
-from controller.cli import main
 from px4_build import SHARED, px4_build
+
+from controller.cli.app import main
 
 
 def _refused(args: list[str], capsys) -> str:
@@ -30,22 +30,35 @@ def no_build(tmp_path):
     return tmp_path / "not-px4"
 
 
-@pytest.mark.parametrize("args, fragment", [
-    (["sitl", "--autopilot", "ardupilot"], "use one of builtin, px4, px4-external"),
-    (["sitl", "--px4", "{nb}"], "--px4 applies to --autopilot px4"),
-    (["sitl", "--autopilot", "px4", "--scenario", "px4-tiny", "--px4", "{nb}"], "no PX4 SITL build there"),
-    (["sitl", "--autopilot", "px4", "--scenario", "tiny", "--px4", str(SHARED)], "beyond a PX4 quad"),
-    (["sitl", "--autopilot", "px4", "--scenario", "px4-tiny", "--speedup", "8", "--px4", str(SHARED)],
-     "at most 5× with 2 instances"),
-    (["sitl", "--autopilot", "px4", "--scenario", "px4-tiny", "--base-port", "15000", "--px4", str(SHARED)],
-     "PX4's own ports"),
-    (["sitl", "--autopilot", "px4", "--scenario", "px4-tiny", "--signing-key", "k", "--px4", str(SHARED)],
-     "unsigned"),
-    (["run", "--sitl", "--autopilot", "px4", "--scenario", "px4-tiny", "--policy", "greedy", "--px4", "{nb}"],
-     "no PX4 SITL build there"),
-    (["run", "--sitl", "--autopilot", "px4", "--scenario", "tiny", "--policy", "greedy", "--px4", str(SHARED)],
-     "use --scenario px4-tiny"),
-])
+@pytest.mark.parametrize(
+    "args, fragment",
+    [
+        (["sitl", "--autopilot", "ardupilot"], "use one of builtin, px4, px4-external"),
+        (["sitl", "--px4", "{nb}"], "--px4 applies to --autopilot px4"),
+        (["sitl", "--autopilot", "px4", "--scenario", "px4-tiny", "--px4", "{nb}"], "no PX4 SITL build there"),
+        (["sitl", "--autopilot", "px4", "--scenario", "tiny", "--px4", str(SHARED)], "beyond a PX4 quad"),
+        (
+            ["sitl", "--autopilot", "px4", "--scenario", "px4-tiny", "--speedup", "8", "--px4", str(SHARED)],
+            "at most 5× with 2 instances",
+        ),
+        (
+            ["sitl", "--autopilot", "px4", "--scenario", "px4-tiny", "--base-port", "15000", "--px4", str(SHARED)],
+            "PX4's own ports",
+        ),
+        (
+            ["sitl", "--autopilot", "px4", "--scenario", "px4-tiny", "--signing-key", "k", "--px4", str(SHARED)],
+            "unsigned",
+        ),
+        (
+            ["run", "--sitl", "--autopilot", "px4", "--scenario", "px4-tiny", "--policy", "greedy", "--px4", "{nb}"],
+            "no PX4 SITL build there",
+        ),
+        (
+            ["run", "--sitl", "--autopilot", "px4", "--scenario", "tiny", "--policy", "greedy", "--px4", str(SHARED)],
+            "use --scenario px4-tiny",
+        ),
+    ],
+)
 def test_bad_px4_options_are_one_line_and_exit_2(args, fragment, no_build, capsys, monkeypatch):
     monkeypatch.delenv("RESCUE_PX4_DIR", raising=False)
     line = _refused([a.format(nb=no_build) for a in args], capsys)
@@ -54,8 +67,7 @@ def test_bad_px4_options_are_one_line_and_exit_2(args, fragment, no_build, capsy
 
 def test_no_build_named_anywhere_says_where_to_name_one(capsys, monkeypatch):
     monkeypatch.delenv("RESCUE_PX4_DIR", raising=False)
-    assert "--px4 DIR or $RESCUE_PX4_DIR" in _refused(["sitl", "--autopilot", "px4", "--scenario", "px4-tiny"],
-                                                      capsys)
+    assert "--px4 DIR or $RESCUE_PX4_DIR" in _refused(["sitl", "--autopilot", "px4", "--scenario", "px4-tiny"], capsys)
 
 
 @pytest.mark.slow
@@ -70,9 +82,32 @@ def test_a_build_that_does_not_start_is_refused_and_leaves_nothing(tmp_path):
     px4.write_text("#!/bin/sh\necho 'ERROR [px4] this build cannot run here'\nexit 1\n")
     px4.chmod(0o755)
     record = tmp_path / "run.mcap"
-    proc = subprocess.run([sys.executable, "-m", "controller.cli", "run", "--sitl", "--autopilot", "px4",
-                           "--px4", str(build), "--scenario", "px4-tiny", "--policy", "greedy", "--gcs", "none",
-                           "--speedup", "5", "--record", str(record)], capture_output=True, text=True, timeout=120)
+    proc = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "controller.cli",
+            "run",
+            "--sitl",
+            "--autopilot",
+            "px4",
+            "--px4",
+            str(build),
+            "--scenario",
+            "px4-tiny",
+            "--policy",
+            "greedy",
+            "--gcs",
+            "none",
+            "--speedup",
+            "5",
+            "--record",
+            str(record),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     lines = [ln for ln in proc.stderr.splitlines() if ln.strip()]
     assert proc.returncode == 2 and "Traceback" not in proc.stderr, proc.stderr[-2000:]
     # `run` announces itself first; the refusal is then one line: PX4 itself was the thing that could not start
@@ -91,8 +126,9 @@ def test_an_instance_port_in_use_is_refused(capsys, monkeypatch):
     except OSError:
         pytest.skip("udp 18571 is taken on this host already")
     try:
-        line = _refused(["sitl", "--autopilot", "px4", "--scenario", "px4-tiny", "--speedup", "5",
-                         "--px4", str(build)], capsys)
+        line = _refused(
+            ["sitl", "--autopilot", "px4", "--scenario", "px4-tiny", "--speedup", "5", "--px4", str(build)], capsys
+        )
     finally:
         s.close()
     assert "udp port 18571" in line and "in use" in line, line

@@ -13,11 +13,11 @@ import subprocess
 import sys
 
 import pytest
+from px4_build import px4_build
 
 from mavlink_bridge.contract import AUTOPILOT_COMPID, PAYLOAD_COMPID
 from mavlink_bridge.dialect import rescue as mavlink
 from mavlink_bridge.replay import iter_raw
-from px4_build import px4_build
 
 pytestmark = [pytest.mark.interop, pytest.mark.slow]
 
@@ -36,9 +36,34 @@ def px4_run(tmp_path_factory):
         pytest.skip("a PX4 SITL of another rescue-ctl run is up on this host (instances 0, 1 are taken)")
     record = tmp_path_factory.mktemp("px4") / "run.mcap"
     proc = subprocess.run(
-        [sys.executable, "-m", "controller.cli", "run", "--sitl", "--autopilot", "px4", "--px4", str(build),
-         "--scenario", "px4-tiny", "--policy", "greedy", "--slots", "2", "--speedup", "5", "--gcs", "none",
-         "--json", "--record", str(record)], capture_output=True, text=True, timeout=420)
+        [
+            sys.executable,
+            "-m",
+            "controller.cli",
+            "run",
+            "--sitl",
+            "--autopilot",
+            "px4",
+            "--px4",
+            str(build),
+            "--scenario",
+            "px4-tiny",
+            "--policy",
+            "greedy",
+            "--slots",
+            "2",
+            "--speedup",
+            "5",
+            "--gcs",
+            "none",
+            "--json",
+            "--record",
+            str(record),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=420,
+    )
     return {"proc": proc, "record": record, "build": build}
 
 

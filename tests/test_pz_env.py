@@ -1,4 +1,4 @@
-"""The PettingZoo wrapper of the MDP (controller/pz_env.py)."""
+"""The PettingZoo wrapper of the MDP (controller/learning/pz_env.py)."""
 
 from __future__ import annotations
 
@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from pettingzoo.test import parallel_api_test
 
-from controller.pz_env import RescuePZEnv
+from controller.learning.pz_env import RescuePZEnv
 from sitl.model.scenario import load
 
 PRESETS = ["tiny", "default"]

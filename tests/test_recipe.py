@@ -9,16 +9,17 @@ from pathlib import Path
 
 import pytest
 
-from controller import recipe
-from controller.train import config_class
+from controller.learning import recipe
+from controller.policy.algorithms import check_config
 from policies import checkpoint
 
 CHECKPOINTS = Path(__file__).resolve().parents[1] / "policies" / "checkpoints"
 
 
 def cli(*args: str, timeout: float = 300) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "controller.cli", *args],
-                          capture_output=True, text=True, timeout=timeout)
+    return subprocess.run(
+        [sys.executable, "-m", "controller.cli", *args], capture_output=True, text=True, timeout=timeout
+    )
 
 
 @pytest.mark.parametrize("algo", ["hg-maddpg", "maddpg"])
@@ -29,7 +30,7 @@ def test_shipped_recipe_is_the_shipped_checkpoints_run(algo):
     assert r.run["algo"] == meta["algo"] == algo
     assert (r.run["scenario"], r.run["episodes"], r.run["seed"]) == (meta["scenario"], meta["episodes"], meta["seed"])
     assert r.run.get("worlds", 16) == meta["worlds"]
-    assert asdict(config_class(algo)(algo=algo, **r.learner)) == state["learner"]["config"]
+    assert asdict(check_config(algo, r.learner)) == state["learner"]["config"]
     assert r.run["demos"] == "greedy" and r.run["demo_episodes"] == 500
     assert state["learner"]["config"]["actor_shared"] and meta["shape"]["layout"] == [11, 4, 3]
 
@@ -42,8 +43,19 @@ def test_shipped_recipes_listed():
 def test_train_with_shipped_recipe_and_overrides(tmp_path):
     """Explicit options and --set override the recipe; the rest of it reaches the checkpoint."""
     out = tmp_path / "run"
-    res = cli("train", "--recipe", "shipped-hg-maddpg", "--episodes", "16", "--demo-episodes", "16",
-              "--set", "demo_pretrain=10", "--out", str(out))
+    res = cli(
+        "train",
+        "--recipe",
+        "shipped-hg-maddpg",
+        "--episodes",
+        "16",
+        "--demo-episodes",
+        "16",
+        "--set",
+        "demo_pretrain=10",
+        "--out",
+        str(out),
+    )
     assert res.returncode == 0, res.stderr
     assert "trained hg-maddpg on paper-fig9: 16 episodes" in res.stdout
     meta, state = checkpoint.load(out / "policy.pt")
@@ -59,10 +71,14 @@ BAD = [
     ("unknown.toml", 'algo = "maddpg"\nepisodez = 10\n', "unknown key 'episodez'"),
     ("type.toml", 'algo = "maddpg"\nepisodes = "many"\n', "episodes = 'many': expected an int"),
     ("learner-key.toml", 'algo = "maddpg"\n[learner]\nbatchsize = 3\n', "learner.batchsize: not a setting of maddpg"),
-    ("learner-type.toml", 'algo = "maddpg"\n[learner]\ndemo_q_filter = 1\n', "learner.demo_q_filter = 1: expected a bool"),
+    (
+        "learner-type.toml",
+        'algo = "maddpg"\n[learner]\ndemo_q_filter = 1\n',
+        "learner.demo_q_filter = 1: expected a bool",
+    ),
     ("learner-value.toml", 'algo = "hg-maddpg"\n[learner]\nactor_net = "cnn"\n', "actor_net 'cnn'"),
     ("algo.toml", 'algo = "ppo"\n', "algo must be one of"),
-    ("toml.toml", 'algo = \n', "not valid TOML"),
+    ("toml.toml", "algo = \n", "not valid TOML"),
 ]
 
 

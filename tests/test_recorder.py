@@ -58,11 +58,15 @@ def mavlink_frames() -> list[bytes]:
     for sysid in (1, 2):
         mav = common.MAVLink(None, srcSystem=sysid, srcComponent=1)
         msgs = [
-            common.MAVLink_heartbeat_message(common.MAV_TYPE_QUADROTOR, common.MAV_AUTOPILOT_PX4,
-                                             common.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, 0,
-                                             common.MAV_STATE_ACTIVE, 3),
-            common.MAVLink_global_position_int_message(1000, 473977418, 85455939, 550000, 50000,
-                                                       120, -40, 3, 9000),
+            common.MAVLink_heartbeat_message(
+                common.MAV_TYPE_QUADROTOR,
+                common.MAV_AUTOPILOT_PX4,
+                common.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
+                0,
+                common.MAV_STATE_ACTIVE,
+                3,
+            ),
+            common.MAVLink_global_position_int_message(1000, 473977418, 85455939, 550000, 50000, 120, -40, 3, 9000),
             common.MAVLink_attitude_message(1000, 0.1, -0.2, 1.5, 0.01, 0.02, 0.03),
         ]
         for msg in msgs:
@@ -78,20 +82,32 @@ def test_round_trip_every_method(tmp_path):
         rec.raw("uav0", "rx", b"\x01\x02\x03", t=t0)
         rec.raw("uav0", "tx", b"\x04\x05", t=t0 + 0.1)
         rec.raw("uav1", "rx", b"\x06", t=t0 + 0.2)
-        rec.json("/controller/decisions", {"slot": 0, "area": [1, 2], "target": [0, 3],
-                                           "target_name": ["ger0", "airship"], "local_share": [0.25, 1.0]},
-                 t=t0 + 0.3)
-        rec.json("/controller/latency", {"slot": 0, "latency_s": [0.5, None], "success": [True, False]},
-                 t=t0 + 0.4)
-        rec.json("/controller/latency", {"slot": 1, "latency_s": [1.0, 2.0], "success": [True, True]},
-                 t=t0 + 0.5)
+        rec.json(
+            "/controller/decisions",
+            {
+                "slot": 0,
+                "area": [1, 2],
+                "target": [0, 3],
+                "target_name": ["ger0", "airship"],
+                "local_share": [0.25, 1.0],
+            },
+            t=t0 + 0.3,
+        )
+        rec.json("/controller/latency", {"slot": 0, "latency_s": [0.5, None], "success": [True, False]}, t=t0 + 0.4)
+        rec.json("/controller/latency", {"slot": 1, "latency_s": [1.0, 2.0], "success": [True, True]}, t=t0 + 0.5)
         rec.json("/custom", {"nan": float("nan"), "n": 3}, t=t0 + 0.55)
         rec.location("uav0", 47.397742, 8.545594, 550.0, t=t0 + 0.6)
-        rec.scene(obstacles=[(100.0, 200.0, 30.0, 80.0)], subareas=[(0, 0, 500, 500), (500, 0, 1000, 500)],
-                  gers=[(10.0, 20.0, 0.0), (30.0, 40.0, 1.0)],
-                  trajectories={"uav0": [(0, 0, 50), (10, 0, 50), (20, 5, 50)]}, t=t0 + 0.7)
-        rec.transforms({"uav0": (1.0, 2.0, 50.0, 0.0, 0.0, 0.7071068, 0.7071068),
-                        "uav1": (-1.0, 0.0, 40.0, 0.0, 0.0, 0.0, 1.0)}, t=t0 + 0.8)
+        rec.scene(
+            obstacles=[(100.0, 200.0, 30.0, 80.0)],
+            subareas=[(0, 0, 500, 500), (500, 0, 1000, 500)],
+            gers=[(10.0, 20.0, 0.0), (30.0, 40.0, 1.0)],
+            trajectories={"uav0": [(0, 0, 50), (10, 0, 50), (20, 5, 50)]},
+            t=t0 + 0.7,
+        )
+        rec.transforms(
+            {"uav0": (1.0, 2.0, 50.0, 0.0, 0.0, 0.7071068, 0.7071068), "uav1": (-1.0, 0.0, 40.0, 0.0, 0.0, 0.0, 1.0)},
+            t=t0 + 0.8,
+        )
         rec.log("warning", "uav1 link lost", t=t0 + 0.9)
         assert rec.counts == {("uav0", "rx"): 1, ("uav0", "tx"): 1, ("uav1", "rx"): 1}
 
@@ -112,8 +128,9 @@ def test_round_trip_every_method(tmp_path):
         by_topic.setdefault(topic, []).append(value)
 
     raw = by_topic["/mavlink/raw"]
-    assert [(f.data, f.link, f.DESCRIPTOR.enum_types_by_name["Direction"].values_by_number[f.direction].name)
-            for f in raw] == [(b"\x01\x02\x03", "uav0", "RX"), (b"\x04\x05", "uav0", "TX"), (b"\x06", "uav1", "RX")]
+    assert [
+        (f.data, f.link, f.DESCRIPTOR.enum_types_by_name["Direction"].values_by_number[f.direction].name) for f in raw
+    ] == [(b"\x01\x02\x03", "uav0", "RX"), (b"\x04\x05", "uav0", "TX"), (b"\x06", "uav1", "RX")]
     assert raw[1].time_unix_nano == 1_700_000_000_100_000_000
 
     assert by_topic["/controller/decisions"][0]["target_name"] == ["ger0", "airship"]
@@ -180,12 +197,14 @@ def test_several_threads_write_one_file(tmp_path):
     path = tmp_path / "threads.mcap"
     n, links = 2000, ["uav0", "uav1", "uav2", "uav3"]
     with Recorder(path) as rec:
+
         def work(link: str) -> None:
             for i in range(n):
                 rec.raw(link, "rx", link.encode() + i.to_bytes(4, "little"))
                 if i % 100 == 0:
                     rec.json("/controller/queues", {"slot": i, "queue_wh": [float(i)], "energy_wh": [1.0]})
                     rec.location(link, 47.0, 8.0, 500.0 + i)
+
         threads = [threading.Thread(target=work, args=(link,)) for link in links]
         for th in threads:
             th.start()
@@ -236,8 +255,9 @@ WRITER = textwrap.dedent("""
 
 def test_sigkill_leaves_file_readable_up_to_last_flush(tmp_path):
     path, flush_s = tmp_path / "killed.mcap", 0.3
-    proc = subprocess.Popen([sys.executable, "-c", WRITER, str(path), str(flush_s)],
-                            stdout=subprocess.PIPE, cwd=REPO, text=True)
+    proc = subprocess.Popen(
+        [sys.executable, "-c", WRITER, str(path), str(flush_s)], stdout=subprocess.PIPE, cwd=REPO, text=True
+    )
     try:
         assert proc.stdout.readline().strip() == "50"
         # At ~100 frames/s a 1 MiB chunk takes minutes to fill, so frames seen on disk while the
@@ -346,17 +366,22 @@ class _WsClient:
     def __init__(self, port: int, protocol: str = "foxglove.sdk.v1"):
         self.sock = socket.create_connection(("127.0.0.1", port), timeout=10)
         key = base64.b64encode(os.urandom(16)).decode()
-        self.sock.sendall((
-            f"GET / HTTP/1.1\r\nHost: 127.0.0.1:{port}\r\nUpgrade: websocket\r\nConnection: Upgrade\r\n"
-            f"Sec-WebSocket-Key: {key}\r\nSec-WebSocket-Version: 13\r\n"
-            f"Sec-WebSocket-Protocol: {protocol}\r\n\r\n").encode())
+        self.sock.sendall(
+            (
+                f"GET / HTTP/1.1\r\nHost: 127.0.0.1:{port}\r\nUpgrade: websocket\r\nConnection: Upgrade\r\n"
+                f"Sec-WebSocket-Key: {key}\r\nSec-WebSocket-Version: 13\r\n"
+                f"Sec-WebSocket-Protocol: {protocol}\r\n\r\n"
+            ).encode()
+        )
         self.buf = b""
         while b"\r\n\r\n" not in self.buf:
             self.buf += self.sock.recv(4096)
         head, _, self.buf = self.buf.partition(b"\r\n\r\n")
         self.status = head.split(b"\r\n")[0].decode()
-        self.headers = {k.strip().lower(): v.strip() for k, _, v in
-                        (line.decode().partition(":") for line in head.split(b"\r\n")[1:])}
+        self.headers = {
+            k.strip().lower(): v.strip()
+            for k, _, v in (line.decode().partition(":") for line in head.split(b"\r\n")[1:])
+        }
 
     def _read(self, n: int) -> bytes:
         while len(self.buf) < n:
@@ -409,8 +434,9 @@ def test_live_view_serves_the_recorded_channels(tmp_path):
                     msg = json.loads(payload)
                     if msg["op"] == "advertise":
                         channels |= {c["topic"]: c["id"] for c in msg["channels"]}
-            client.send_text(json.dumps({"op": "subscribe",
-                                         "subscriptions": [{"id": 7, "channelId": channels["/events"]}]}))
+            client.send_text(
+                json.dumps({"op": "subscribe", "subscriptions": [{"id": 7, "channelId": channels["/events"]}]})
+            )
             # Subscriptions land asynchronously: log until the message comes back.
             received = None
             while received is None:
@@ -474,7 +500,8 @@ def test_layout_files_are_consistent_with_foxglove_schema(uavs):
     foxglove-sdk layout model knows for that panel, plus both apps' title keys."""
     import foxglove.layouts as fl
 
-    from mavlink_bridge.foxglove_layout import FILES, layout as build
+    from mavlink_bridge.foxglove_layout import FILES
+    from mavlink_bridge.foxglove_layout import layout as build
 
     layout = json.loads(FILES[uavs].read_text())
     assert layout == build(uavs), "regenerate with: python -m mavlink_bridge.foxglove_layout"
@@ -483,8 +510,13 @@ def test_layout_files_are_consistent_with_foxglove_schema(uavs):
     in_tabs = [tab["layout"] for pid, cfg in configs.items() if pid.startswith("Tab!") for tab in cfg["tabs"]]
     assert sorted(_panels(layout["layout"]) + in_tabs) == sorted(configs)
 
-    known = {"map": fl.MapConfig, "3D": fl.ThreeDeeConfig, "Plot": fl.PlotConfig,
-             "RosOut": fl.LogConfig, "RawMessages": fl.RawMessagesConfig}
+    known = {
+        "map": fl.MapConfig,
+        "3D": fl.ThreeDeeConfig,
+        "Plot": fl.PlotConfig,
+        "RosOut": fl.LogConfig,
+        "RawMessages": fl.RawMessagesConfig,
+    }
     kinds = {pid.split("!")[0] for pid in configs}
     assert kinds == set(known) | {"Tab"}
     for pid, cfg in configs.items():
@@ -498,10 +530,21 @@ def test_layout_files_are_consistent_with_foxglove_schema(uavs):
             assert {_snake(k) for k in series} <= {f.name for f in dataclasses.fields(fl.PlotSeries)}
 
     text = json.dumps(layout)
-    for topic in ("/uav0/fix", "/scene", "/scene/fleet", "/controller/latency.latency_s",
-                  "/controller/queues.queue_wh", "/controller/queues.energy_wh", "/controller/queues.budget_wh",
-                  "/controller/latency.completion", "/controller/decisions.local_share", "/events",
-                  "/mavlink/raw", "/mavlink/decoded", "/controller/summary"):
+    for topic in (
+        "/uav0/fix",
+        "/scene",
+        "/scene/fleet",
+        "/controller/latency.latency_s",
+        "/controller/queues.queue_wh",
+        "/controller/queues.energy_wh",
+        "/controller/queues.budget_wh",
+        "/controller/latency.completion",
+        "/controller/decisions.local_share",
+        "/events",
+        "/mavlink/raw",
+        "/mavlink/decoded",
+        "/controller/summary",
+    ):
         assert topic in text
     assert f"latency_s[{uavs - 1}]" in text and f"latency_s[{uavs}]" not in text
     assert configs["3D!scene"]["followTf"] == "map"

@@ -15,7 +15,7 @@ import pytest
 from mcap.reader import SeekingReader
 from mcap.stream_reader import StreamReader
 
-from controller.cli import main
+from controller.cli.app import main
 from mavlink_bridge.recorder import Recorder
 from mavlink_bridge.replay import summarise
 from tests.ports import free_port_block
@@ -63,8 +63,11 @@ def _recording(path: Path, n: int = 400) -> None:
     with Recorder(path, metadata={"scenario": "tiny"}, vehicles=["uav0"]) as rec:
         for i in range(n):
             rec.raw("uav0", "rx", os.urandom(40), t=1_700_000_000 + i * 0.01)
-            rec.json("/controller/queues", {"slot": i, "queue_wh": [0.5], "energy_wh": [1.0], "budget_wh": 2.0},
-                     t=1_700_000_000 + i * 0.01)
+            rec.json(
+                "/controller/queues",
+                {"slot": i, "queue_wh": [0.5], "energy_wh": [1.0], "budget_wh": 2.0},
+                t=1_700_000_000 + i * 0.01,
+            )
             if i == n // 2:
                 rec._writer.flush()  # two chunks: a cut in the second keeps the first
 
@@ -74,7 +77,7 @@ def test_truncated_file_recovers_every_whole_chunk(capsys, tmp_path):
     _recording(whole)
     data = whole.read_bytes()
     cut = tmp_path / "cut.mcap"
-    cut.write_bytes(data[:int(len(data) * 0.8)])  # inside the second chunk (or the summary)
+    cut.write_bytes(data[: int(len(data) * 0.8)])  # inside the second chunk (or the summary)
     flushed = _streamed(cut)
     assert 0 < len(flushed) < 800
 
@@ -96,12 +99,15 @@ def test_complete_file_is_copied_whole(capsys, tmp_path):
     assert _indexed(out) == _streamed(whole) and len(_streamed(whole)) == 100
 
 
-@pytest.mark.parametrize("content, words", [
-    (b"", "not an MCAP recording (an empty file)"),
-    (b"PK\x03\x04 a zip file, not a recording" * 10, "not an MCAP recording (no MCAP magic"),
-    (b"\x89MCAP0\r\n", "nothing recoverable"),
-    (b"\x89MCAP0\r\n" + b"\xff" * 64, "nothing recoverable"),
-])
+@pytest.mark.parametrize(
+    "content, words",
+    [
+        (b"", "not an MCAP recording (an empty file)"),
+        (b"PK\x03\x04 a zip file, not a recording" * 10, "not an MCAP recording (no MCAP magic"),
+        (b"\x89MCAP0\r\n", "nothing recoverable"),
+        (b"\x89MCAP0\r\n" + b"\xff" * 64, "nothing recoverable"),
+    ],
+)
 def test_bad_input_is_exit_2_with_one_line(capsys, tmp_path, content, words):
     bad = tmp_path / "bad.mcap"
     bad.write_bytes(content)
@@ -132,9 +138,30 @@ def test_kill_9_of_a_real_run_recovers_every_flushed_message(capsys, tmp_path):
     record = tmp_path / "killed.mcap"
     base = free_port_block(above=4, below=10)
     proc = subprocess.Popen(
-        [sys.executable, "-m", "controller.cli", "run", "--sitl", "--scenario", "tiny", "--policy", "greedy",
-         "--speedup", "20", "--base-port", str(base), "--gcs", "none", "--record", str(record)],
-        cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, process_group=0)
+        [
+            sys.executable,
+            "-m",
+            "controller.cli",
+            "run",
+            "--sitl",
+            "--scenario",
+            "tiny",
+            "--policy",
+            "greedy",
+            "--speedup",
+            "20",
+            "--base-port",
+            str(base),
+            "--gcs",
+            "none",
+            "--record",
+            str(record),
+        ],
+        cwd=ROOT,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+        process_group=0,
+    )
     try:
         deadline = time.monotonic() + 180
         while not (record.exists() and summarise(record)["decisions"] >= 1):

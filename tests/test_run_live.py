@@ -23,16 +23,26 @@ from pathlib import Path
 import numpy as np
 import pytest
 from mcap.reader import make_reader
-
-from controller.liveness import LOST_AFTER_S
-from mavlink_bridge.dialect import rescue as mavlink
 from ports import free_port_block
+
+from controller.live.liveness import LOST_AFTER_S
+from mavlink_bridge.dialect import rescue as mavlink
 from mavlink_bridge.replay import iter_raw, summarise
 
 pytestmark = [pytest.mark.slow, pytest.mark.interop]
 
-REQUIRED_TOPICS = {"/mavlink/raw", "/mavlink/decoded", "/uav0/fix", "/uav1/fix", "/scene", "/tf",
-                   "/controller/decisions", "/controller/queues", "/controller/latency", "/events"}
+REQUIRED_TOPICS = {
+    "/mavlink/raw",
+    "/mavlink/decoded",
+    "/uav0/fix",
+    "/uav1/fix",
+    "/scene",
+    "/tf",
+    "/controller/decisions",
+    "/controller/queues",
+    "/controller/latency",
+    "/events",
+}
 
 
 class GroundStation(threading.Thread):
@@ -66,8 +76,24 @@ class GroundStation(threading.Thread):
 
 
 def _run_cmd(tmp: Path, *extra: str, base: int, gcs: str = "none", record: Path | None = None) -> list[str]:
-    return [sys.executable, "-m", "controller.cli", "run", "--sitl", "--scenario", "tiny", "--policy", "greedy",
-            "--base-port", str(base), "--gcs", gcs, "--record", str(record or tmp / "run.mcap"), *extra]
+    return [
+        sys.executable,
+        "-m",
+        "controller.cli",
+        "run",
+        "--sitl",
+        "--scenario",
+        "tiny",
+        "--policy",
+        "greedy",
+        "--base-port",
+        str(base),
+        "--gcs",
+        gcs,
+        "--record",
+        str(record or tmp / "run.mcap"),
+        *extra,
+    ]
 
 
 @pytest.fixture(scope="module")
@@ -79,11 +105,19 @@ def tiny_run(tmp_path_factory):
     try:
         proc = subprocess.run(
             _run_cmd(tmp, "--slots", "2", "--speedup", "100", "--json", base=base, gcs=f"127.0.0.1:{gcs.port}"),
-            capture_output=True, text=True, timeout=240)
+            capture_output=True,
+            text=True,
+            timeout=240,
+        )
     finally:
         gcs.close()
-    return {"proc": proc, "out": json.loads(proc.stdout) if proc.returncode == 0 else None,
-            "record": tmp / "run.mcap", "base": base, "gcs": gcs.msgs}
+    return {
+        "proc": proc,
+        "out": json.loads(proc.stdout) if proc.returncode == 0 else None,
+        "record": tmp / "run.mcap",
+        "base": base,
+        "gcs": gcs.msgs,
+    }
 
 
 def test_run_sitl_tiny_exits_0_and_prints_the_recording(tiny_run):
@@ -98,8 +132,11 @@ def test_run_sitl_tiny_exits_0_and_prints_the_recording(tiny_run):
 def _topics(path: Path) -> dict:
     with open(path, "rb") as f:
         summary = make_reader(f).get_summary()  # a closed recording is indexed
-        schemas = {cid: summary.schemas[ch.schema_id].name for cid, ch in summary.channels.items()
-                   if ch.schema_id in summary.schemas}
+        schemas = {
+            cid: summary.schemas[ch.schema_id].name
+            for cid, ch in summary.channels.items()
+            if ch.schema_id in summary.schemas
+        }
         return {ch.topic: schemas.get(cid) for cid, ch in summary.channels.items()}
 
 
@@ -125,8 +162,12 @@ def test_every_raw_frame_parses_with_a_valid_crc_and_counts_match_both_sides(tin
         c = counts.setdefault(fr.link, {"rx": 0, "tx": 0})
         c[fr.direction] += len(msgs)
     stats = out["sitl_stats"]
-    addr = {"uav0": ("uav1", base), "uav1": ("uav2", base + 1),
-            "ger-gateway": ("ger-gateway201", base - 10), "airship": ("airship200", base - 9)}
+    addr = {
+        "uav0": ("uav1", base),
+        "uav1": ("uav2", base + 1),
+        "ger-gateway": ("ger-gateway201", base - 10),
+        "airship": ("airship200", base - 9),
+    }
     for link, (node, port) in addr.items():
         key = f"127.0.0.1:{port}"
         nodes = [node, "payload" + node[3:]] if node.startswith("uav") else [node]  # a UAV: two components
@@ -172,8 +213,12 @@ def test_ground_station_sees_every_vehicle_and_the_current_mission(tiny_run):
 
 def test_fault_injection_replans_and_finishes(tmp_path):
     base = free_port_block(above=4, below=10)
-    proc = subprocess.run(_run_cmd(tmp_path, "--slots", "3", "--speedup", "100", "--fail", "uav1@slot1",
-                                   "--json", base=base), capture_output=True, text=True, timeout=240)
+    proc = subprocess.run(
+        _run_cmd(tmp_path, "--slots", "3", "--speedup", "100", "--fail", "uav1@slot1", "--json", base=base),
+        capture_output=True,
+        text=True,
+        timeout=240,
+    )
     assert proc.returncode == 0, proc.stderr[-3000:]
     out = json.loads(proc.stdout)
     s = out["summary"]
@@ -194,9 +239,14 @@ def _start_long_run(tmp_path: Path) -> tuple[subprocess.Popen, Path]:
     record = tmp_path / "long.mcap"
     # SIGINT as a terminal's foreground job has it: a shell without job control starts background
     # jobs with SIGINT ignored, and the run would inherit that from pytest and ignore Ctrl-C.
-    proc = subprocess.Popen(_run_cmd(tmp_path, "--speedup", "10", base=free_port_block(above=4, below=10), record=record),
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, process_group=0,
-                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
+    proc = subprocess.Popen(
+        _run_cmd(tmp_path, "--speedup", "10", base=free_port_block(above=4, below=10), record=record),
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        process_group=0,
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
+    )
     deadline = time.monotonic() + 60
     while time.monotonic() < deadline:  # until frames are on disk (the recorder flushes every 2 s)
         time.sleep(0.5)
@@ -235,19 +285,21 @@ def test_ctrl_c_stops_everything_and_still_closes_the_recording(tmp_path):
     assert any(b"interrupted" in e for e in events)
 
 
-@pytest.mark.parametrize("args, needle", [
-    (["run"], "exactly one of --sitl or --connect"),
-    (["run", "--sitl", "--fail", "uav9@slot1", "--scenario", "tiny"], "uav0…uav1"),
-    (["run", "--sitl", "--fail", "bogus"], "uavN@slotK"),
-    (["run", "--sitl", "--policy", "oracle"], "oracle"),
-    (["run", "--sitl", "--policy", "no/such.pt"], "checkpoint"),
-    (["run", "--sitl", "--speedup", "0"], "--speedup"),
-    (["run", "--connect", "tcp://x"], "udpin://HOST:PORT"),
-    (["replay", "no-such-file.mcap"], "no such file"),
-])
+@pytest.mark.parametrize(
+    "args, needle",
+    [
+        (["run"], "exactly one of --sitl or --connect"),
+        (["run", "--sitl", "--fail", "uav9@slot1", "--scenario", "tiny"], "uav0…uav1"),
+        (["run", "--sitl", "--fail", "bogus"], "uavN@slotK"),
+        (["run", "--sitl", "--policy", "oracle"], "oracle"),
+        (["run", "--sitl", "--policy", "no/such.pt"], "checkpoint"),
+        (["run", "--sitl", "--speedup", "0"], "--speedup"),
+        (["run", "--connect", "tcp://x"], "udpin://HOST:PORT"),
+        (["replay", "no-such-file.mcap"], "no such file"),
+    ],
+)
 def test_bad_input_is_one_line_and_exit_2(args, needle):
-    proc = subprocess.run([sys.executable, "-m", "controller.cli", *args], capture_output=True, text=True,
-                          timeout=60)
+    proc = subprocess.run([sys.executable, "-m", "controller.cli", *args], capture_output=True, text=True, timeout=60)
     assert proc.returncode == 2, proc.stderr
     lines = proc.stderr.strip().splitlines()
     assert len(lines) == 1 and needle in lines[0], proc.stderr
@@ -256,16 +308,24 @@ def test_bad_input_is_one_line_and_exit_2(args, needle):
 def test_existing_recording_is_never_overwritten(tmp_path):
     rec = tmp_path / "keep.mcap"
     rec.write_bytes(b"precious")
-    proc = subprocess.run([sys.executable, "-m", "controller.cli", "run", "--sitl", "--record", str(rec)],
-                          capture_output=True, text=True, timeout=60)
+    proc = subprocess.run(
+        [sys.executable, "-m", "controller.cli", "run", "--sitl", "--record", str(rec)],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
     assert proc.returncode == 2 and "already exists" in proc.stderr
     assert rec.read_bytes() == b"precious"
 
 
 def test_replay_summarises_and_resends_the_recording(tiny_run):
     rec = tiny_run["record"]
-    proc = subprocess.run([sys.executable, "-m", "controller.cli", "replay", str(rec), "--json"],
-                          capture_output=True, text=True, timeout=60)
+    proc = subprocess.run(
+        [sys.executable, "-m", "controller.cli", "replay", str(rec), "--json"],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
     assert proc.returncode == 0, proc.stderr
     s = json.loads(proc.stdout)
     assert s["decisions"] == 2 and s["vehicles"] == ["uav0", "uav1"]
@@ -276,9 +336,22 @@ def test_replay_summarises_and_resends_the_recording(tiny_run):
     gcs.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4 << 20)
     gcs.bind(("127.0.0.1", 0))
     gcs.settimeout(5)
-    proc = subprocess.Popen([sys.executable, "-m", "controller.cli", "replay", str(rec), "--to",
-                             f"127.0.0.1:{gcs.getsockname()[1]}", "--speed", "inf"],
-                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    proc = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "controller.cli",
+            "replay",
+            str(rec),
+            "--to",
+            f"127.0.0.1:{gcs.getsockname()[1]}",
+            "--speed",
+            "inf",
+        ],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     want = [fr.data for fr in iter_raw(rec, "rx")]
     got = []
     try:
@@ -295,16 +368,52 @@ def test_run_connect_flies_against_a_sitl_started_by_hand(tmp_path):
     """The controller listens on the HOST of udpin://HOST:PORT: 127.0.0.2, a loopback address apart from the
     127.0.0.1 the links use by default, which the SITL sends to with --api-host."""
     base = free_port_block(above=4, below=10)
-    sitl = subprocess.Popen([sys.executable, "-m", "controller.cli", "sitl", "--scenario", "tiny", "--speedup", "100",
-                             "--base-port", str(base), "--gcs", "none", "--api-host", "127.0.0.2"],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    sitl = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "controller.cli",
+            "sitl",
+            "--scenario",
+            "tiny",
+            "--speedup",
+            "100",
+            "--base-port",
+            str(base),
+            "--gcs",
+            "none",
+            "--api-host",
+            "127.0.0.2",
+        ],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     _set_param_before_the_controller(base, b"MIS_TAKEOFF_ALT", 10.0)  # uav0 takes off to 10 m, not H
     # the controller's own waits run on the SITL's clock (100x here), so it fails well inside this timeout
     try:
-        proc = subprocess.run([sys.executable, "-m", "controller.cli", "run", "--connect", f"udpin://127.0.0.2:{base}",
-                               "--scenario", "tiny", "--policy", "greedy", "--slots", "1",
-                               "--record", str(tmp_path / "c.mcap"), "--json"],
-                              capture_output=True, text=True, timeout=240)
+        proc = subprocess.run(
+            [
+                sys.executable,
+                "-m",
+                "controller.cli",
+                "run",
+                "--connect",
+                f"udpin://127.0.0.2:{base}",
+                "--scenario",
+                "tiny",
+                "--policy",
+                "greedy",
+                "--slots",
+                "1",
+                "--record",
+                str(tmp_path / "c.mcap"),
+                "--json",
+            ],
+            capture_output=True,
+            text=True,
+            timeout=240,
+        )
     finally:
         sitl.send_signal(signal.SIGTERM)
         _, sitl_err = sitl.communicate(timeout=20)
@@ -313,9 +422,12 @@ def test_run_connect_flies_against_a_sitl_started_by_hand(tmp_path):
     # Unless MAVSDK itself wrote MIS_TAKEOFF_ALT = H, uav0 stopped low (at 10 m, or at 0.5 m where
     # MAVSDK put its altitude in param7) and was sent on up to H; either way the leg was flown at H.
     parser = mavlink.MAVLink(None)
-    sdk_set_alt = any(m.get_type() == "PARAM_SET" and m.param_id == "MIS_TAKEOFF_ALT"
-                      for fr in iter_raw(tmp_path / "c.mcap", "tx") if fr.link == "uav0"
-                      for m in parser.parse_buffer(fr.data) or [])
+    sdk_set_alt = any(
+        m.get_type() == "PARAM_SET" and m.param_id == "MIS_TAKEOFF_ALT"
+        for fr in iter_raw(tmp_path / "c.mcap", "tx")
+        if fr.link == "uav0"
+        for m in parser.parse_buffer(fr.data) or []
+    )
     assert sdk_set_alt or re.search(r"uav0 holds at (10\.0|0\.5) m after take-off: climbing to 50 m", proc.stderr)
     assert [s["slot"] for s in out["summary"]["slots"]] == [0]
     assert out["summary"]["slots"][0]["areas"] == out["slot_model"][0]["area"]

@@ -156,13 +156,15 @@ def make_links(world: World, index: int, rng: np.random.Generator):
 
     def skimming(n):
         n1 = n // 3
-        wall0, wall1 = down_through(n1, lambda rk: rk + rng.uniform(-3, 3, len(rk)),
-                                    lambda hk: rng.uniform(g_h, np.minimum(hk, alt) - 1.0))
+        wall0, wall1 = down_through(
+            n1, lambda rk: rk + rng.uniform(-3, 3, len(rk)), lambda hk: rng.uniform(g_h, np.minimum(hk, alt) - 1.0)
+        )
         top0, top1 = down_through(
-            n1, lambda rk: rk * np.sqrt(rng.random(len(rk))),
-            lambda hk: np.minimum(hk + rng.uniform(-3, 3, len(hk)), alt - 1.0))
-        side0, side1 = behind(n - 2 * n1, lambda rk: rng.choice([-1, 1], len(rk))
-                              * (rk + rng.uniform(-3, 3, len(rk))))
+            n1,
+            lambda rk: rk * np.sqrt(rng.random(len(rk))),
+            lambda hk: np.minimum(hk + rng.uniform(-3, 3, len(hk)), alt - 1.0),
+        )
+        side0, side1 = behind(n - 2 * n1, lambda rk: rng.choice([-1, 1], len(rk)) * (rk + rng.uniform(-3, 3, len(rk))))
         return np.concatenate([wall0, top0, side0]), np.concatenate([wall1, top1, side1])
 
     def near_ger(n):
@@ -178,8 +180,8 @@ def make_links(world: World, index: int, rng: np.random.Generator):
         "uniform": lambda n: (at(rng.uniform(0, 1, (n, 2)) * size, alt), ger_or_airship(n)),
         "near_ger": near_ger,
         "through_solid": lambda n: down_through(
-            n, lambda rk: rk * np.sqrt(rng.random(len(rk))),
-            lambda hk: rng.uniform(g_h, np.minimum(hk, alt) - 1.0)),
+            n, lambda rk: rk * np.sqrt(rng.random(len(rk))), lambda hk: rng.uniform(g_h, np.minimum(hk, alt) - 1.0)
+        ),
         "behind_solid": lambda n: behind(n, lambda rk: rng.uniform(-1.3, 1.3, len(rk)) * rk),
         "skimming": skimming,
         "end_inside": end_inside,
@@ -189,8 +191,7 @@ def make_links(world: World, index: int, rng: np.random.Generator):
         have = 0
         while have < want:
             tx, rx = draw[name](2 * want)
-            keep = ((tx[:, :2] >= 0) & (tx[:, :2] <= size) & (rx[:, :2] >= 0)
-                    & (rx[:, :2] <= size)).all(axis=-1)
+            keep = ((tx[:, :2] >= 0) & (tx[:, :2] <= size) & (rx[:, :2] >= 0) & (rx[:, :2] <= size)).all(axis=-1)
             keep &= ~_inside_grown(rx, c, r, h)
             if name != "end_inside":
                 keep &= ~_inside_grown(tx, c, r, h)
@@ -223,22 +224,26 @@ def test_bullet_los_matches_model(seed, index):
     skim = group == "skimming"
     excluded, excl_other = n - n_rob, int((~robust & ~skim).sum())
     blocked = int((robust & ~truth_clear).sum())
-    per_group = {g: (int((robust & (group == g) & ~truth_clear).sum()),
-                     int((robust & (group == g) & truth_clear).sum())) for g in GROUPS}
+    per_group = {
+        g: (int((robust & (group == g) & ~truth_clear).sum()), int((robust & (group == g) & truth_clear).sum()))
+        for g in GROUPS
+    }
     excl_by_group = {g: int((~robust & (group == g)).sum()) for g in GROUPS}
     # Bullet's cylinder is in fact exact to far below DELTA: check a 1 cm margin too.
     o_t, i_t = robustness(tx, rx, c, r, h, delta=TIGHT)
     robust_t = ~(o_t & ~i_t).any(axis=-1)
     agree_t = (bullet == model)[robust_t]
     bad = np.flatnonzero(robust & (bullet != model))
-    print(f"\nseed {seed} world {index}: {n} links, {excluded} excluded as grazing within "
-          f"{DELTA} m ({excluded - excl_other} of {int(skim.sum())} skimming, {excl_other} "
-          f"others); robust {n_rob}: {blocked} blocked / {n_rob - blocked} clear; "
-          f"disagreements {bad.size}; raw agreement on all links "
-          f"{100 * np.mean(bullet == model):.3f} %; blocked/clear per group {per_group}, "
-          f"excluded per group {excl_by_group}; at {TIGHT} m margin excluded "
-          f"{n - int(robust_t.sum())}, agree {int(agree_t.sum())}/{int(robust_t.sum())}; "
-          f"cast {cast_s * 1e3:.0f} ms")
+    print(
+        f"\nseed {seed} world {index}: {n} links, {excluded} excluded as grazing within "
+        f"{DELTA} m ({excluded - excl_other} of {int(skim.sum())} skimming, {excl_other} "
+        f"others); robust {n_rob}: {blocked} blocked / {n_rob - blocked} clear; "
+        f"disagreements {bad.size}; raw agreement on all links "
+        f"{100 * np.mean(bullet == model):.3f} %; blocked/clear per group {per_group}, "
+        f"excluded per group {excl_by_group}; at {TIGHT} m margin excluded "
+        f"{n - int(robust_t.sum())}, agree {int(agree_t.sum())}/{int(robust_t.sum())}; "
+        f"cast {cast_s * 1e3:.0f} ms"
+    )
 
     assert excluded <= 0.03 * n, f"{excluded} of {n} links excluded as grazing"
     assert excl_other <= 0.01 * n, f"{excl_other} links not aimed at a skin excluded"
@@ -249,11 +254,11 @@ def test_bullet_los_matches_model(seed, index):
         assert min(per_group[g]) >= 0.1 * GROUPS[g], (g, per_group[g])
     for g in ("uniform", "near_ger"):  # mostly clear, as most real links are
         assert per_group[g][1] >= 0.9 * GROUPS[g], (g, per_group[g])
-    np.testing.assert_array_equal(model[robust], truth_clear[robust],
-                                  "sitl.model disagrees with the reference on robust links")
+    np.testing.assert_array_equal(
+        model[robust], truth_clear[robust], "sitl.model disagrees with the reference on robust links"
+    )
     assert agree_t.mean() >= 0.999, f"agreement at the {TIGHT} m margin {agree_t.mean()}"
-    assert bad.size == 0, [(tx[j].tolist(), rx[j].tolist(), group[j], bool(model[j]))
-                           for j in bad[:5]]
+    assert bad.size == 0, [(tx[j].tolist(), rx[j].tolist(), group[j], bool(model[j])) for j in bad[:5]]
 
 
 # -- the scene's other bodies ---------------------------------------------------
@@ -273,8 +278,10 @@ def test_uav_ger_airship_bodies_do_not_block(world):
     # UAV 0 300 m from GER 0, on a bearing where no solid is in the way (to GER or airship).
     bearings = _unit(np.linspace(0, 2 * np.pi, 72, endpoint=False))
     cand = np.concatenate([ger[0, :2] + 300.0 * bearings, np.full((72, 1), alt)], axis=-1)
-    free = ~(meets_solid(cand, np.broadcast_to(ger[0], cand.shape), c, r + 5, -5, h + 5).any(-1)
-             | meets_solid(cand, np.broadcast_to(airship, cand.shape), c, r + 5, -5, h + 5).any(-1))
+    free = ~(
+        meets_solid(cand, np.broadcast_to(ger[0], cand.shape), c, r + 5, -5, h + 5).any(-1)
+        | meets_solid(cand, np.broadcast_to(airship, cand.shape), c, r + 5, -5, h + 5).any(-1)
+    )
     assert free.any()
     uav0 = cand[np.argmax(free)]
     uav1 = (uav0 + ger[0]) / 2  # UAV 1 straddles the UAV 0 → GER 0 link
@@ -290,11 +297,12 @@ def test_uav_ger_airship_bodies_do_not_block(world):
         cid = scene.client
         first = p.rayTest(uav0.tolist(), ger[0].tolist(), physicsClientId=cid)[0][0]
         assert first == scene.uav_ids[1]
-        down = p.rayTest((ger[0] + [0, 0, 10]).tolist(), (ger[0] - [0, 0, 0.1]).tolist(),
-                         physicsClientId=cid)[0][0]
+        down = p.rayTest((ger[0] + [0, 0, 10]).tolist(), (ger[0] - [0, 0, 0.1]).tolist(), physicsClientId=cid)[0][0]
         assert down == scene.ger_ids[0]
-        assert p.rayTest((airship - [0, 0, 100]).tolist(), beyond_airship.tolist(),
-                         physicsClientId=cid)[0][0] == scene.airship_id
+        assert (
+            p.rayTest((airship - [0, 0, 100]).tolist(), beyond_airship.tolist(), physicsClientId=cid)[0][0]
+            == scene.airship_id
+        )
         # …while a risk source in the way does block, even behind UAV 1 (which a ray
         # seeing every body would stop at first).
         k = int(np.argmax(h))

@@ -34,13 +34,20 @@ ROOT = Path(__file__).resolve().parents[1]
 VIEWER = Path(os.environ.get("RESCUE_LICHTBLICK", ROOT.parent / "shared" / "lichtblick"))
 LAYOUT = ROOT / "docs" / "foxglove-layout.json"
 UAVS = 3  # the default scenario's fleet, which the shipped layout plots
-ALLOWED_ALERTS = ("High frequency topics detected",
-                  "The current data source has one or more topics with message frequency higher than 60Hz")
+ALLOWED_ALERTS = (
+    "High frequency topics detected",
+    "The current data source has one or more topics with message frequency higher than 60Hz",
+)
 
 
 def _chromium() -> str | None:
-    for cand in (os.environ.get("CHROMIUM"), shutil.which("chromium"), shutil.which("chromium-browser"),
-                 shutil.which("google-chrome"), "/usr/bin/chromium"):
+    for cand in (
+        os.environ.get("CHROMIUM"),
+        shutil.which("chromium"),
+        shutil.which("chromium-browser"),
+        shutil.which("google-chrome"),
+        "/usr/bin/chromium",
+    ):
         if cand and Path(cand).exists():
             return cand
     return None
@@ -61,14 +68,43 @@ if (_why := _missing()) is not None:
 
 
 def _run_cmd(record: Path, base: int, *extra: str) -> list[str]:
-    return [sys.executable, "-m", "controller.cli", "run", "--sitl", "--speedup", "100", "--gcs", "none",
-            "--base-port", str(base), "--record", str(record), *extra]
+    return [
+        sys.executable,
+        "-m",
+        "controller.cli",
+        "run",
+        "--sitl",
+        "--speedup",
+        "100",
+        "--gcs",
+        "none",
+        "--base-port",
+        str(base),
+        "--record",
+        str(record),
+        *extra,
+    ]
 
 
 def _view(record: Path, out: Path, *extra: str) -> dict:
-    proc = subprocess.run([sys.executable, str(VIEWER / "view.py"), str(record), str(LAYOUT), str(out),
-                           "--chromium", _chromium(), "--settle", "8", *extra],
-                          capture_output=True, text=True, timeout=420, cwd=ROOT)
+    proc = subprocess.run(
+        [
+            sys.executable,
+            str(VIEWER / "view.py"),
+            str(record),
+            str(LAYOUT),
+            str(out),
+            "--chromium",
+            _chromium(),
+            "--settle",
+            "8",
+            *extra,
+        ],
+        capture_output=True,
+        text=True,
+        timeout=420,
+        cwd=ROOT,
+    )
     summary = json.loads((out / "summary.json").read_text())
     summary["rc"], summary["log"] = proc.returncode, proc.stdout[-3000:] + proc.stderr[-3000:]
     summary["text"] = (out / "panels.txt").read_text() if (out / "panels.txt").exists() else ""
@@ -94,8 +130,9 @@ def _sidebar_counts(text: str) -> dict[str, int]:
 def viewed(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("viewer")
     record = tmp / "run.mcap"
-    proc = subprocess.run(_run_cmd(record, free_port_block(above=4, below=10)),
-                          capture_output=True, text=True, timeout=300, cwd=ROOT)
+    proc = subprocess.run(
+        _run_cmd(record, free_port_block(above=4, below=10)), capture_output=True, text=True, timeout=300, cwd=ROOT
+    )
     assert proc.returncode == 0, proc.stderr[-2000:]
     return {"record": record, "view": _view(record, tmp / "view"), "out": tmp / "view"}
 
@@ -106,8 +143,16 @@ def test_every_panel_of_the_layout_is_found(viewed):
     layout = json.loads(LAYOUT.read_text())
     # found may also hold the active tab's child panel, once it has rendered
     assert set(v["expected_panels"]) <= set(v["panels_found"]) <= set(layout["configById"])
-    assert {"3D!scene", "map!uavs", "Plot!latency", "Plot!energy", "Plot!queues", "Plot!completion",
-            "RosOut!events", "Tab!mavlink"} <= set(v["expected_panels"])
+    assert {
+        "3D!scene",
+        "map!uavs",
+        "Plot!latency",
+        "Plot!energy",
+        "Plot!queues",
+        "Plot!completion",
+        "RosOut!events",
+        "Tab!mavlink",
+    } <= set(v["expected_panels"])
 
 
 def test_no_alert_but_the_high_frequency_notice(viewed):
@@ -143,7 +188,7 @@ def test_every_plot_has_data_points(viewed):
             # whose pixels are mostly blends: the legend value above is the check there
             continue
         im = Image.open(viewed["out"] / f"panel-{pid.replace('!', '_')}.png").convert("RGB")
-        rgb = [tuple(int(s["color"][k:k + 2], 16) for k in (1, 3, 5)) for s in series_colors]
+        rgb = [tuple(int(s["color"][k : k + 2], 16) for k in (1, 3, 5)) for s in series_colors]
         colors = [c for c in rgb if max(c) - min(c) > 60]  # the chromatic ones: black and grey are also text
         px = np.asarray(im, dtype=int).reshape(-1, 1, 3)
         drawn = int((np.abs(px - np.array(colors)).sum(axis=2) < 40).any(axis=1).sum())
@@ -164,8 +209,13 @@ def test_3d_panel_has_every_uavs_transform_and_the_scene_topics(viewed):
 
 def test_a_recovered_killed_recording_opens_with_every_flushed_message(tmp_path):
     record = tmp_path / "killed.mcap"
-    proc = subprocess.Popen(_run_cmd(record, free_port_block(above=4, below=10)), cwd=ROOT,
-                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, process_group=0)
+    proc = subprocess.Popen(
+        _run_cmd(record, free_port_block(above=4, below=10)),
+        cwd=ROOT,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+        process_group=0,
+    )
     try:
         deadline = time.monotonic() + 240
         while not (record.exists() and summarise(record)["decisions"] >= 1):
@@ -177,8 +227,13 @@ def test_a_recovered_killed_recording_opens_with_every_flushed_message(tmp_path)
     cut = summarise(record)
     assert not cut["complete"]
     fixed = tmp_path / "recovered.mcap"
-    res = subprocess.run([sys.executable, "-m", "controller.cli", "recover", str(record), "--out", str(fixed)],
-                         capture_output=True, text=True, timeout=120, cwd=ROOT)
+    res = subprocess.run(
+        [sys.executable, "-m", "controller.cli", "recover", str(record), "--out", str(fixed)],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        cwd=ROOT,
+    )
     assert res.returncode == 0, res.stderr
     v = _view(fixed, tmp_path / "view", "--no-panels", "--no-settings")
     assert v["rc"] == 0, v["log"]
@@ -213,24 +268,27 @@ def test_live_view_in_lichtblick_over_its_websocket_subprotocol(tmp_path):
     App = type("App", (view.Handler,), {"root": VIEWER / "app", "files": {}, "log_file": None})
     srv = view.start_server(App)
     url = f"http://127.0.0.1:{srv.server_address[1]}/?" + urllib.parse.urlencode(
-        {"openIn": "web", "ds": "foxglove-websocket", "ds.url": f"ws://127.0.0.1:{port}"})
+        {"openIn": "web", "ds": "foxglove-websocket", "ds.url": f"ws://127.0.0.1:{port}"}
+    )
     try:
         with sync_playwright() as pw:
-            browser = pw.chromium.launch(executable_path=_chromium(), headless=True,
-                                         args=["--no-sandbox", "--disable-dev-shm-usage",
-                                               "--enable-unsafe-swiftshader"])
+            browser = pw.chromium.launch(
+                executable_path=_chromium(),
+                headless=True,
+                args=["--no-sandbox", "--disable-dev-shm-usage", "--enable-unsafe-swiftshader"],
+            )
             try:
                 page = browser.new_context(viewport={"width": 1600, "height": 1000}).new_page()
                 page.goto(url)
                 left = page.get_by_test_id("sidebar-left")
-                page.wait_for_selector("[data-testid='left-sidebar-button'], [data-testid='sidebar-left']",
-                                       timeout=60_000)
+                page.wait_for_selector(
+                    "[data-testid='left-sidebar-button'], [data-testid='sidebar-left']", timeout=60_000
+                )
                 if not left.is_visible():
                     page.get_by_test_id("left-sidebar-button").click()
                 page.get_by_test_id("topics-left").first.click()
                 # every channel is advertised before the first message
-                page.wait_for_function("() => document.body.innerText.includes('/controller/summary')",
-                                       timeout=60_000)
+                page.wait_for_function("() => document.body.innerText.includes('/controller/summary')", timeout=60_000)
                 threading.Thread(target=feed, daemon=True).start()
                 deadline = time.monotonic() + 60
                 while True:  # the default layout's 3D panel subscribes to /tf: its count must grow
@@ -247,7 +305,11 @@ def test_live_view_in_lichtblick_over_its_websocket_subprotocol(tmp_path):
         stop.set()
         srv.shutdown()
         rec.close()
-    for topic, schema in [("/controller/decisions", "rescue.ControllerDecisions"), ("/tf", "foxglove.FrameTransforms"),
-                          ("/scene/fleet", "foxglove.SceneUpdate"), ("/uav2/fix", "foxglove.LocationFix"),
-                          ("/controller/summary", "rescue.ControllerSummary")]:
+    for topic, schema in [
+        ("/controller/decisions", "rescue.ControllerDecisions"),
+        ("/tf", "foxglove.FrameTransforms"),
+        ("/scene/fleet", "foxglove.SceneUpdate"),
+        ("/uav2/fix", "foxglove.LocationFix"),
+        ("/controller/summary", "rescue.ControllerSummary"),
+    ]:
         assert f"{topic}\n{schema}" in text, text

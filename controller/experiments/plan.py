@@ -19,7 +19,7 @@ from .runs import EVALUATED, LEARNED, PANELS, Context
 
 
 @dataclass(frozen=True)
-class Task:
+class RunTask:
     """One independent run: train `method` (a learner) and evaluate it, or evaluate a heuristic."""
 
     run_id: str
@@ -39,7 +39,7 @@ class Task:
         return self.method in LEARNED
 
 
-def tasks(fig: str, ctx: Context) -> list[Task]:
+def tasks(fig: str, ctx: Context) -> list[RunTask]:
     """Every run of figure `fig` that the run cache and evaluation memo do not hold yet."""
     wanted: list[tuple[Scenario, str, int, dict, int, bool]] = []
 
@@ -71,7 +71,7 @@ def tasks(fig: str, ctx: Context) -> list[Task]:
     return pending(ctx, wanted)
 
 
-def pending(ctx: Context, wanted) -> list[Task]:
+def pending(ctx: Context, wanted) -> list[RunTask]:
     """Tasks for (scenario, method, seed, overrides, checkpoints, evaluate) tuples, less those the
     run cache and the evaluation memo hold, each run once."""
     out: dict = {}
@@ -90,5 +90,5 @@ def pending(ctx: Context, wanted) -> list[Task]:
             run_id = f"{method}-s{seed}-{scn.name}"
             policy = None
         if dedupe not in out:
-            out[dedupe] = Task(run_id, scn, method, seed, dict(overrides), checkpoints, evaluate, policy)
+            out[dedupe] = RunTask(run_id, scn, method, seed, dict(overrides), checkpoints, evaluate, policy)
     return list(out.values())

@@ -8,9 +8,9 @@ from pathlib import Path
 
 import numpy as np
 
+from controller.learning.evaluate import interval
 from sitl.model.scenario import Scenario
 
-from ..evaluate import interval
 from .runs import COLOURS, EVAL_SEED_OFFSET, LABELS, LEARNED, METHODS, Context, Run
 
 # -- statistics ------------------------------------------------------------------------
@@ -24,12 +24,10 @@ def over_seeds(per_seed: Sequence[dict]) -> dict:
     means = [m["mean"] for m in per_seed if m["mean"] is not None and np.isfinite(m["mean"])]
     if len(means) >= 2:
         iv = interval(np.array(means))
-        return {"mean": iv["mean"], "lo": iv["ci95"][0], "hi": iv["ci95"][1], "n": len(means),
-                "over": "seeds"}
+        return {"mean": iv["mean"], "lo": iv["ci95"][0], "hi": iv["ci95"][1], "n": len(means), "over": "seeds"}
     if len(means) == 1:
         m = next(m for m in per_seed if m["mean"] is not None and np.isfinite(m["mean"]))
-        return {"mean": m["mean"], "lo": m["ci95"][0], "hi": m["ci95"][1], "n": m["n"],
-                "over": "episodes"}
+        return {"mean": m["mean"], "lo": m["ci95"][0], "hi": m["ci95"][1], "n": m["n"], "over": "episodes"}
     return {"mean": None, "lo": None, "hi": None, "n": 0, "over": "none"}
 
 
@@ -41,8 +39,7 @@ def values_over_seeds(values: Sequence[float]) -> dict:
     if x.size == 1:
         return {"mean": float(x[0]), "lo": None, "hi": None, "n": 1, "over": "one seed"}
     iv = interval(x)
-    return {"mean": iv["mean"], "lo": iv["ci95"][0], "hi": iv["ci95"][1], "n": int(x.size),
-            "over": "seeds"}
+    return {"mean": iv["mean"], "lo": iv["ci95"][0], "hi": iv["ci95"][1], "n": int(x.size), "over": "seeds"}
 
 
 def seed_curve(runs: Sequence[Run], column: str) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
@@ -93,7 +90,7 @@ def _num(x) -> str:
 
 
 def fmt_ci(s: dict, scale: float = 1.0, digits: int = 4, bounds: tuple[float, float] | None = None) -> str:
-    """"mean [lo, hi]"; `bounds` clips the interval to a quantity's range (a rate to [0, 1])."""
+    """ "mean [lo, hi]"; `bounds` clips the interval to a quantity's range (a rate to [0, 1])."""
     if s.get("mean") is None:
         return "–"
     m = s["mean"] * scale
@@ -124,23 +121,28 @@ def md_header(ctx: Context, title: str, what: str) -> list[str]:
     b = ctx.budget
     seeds = ", ".join(str(s) for s in ctx.seeds)
     evals = ", ".join(str(EVAL_SEED_OFFSET + s) for s in ctx.seeds)
-    over = ("Student-t over seeds" if len(ctx.seeds) >= 2 else
-            "one seed: Student-t over that seed's evaluation episodes")
-    lines = [f"# {title}", "", what, "",
-            f"- mode: {'quick' if b.quick else 'full'}; training seeds {seeds}; evaluation seeds "
-            f"{evals} (held-out worlds)",
-            f"- {b.train_episodes} training episodes per run ({b.worlds} worlds per iteration); "
-            f"{b.eval_episodes} evaluation episodes per (setting, method, seed)",
-            f"- 95 % intervals: {over}",
-            f"- {LABELS['shipped']}: the shipped checkpoint `policies/checkpoints/hg-maddpg.pt` evaluated as it "
-            "is (its recipe, not this budget, trained it; docs/learning.md)"]
+    over = "Student-t over seeds" if len(ctx.seeds) >= 2 else "one seed: Student-t over that seed's evaluation episodes"
+    lines = [
+        f"# {title}",
+        "",
+        what,
+        "",
+        f"- mode: {'quick' if b.quick else 'full'}; training seeds {seeds}; evaluation seeds {evals} (held-out worlds)",
+        f"- {b.train_episodes} training episodes per run ({b.worlds} worlds per iteration); "
+        f"{b.eval_episodes} evaluation episodes per (setting, method, seed)",
+        f"- 95 % intervals: {over}",
+        f"- {LABELS['shipped']}: the shipped checkpoint `policies/checkpoints/hg-maddpg.pt` evaluated as it "
+        "is (its recipe, not this budget, trained it; docs/learning.md)",
+    ]
     if b.quick:
         lines.append(QUICK_NOTE.format(episodes=b.train_episodes))
     return lines + [""]
 
 
-QUICK_NOTE = ("- quick: the learners here are short runs ({episodes} training episodes), not trained to "
-              "convergence; their figures say little about the methods")
+QUICK_NOTE = (
+    "- quick: the learners here are short runs ({episodes} training episodes), not trained to "
+    "convergence; their figures say little about the methods"
+)
 """What `--quick` says about its learners, in every table and in its log."""
 
 
@@ -184,14 +186,20 @@ def methods_vs_setting(ax, points, stats: dict, sweep, ylabel: str, title: str, 
     """One panel: every method's mean and interval against the swept setting."""
     xs = np.arange(len(points))
     for j, m in enumerate(METHODS):
-        errorbars(ax, xs, stats[m], COLOURS[m], LABELS[m], offset=(j - len(METHODS) / 2) * spread,
-                   linestyle="-" if m in LEARNED else ":")
+        errorbars(
+            ax,
+            xs,
+            stats[m],
+            COLOURS[m],
+            LABELS[m],
+            offset=(j - len(METHODS) / 2) * spread,
+            linestyle="-" if m in LEARNED else ":",
+        )
     ax.set_xticks(xs, [sweep.show(v) for v in points])
     ax.set_xlabel(sweep.label)
     ax.set_ylabel(ylabel)
     ax.set_title(title, fontsize=9)
     ax.grid(alpha=0.3)
-
 
 
 def setting_colours(n: int) -> list:

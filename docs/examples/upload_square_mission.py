@@ -6,6 +6,7 @@
 `mavlink_bridge.contract.DEFAULT_BASE_PORT` unless `rescue-ctl sitl` was given another).
 The square has 200 m sides, north then east of home, at 30 m.
 """
+
 import argparse
 import asyncio
 import math
@@ -35,15 +36,33 @@ async def main(port: int) -> None:
         items = []
         for i, (dn, de) in enumerate(SQUARE_NE_M):
             lat, lon, _ = geo.to_geodetic(de, dn, 0.0)
-            items.append(MissionItem(seq=i, frame=6, command=16, current=int(i == 0), autocontinue=1,
-                                     param1=0.0, param2=1.0, param3=0.0, param4=float("nan"),
-                                     x=round(lat * 1e7), y=round(lon * 1e7), z=30.0, mission_type=0))
+            items.append(
+                MissionItem(
+                    seq=i,
+                    frame=6,
+                    command=16,
+                    current=int(i == 0),
+                    autocontinue=1,
+                    param1=0.0,
+                    param2=1.0,
+                    param3=0.0,
+                    param4=float("nan"),
+                    x=round(lat * 1e7),
+                    y=round(lon * 1e7),
+                    z=30.0,
+                    mission_type=0,
+                )
+            )
         await MissionRawAsync(system).upload_mission(items)
         print("uploaded", len(items), "waypoints")
 
 
 if __name__ == "__main__":
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--port", type=int, default=DEFAULT_BASE_PORT,
-                    help=f"UDP port of UAV 0's API link (default {DEFAULT_BASE_PORT})")
+    ap.add_argument(
+        "--port",
+        type=int,
+        default=DEFAULT_BASE_PORT,
+        help=f"UDP port of UAV 0's API link (default {DEFAULT_BASE_PORT})",
+    )
     asyncio.run(main(ap.parse_args().port))

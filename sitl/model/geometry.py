@@ -160,7 +160,7 @@ def plan_path(start, goal, centre, radius, blocking, zone=None):
         blocked, _, t = _first_block(a, b, cen, rad, blk)
         stop = np.where(blocked[:, None], a + np.clip(t - 1e-3, 0.0, 1.0)[:, None] * (b - a), b)
         detour[:, j + 1] = stop
-        detour[:, j + 2:] = np.where(blocked[:, None, None], stop[:, None], detour[:, j + 2:])
+        detour[:, j + 2 :] = np.where(blocked[:, None, None], stop[:, None], detour[:, j + 2 :])
     path[n, leg] = detour
     return path
 

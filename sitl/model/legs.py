@@ -41,8 +41,9 @@ class Legs:
     """True where the separation push stopped the UAV early."""
 
 
-def plan_legs(view: WorldView, areas: np.ndarray, target: np.ndarray, local_share: np.ndarray,
-              keep_separation: bool = False) -> Legs:
+def plan_legs(
+    view: WorldView, areas: np.ndarray, target: np.ndarray, local_share: np.ndarray, keep_separation: bool = False
+) -> Legs:
     """Each decision's leg: path, length and speed (S1, §3).
 
     areas (W, U); target and local_share (W, U, C). keep_separation stops UAVs
@@ -65,8 +66,9 @@ def plan_legs(view: WorldView, areas: np.ndarray, target: np.ndarray, local_shar
     cell_lo, cell_hi = lo[areas][:, :, None, :] + inset, hi[areas][:, :, None, :] - inset
     # Local processing (ς = 1) and the airship send the leg to the subarea centre.
     offloads = local_share < 1.0
-    goal = np.where((to_ger & offloads)[..., None], np.clip(standoff, cell_lo, cell_hi),
-                    view.grid.centres()[areas][:, :, None, :])
+    goal = np.where(
+        (to_ger & offloads)[..., None], np.clip(standoff, cell_lo, cell_hi), view.grid.centres()[areas][:, :, None, :]
+    )
 
     # -- the path around tall solids, cut at the reach v_max·δ (S1) ----------------
     c = target.shape[2]
@@ -74,7 +76,11 @@ def plan_legs(view: WorldView, areas: np.ndarray, target: np.ndarray, local_shar
     tall = view.obstacle_height > uav.altitude_m
     inflated = view.obstacle_radius + uav.obstacle_clearance_m
     path = geometry.plan_path(
-        flat(start), flat(goal), view.obstacle_xy[:, None], inflated[:, None], tall[:, None],
+        flat(start),
+        flat(goal),
+        view.obstacle_xy[:, None],
+        inflated[:, None],
+        tall[:, None],
         zone=(scn.zone.width_m, scn.zone.height_m),
     ).reshape(target.shape + (4, 2))
     cum = geometry.path_lengths(path)
@@ -119,14 +125,13 @@ def _keep_separation(path, cum, distance, min_sep: float, samples: int = 64):
     ends = geometry.point_at(path, cum, distance[..., None])[..., 0, :]  # (W, U, 1, 2)
     frac = 1.0 - np.arange(samples + 1) / samples  # 1 → 0: farthest first
     for u in range(1, u_count):
-        gap = np.linalg.norm(ends[:, u:u + 1, 0] - ends[:, :u, 0], axis=-1)  # (W, u)
+        gap = np.linalg.norm(ends[:, u : u + 1, 0] - ends[:, :u, 0], axis=-1)  # (W, u)
         rows = np.nonzero((gap < min_sep).any(axis=-1))[0]
         if rows.size == 0:
             continue
         s = distance[rows, u, 0][:, None] * frac  # (R, K)
         pts = geometry.point_at(path[rows, u, 0], cum[rows, u, 0], s)  # (R, K, 2)
-        clear = (np.linalg.norm(pts[:, :, None] - ends[rows, None, :u, 0], axis=-1)
-                 >= min_sep).all(axis=-1)  # (R, K)
+        clear = (np.linalg.norm(pts[:, :, None] - ends[rows, None, :u, 0], axis=-1) >= min_sep).all(axis=-1)  # (R, K)
         k = np.where(clear.any(axis=-1), np.argmax(clear, axis=-1), samples)
         distance[rows, u, 0] = s[np.arange(rows.size), k]
         ends[rows, u, 0] = pts[np.arange(rows.size), k]

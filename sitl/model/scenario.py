@@ -14,15 +14,7 @@ from importlib import resources
 from pathlib import Path
 from typing import Annotated, Literal
 
-from pydantic import (
-    AfterValidator,
-    BaseModel,
-    ConfigDict,
-    Field,
-    Strict,
-    ValidationError,
-    model_validator,
-)
+from pydantic import AfterValidator, BaseModel, ConfigDict, Field, Strict, ValidationError, model_validator
 
 GB = 1e9  # SPEC §2: 1 GB = 10⁹ bytes
 
@@ -222,9 +214,7 @@ class Scenario(_Section):
             raise ValueError(f"uav.count = {u}: must be ≤ subareas.count = {b} (U ≤ B)")
         if self.uav.start_xy is not None:
             if len(self.uav.start_xy) != u:
-                raise ValueError(
-                    f"uav.start_xy has {len(self.uav.start_xy)} entries: must have uav.count = {u}"
-                )
+                raise ValueError(f"uav.start_xy has {len(self.uav.start_xy)} entries: must have uav.count = {u}")
             for x, y in self.uav.start_xy:
                 if not (0 <= x <= self.zone.width_m and 0 <= y <= self.zone.height_m):
                     raise ValueError(f"uav.start_xy = [{x}, {y}]: must lie inside the zone")
@@ -330,7 +320,7 @@ def _format_error(source: str, err: ValidationError, data: dict) -> str:
         return f"{source}: unknown key '{key}' (allowed in [{section or 'top level'}]: {', '.join(allowed)})"
     msg = first["msg"]
     if msg.startswith("Value error, "):
-        msg = msg[len("Value error, "):]
+        msg = msg[len("Value error, ") :]
     if first["loc"] == () or kind == "value_error" and not loc:
         return f"{source}: {msg}"
     return f"{source}: {key} = {json.dumps(value, default=str)}: {msg}"
@@ -374,9 +364,7 @@ def load(name_or_path: str | Path) -> Scenario:
         return from_dict(_resolved_preset_dict(text), source=f"preset {text}")
     path = Path(text)
     if not path.is_file():
-        raise ScenarioError(
-            f"scenario '{text}': no such file, and not a preset ({', '.join(PRESETS)})"
-        )
+        raise ScenarioError(f"scenario '{text}': no such file, and not a preset ({', '.join(PRESETS)})")
     try:
         data = tomllib.loads(path.read_text())
     except tomllib.TOMLDecodeError as err:

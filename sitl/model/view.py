@@ -76,6 +76,10 @@ class WorldView:
 
     def for_uavs(self, uavs: slice) -> "WorldView":
         """The same view restricted to some UAVs (per-UAV arrays sliced on their axis)."""
-        return replace(self, uav_xy=self.uav_xy[:, uavs], battery_wh=self.battery_wh[:, uavs],
-                       uav_tx_power_w=self.uav_tx_power_w[:, uavs],
-                       uav_bandwidth_hz=self.uav_bandwidth_hz[:, uavs])
+        return replace(
+            self,
+            uav_xy=self.uav_xy[:, uavs],
+            battery_wh=self.battery_wh[:, uavs],
+            uav_tx_power_w=self.uav_tx_power_w[:, uavs],
+            uav_bandwidth_hz=self.uav_bandwidth_hz[:, uavs],
+        )

@@ -8,6 +8,6 @@ from .command import CommandServer
 from .link import MavNode
 from .mission import Item, MissionServer
 from .params import ParamServer
-from .telemetry import Telemetry
+from .telemetry import StreamServer
 
-__all__ = ["CommandServer", "Item", "MavNode", "MissionServer", "ParamServer", "Telemetry"]
+__all__ = ["CommandServer", "Item", "MavNode", "MissionServer", "ParamServer", "StreamServer"]

@@ -46,9 +46,13 @@ class CommandServer:
         self.needs[command] = tuple(needs)
 
     def _h_command_long(self, msg, addr) -> None:
-        self._run(msg, addr, msg.command,
-                  (msg.param1, msg.param2, msg.param3, msg.param4, msg.param5, msg.param6, msg.param7),
-                  mavlink.MAV_FRAME_GLOBAL)
+        self._run(
+            msg,
+            addr,
+            msg.command,
+            (msg.param1, msg.param2, msg.param3, msg.param4, msg.param5, msg.param6, msg.param7),
+            mavlink.MAV_FRAME_GLOBAL,
+        )
 
     def _h_command_int(self, msg, addr) -> None:
         if msg.command in POSITION_COMMANDS:
@@ -79,8 +83,7 @@ class CommandServer:
                 node.fault(f"command {command}", exc)
                 result = mavlink.MAV_RESULT_FAILED
                 reply = []
-        node.send(node.mav.command_ack_encode(command, result, 0, 0, msg.get_srcSystem(), msg.get_srcComponent()),
-                  addr)
+        node.send(node.mav.command_ack_encode(command, result, 0, 0, msg.get_srcSystem(), msg.get_srcComponent()), addr)
         self.acks_sent += 1
         for m, to_sender in reply:
             node.send(m, addr if to_sender else None)

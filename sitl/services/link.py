@@ -36,8 +36,8 @@ import threading
 import time
 from typing import Callable, Optional
 
-from mavlink_bridge.dialect import rescue as mavlink
 from mavlink_bridge.contract import AUTOPILOT_COMPID
+from mavlink_bridge.dialect import rescue as mavlink
 from mavlink_bridge.signing import UNSIGNED_READ_ONLY, SignedStreams, enable_signing, parse_datagram, verifying_parser
 
 log = logging.getLogger(__name__)
@@ -53,9 +53,16 @@ RCVBUF_BYTES = 1 << 20  # a backlog of about a thousand datagrams; a flood beyon
 FAULT_LOG_EVERY_S = 10.0  # wall: at most one log line per kind of fault this often
 MAX_COUNTED_ADDRESSES = 256  # per-address frame counters kept (the most recent)
 
-_INT_RANGES = {"int8_t": (-2 ** 7, 2 ** 7 - 1), "uint8_t": (0, 2 ** 8 - 1), "int16_t": (-2 ** 15, 2 ** 15 - 1),
-               "uint16_t": (0, 2 ** 16 - 1), "int32_t": (-2 ** 31, 2 ** 31 - 1), "uint32_t": (0, 2 ** 32 - 1),
-               "int64_t": (-2 ** 63, 2 ** 63 - 1), "uint64_t": (0, 2 ** 64 - 1)}
+_INT_RANGES = {
+    "int8_t": (-(2**7), 2**7 - 1),
+    "uint8_t": (0, 2**8 - 1),
+    "int16_t": (-(2**15), 2**15 - 1),
+    "uint16_t": (0, 2**16 - 1),
+    "int32_t": (-(2**31), 2**31 - 1),
+    "uint32_t": (0, 2**32 - 1),
+    "int64_t": (-(2**63), 2**63 - 1),
+    "uint64_t": (0, 2**64 - 1),
+}
 _FLOAT_MAX = 3.4028234663852886e38
 
 
@@ -65,8 +72,17 @@ class MavNode:
 
     NAME = "node"
 
-    def __init__(self, sysid: int, *, clock, targets: list, bind_host: str = "127.0.0.1",
-                 local_port: int = 0, signing_key: Optional[bytes] = None, compid: int = AUTOPILOT_COMPID):
+    def __init__(
+        self,
+        sysid: int,
+        *,
+        clock,
+        targets: list,
+        bind_host: str = "127.0.0.1",
+        local_port: int = 0,
+        signing_key: Optional[bytes] = None,
+        compid: int = AUTOPILOT_COMPID,
+    ):
         if not 1 <= sysid <= 254:
             raise ValueError(f"sysid must be in 1..254, got {sysid}")
         self.sysid = sysid
@@ -87,8 +103,9 @@ class MavNode:
         # One parser for every source, started clean per datagram, and one replay table per
         # (link id, system, component): a captured signed frame is refused from any new address.
         self.streams = SignedStreams()
-        self._parser = verifying_parser(signing_key, self.streams, srcSystem=sysid, srcComponent=compid,
-                                        allow_unsigned=UNSIGNED_READ_ONLY)
+        self._parser = verifying_parser(
+            signing_key, self.streams, srcSystem=sysid, srcComponent=compid, allow_unsigned=UNSIGNED_READ_ONLY
+        )
         # Link statistics: datagrams received, frames decoded, bytes that did not parse,
         # and frames per peer address in each direction (for recording checks).
         self.rx_datagrams = 0
@@ -141,8 +158,7 @@ class MavNode:
         s.setblocking(False)
         self.sock = s
         self._stop.clear()
-        self._thread = threading.Thread(target=self._io_loop, name=f"sitl-{self.NAME}{self.sysid}-io",
-                                        daemon=True)
+        self._thread = threading.Thread(target=self._io_loop, name=f"sitl-{self.NAME}{self.sysid}-io", daemon=True)
         self._thread.start()
 
     def request_stop(self) -> None:
@@ -170,11 +186,17 @@ class MavNode:
 
     def link_stats(self) -> dict:
         injected = {d: f.stats() for d, f in (("rx", self.rx_faults), ("tx", self.tx_faults)) if f is not None}
-        return {"rx_datagrams": self.rx_datagrams, "rx_messages": self.rx_messages, "rx_bad": self.rx_bad,
-                "rx_rejected_unsigned": self.rx_rejected_unsigned, "rx_shed": self.rx_shed,
-                "faults": dict(self.faults), **({"injected": injected} if injected else {}),
-                "rx_frames": {f"{a[0]}:{a[1]}": n for a, n in self.rx_frames.items()},
-                "tx_frames": {f"{a[0]}:{a[1]}": n for a, n in self.tx_frames.items()}}
+        return {
+            "rx_datagrams": self.rx_datagrams,
+            "rx_messages": self.rx_messages,
+            "rx_bad": self.rx_bad,
+            "rx_rejected_unsigned": self.rx_rejected_unsigned,
+            "rx_shed": self.rx_shed,
+            "faults": dict(self.faults),
+            **({"injected": injected} if injected else {}),
+            "rx_frames": {f"{a[0]}:{a[1]}": n for a, n in self.rx_frames.items()},
+            "tx_frames": {f"{a[0]}:{a[1]}": n for a, n in self.tx_frames.items()},
+        }
 
     # ------------------------------------------------------------------ I/O thread
     def queue(self, msg, addr=None) -> None:
@@ -235,8 +257,14 @@ class MavNode:
         now = time.monotonic()
         if now - self._fault_logged.get(kind, -FAULT_LOG_EVERY_S) >= FAULT_LOG_EVERY_S:
             self._fault_logged[kind] = now
-            log.warning("%s%d: %s failed %d time(s) so far%s", self.NAME, self.sysid, kind, self.faults[kind],
-                        f" (last: {type(exc).__name__}: {exc})" if exc is not None else "")
+            log.warning(
+                "%s%d: %s failed %d time(s) so far%s",
+                self.NAME,
+                self.sysid,
+                kind,
+                self.faults[kind],
+                f" (last: {type(exc).__name__}: {exc})" if exc is not None else "",
+            )
 
     def _trusted(self, addr) -> bool:
         """A configured target or a signed peer: never rate-limited."""
@@ -368,8 +396,9 @@ class MavNode:
         tc = getattr(msg, "target_component", None)
         if t == "PING":
             if msg.target_system == 0 and msg.target_component == 0:
-                self.send(self.mav.ping_encode(msg.time_usec, msg.seq, msg.get_srcSystem(),
-                                               msg.get_srcComponent()), addr)
+                self.send(
+                    self.mav.ping_encode(msg.time_usec, msg.seq, msg.get_srcSystem(), msg.get_srcComponent()), addr
+                )
             return
         if ts is not None and ts not in (0, self.sysid):
             return

@@ -73,12 +73,17 @@ class MissionServer:
         self.current_msg = current_msg
         self._upload: Optional[_Upload] = None
         self._last_upload: Optional[tuple] = None  # (addr, mission_type, count) for a lost final ACK
-        for t, h in (("MISSION_COUNT", self._h_mission_count), ("MISSION_ITEM_INT", self._h_mission_item_int),
-                     ("MISSION_ITEM", self._h_mission_item), ("MISSION_REQUEST_LIST", self._h_mission_request_list),
-                     ("MISSION_REQUEST_INT", self._h_mission_request_int),
-                     ("MISSION_REQUEST", self._h_mission_request), ("MISSION_ACK", self._h_mission_ack),
-                     ("MISSION_CLEAR_ALL", self._h_mission_clear_all),
-                     ("MISSION_SET_CURRENT", self._h_mission_set_current)):
+        for t, h in (
+            ("MISSION_COUNT", self._h_mission_count),
+            ("MISSION_ITEM_INT", self._h_mission_item_int),
+            ("MISSION_ITEM", self._h_mission_item),
+            ("MISSION_REQUEST_LIST", self._h_mission_request_list),
+            ("MISSION_REQUEST_INT", self._h_mission_request_int),
+            ("MISSION_REQUEST", self._h_mission_request),
+            ("MISSION_ACK", self._h_mission_ack),
+            ("MISSION_CLEAR_ALL", self._h_mission_clear_all),
+            ("MISSION_SET_CURRENT", self._h_mission_set_current),
+        ):
             node.on(t, h)
         node.add_service(self)
 
@@ -122,8 +127,9 @@ class MissionServer:
         self._request_item(self._upload)
 
     def _request_item(self, up: _Upload) -> None:
-        self.node.send(self.node.mav.mission_request_int_encode(up.sysid, up.compid, len(up.items),
-                                                                up.mission_type), up.addr)
+        self.node.send(
+            self.node.mav.mission_request_int_encode(up.sysid, up.compid, len(up.items), up.mission_type), up.addr
+        )
 
     def _h_mission_item_int(self, msg, addr) -> None:
         self._mission_item(msg, addr, msg.x, msg.y)
@@ -157,8 +163,23 @@ class MissionServer:
             self._upload = None  # a position or parameter no vehicle can use: the upload ends
             self._ack(addr, *src, mavlink.MAV_MISSION_INVALID, up.mission_type)
             return
-        up.items.append(Item(msg.seq, msg.frame, msg.command, msg.current, msg.autocontinue,
-                             msg.param1, msg.param2, msg.param3, msg.param4, x, y, msg.z, msg.mission_type))
+        up.items.append(
+            Item(
+                msg.seq,
+                msg.frame,
+                msg.command,
+                msg.current,
+                msg.autocontinue,
+                msg.param1,
+                msg.param2,
+                msg.param3,
+                msg.param4,
+                x,
+                y,
+                msg.z,
+                msg.mission_type,
+            )
+        )
         if len(up.items) < up.count:
             self._request_item(up)
             return
@@ -210,12 +231,40 @@ class MissionServer:
         mav = self.node.mav
         if use_int:
             return mav.mission_item_int_encode(
-                src[0], src[1], it.seq, it.frame, it.command, current, it.autocontinue,
-                it.param1, it.param2, it.param3, it.param4, it.x, it.y, it.z, mt)
+                src[0],
+                src[1],
+                it.seq,
+                it.frame,
+                it.command,
+                current,
+                it.autocontinue,
+                it.param1,
+                it.param2,
+                it.param3,
+                it.param4,
+                it.x,
+                it.y,
+                it.z,
+                mt,
+            )
         scale = 1e-7 if it.frame in GLOBAL_FRAMES else 1e-4
         return mav.mission_item_encode(
-            src[0], src[1], it.seq, it.frame, it.command, current, it.autocontinue,
-            it.param1, it.param2, it.param3, it.param4, it.x * scale, it.y * scale, it.z, mt)
+            src[0],
+            src[1],
+            it.seq,
+            it.frame,
+            it.command,
+            current,
+            it.autocontinue,
+            it.param1,
+            it.param2,
+            it.param3,
+            it.param4,
+            it.x * scale,
+            it.y * scale,
+            it.z,
+            mt,
+        )
 
     def _h_mission_request_int(self, msg, addr) -> None:
         m = self._item_out(msg, addr, True)

@@ -31,8 +31,13 @@ INT_TYPES = {
 class ParamServer:
     """Named parameters of one `MavNode`, in a fixed order (the PARAM_VALUE index)."""
 
-    def __init__(self, node, defaults: dict[str, tuple[float, int]], overrides: Optional[dict[str, float]] = None,
-                 bounds: Optional[dict[str, tuple[float, float]]] = None):
+    def __init__(
+        self,
+        node,
+        defaults: dict[str, tuple[float, int]],
+        overrides: Optional[dict[str, float]] = None,
+        bounds: Optional[dict[str, tuple[float, float]]] = None,
+    ):
         """defaults: name -> (value, MAV_PARAM_TYPE); overrides: name -> value, new names REAL32;
         bounds: name -> (min, max) a PARAM_SET must respect (the configuration itself may not)."""
         self.node = node
@@ -98,8 +103,12 @@ class ParamServer:
                 m = self._param_value_msg(name)
         if err is not None:
             self.refused += 1
-            self.node.send(self.node.mav.param_error_encode(msg.get_srcSystem(), msg.get_srcComponent(),
-                                                            name.encode()[:16], -1, err), addr)
+            self.node.send(
+                self.node.mav.param_error_encode(
+                    msg.get_srcSystem(), msg.get_srcComponent(), name.encode()[:16], -1, err
+                ),
+                addr,
+            )
             if m is not None:
                 self.node.send(m, addr)  # the value kept
             return

@@ -23,7 +23,7 @@ DEFAULT_MIN_INTERVAL_S = 0.01  # wall: 100 Hz, the fastest any stream goes
 _UNSEEN = object()  # a watched key's value before the first poll: any real value differs
 
 
-class Telemetry:
+class StreamServer:
     """The stream table of one `MavNode`, polled by its I/O thread."""
 
     def __init__(self, node, streams: dict[int, float], *, min_interval_s: float = DEFAULT_MIN_INTERVAL_S):
@@ -109,9 +109,11 @@ class Telemetry:
     def serve_commands(self, commands) -> None:
         """Answer MAV_CMD_SET_MESSAGE_INTERVAL and MAV_CMD_REQUEST_MESSAGE through `commands`."""
         commands.register(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, self.cmd_set_message_interval, needs=(0, 1))
-        commands.register(mavlink.MAV_CMD_REQUEST_MESSAGE,
-                          lambda p, frame, reply: self.reply_with(int(p[0]) if finite(p[0]) else -1, reply),
-                          needs=(0,))
+        commands.register(
+            mavlink.MAV_CMD_REQUEST_MESSAGE,
+            lambda p, frame, reply: self.reply_with(int(p[0]) if finite(p[0]) else -1, reply),
+            needs=(0,),
+        )
 
     def cmd_set_message_interval(self, p, frame, reply) -> int:
         """param1 message id; param2 interval in µs, −1 off, 0 the default rate."""

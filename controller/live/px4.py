@@ -1,0 +1,42 @@
+"""PX4 SITL instances as the UAVs' autopilots (`--autopilot px4`): their homes and their start-up.
+
+The checks of the command line's `--autopilot` and `--px4` are `controller.cli.autopilot`'s;
+here is what the live run needs once they passed: the scenario's start positions as PX4 homes,
+and the instances started for the length of a block.
+"""
+
+from __future__ import annotations
+
+import contextlib
+from pathlib import Path
+from typing import Optional
+
+
+def homes_geodetic(scn) -> list[tuple[float, float, float]]:
+    """Each UAV's start (`uav_start_positions`) as PX4's home: latitude, longitude, ground altitude AMSL."""
+    from sitl.model.geodesy import Geodesy
+    from sitl.model.world import uav_start_positions
+
+    z = scn.zone
+    geo = Geodesy(z.origin_lat, z.origin_lon, z.origin_alt_m)
+    return [geo.to_geodetic(float(x), float(y), 0.0) for x, y in uav_start_positions(scn)]
+
+
+def px4_sitl(build: Optional[Path], scn, speedup: float):
+    """The PX4 instances for the UAVs of `scn` from `build`, not yet started (None without a build)."""
+    from sitl.px4 import Px4Sitl
+
+    return None if build is None else Px4Sitl(build, homes_geodetic(scn), speed=speedup, v_max=scn.uav.v_max)
+
+
+@contextlib.contextmanager
+def px4_autopilots(build: Optional[Path], scn, speedup: float):
+    """PX4 instances for the UAVs of `scn` while the block runs (nothing when `build` is None); a PX4
+    that does not start, or never holds a position, raises `sitl.px4.Px4Error` (the build is not usable:
+    the command line answers it as bad input)."""
+    px4 = px4_sitl(build, scn, speedup)
+    if px4 is None:
+        yield None
+        return
+    with px4:
+        yield px4
