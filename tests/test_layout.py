@@ -236,7 +236,7 @@ def test_no_product_file_over_the_limit():
 # Words describe the code, not who wrote it or in which piece of work: no mention of
 # the work item or of the sitting it came from. The word is split so that this file
 # does not match itself.
-_WORDS = re.compile("session|issue [0-9]", re.IGNORECASE)
+_WORDS = re.compile("ses" + "sion|issue [0-9]", re.IGNORECASE)
 
 
 @pytest.mark.parametrize("top", PACKAGES + ("research", "tests"))

@@ -27,7 +27,6 @@ import os
 import re
 import shutil
 import signal
-import socket
 import subprocess
 import sys
 import threading
@@ -35,11 +34,11 @@ import time
 from pathlib import Path
 
 import pytest
+from peers import MavPeer
+from px4_build import px4_build
 
 from mavlink_bridge.contract import MODE_LOITER, MODE_MISSION, MODE_POSCTL, px4_custom_mode, px4_decode_custom_mode
 from mavlink_bridge.dialect import rescue as mavlink
-from ports import free_port_block
-from px4_build import px4_build
 
 pytestmark = [pytest.mark.interop, pytest.mark.slow]
 
@@ -51,12 +50,12 @@ HOME = (47.397742, 8.545594, 489.0)  # PX4's default SIH home, for both
 
 
 @pytest.fixture(scope="module", params=["builtin", "px4"])
-def autopilot(request):
+def autopilot(request, port_block):
     """(kind, port the autopilot sends its API link to, its system id)."""
     if request.param == "builtin":
         from sitl.fleet import Fleet
 
-        base = free_port_block(1)
+        base = port_block(1)
         fleet = Fleet(1, base_port=base, speedup=BUILTIN_SPEED, gcs=None, origin=HOME)
         fleet.start()
         yield "builtin", base, 1
@@ -77,88 +76,41 @@ def autopilot(request):
         sitl.stop()
 
 
-class Gcs:
-    """A pymavlink ground station (system 255) bound where the autopilot sends."""
-
-    def __init__(self, port: int, sysid: int):
-        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        self.sock.bind(("127.0.0.1", port))
-        self.sock.settimeout(0.05)
-        self.mav = mavlink.MAVLink(None, 255, 190)
-        self.mav.robust_parsing = True
-        self.target = sysid
-        self.peer = None
-
-    def close(self):
-        self.sock.close()
-
-    def recv(self, want, timeout: float = 10.0):
-        """Messages until want(msg) holds for one (returned), or None after `timeout` wall seconds."""
-        deadline = time.monotonic() + timeout
-        while time.monotonic() < deadline:
-            try:
-                data, addr = self.sock.recvfrom(65535)
-            except socket.timeout:
-                continue
-            for m in self.mav.parse_buffer(data) or []:
-                if m.get_type() == "BAD_DATA" or m.get_srcSystem() != self.target or m.get_srcComponent() != 1:
-                    continue
-                self.peer = addr
-                if want(m):
-                    return m
-        return None
-
-    def send(self, msg):
-        assert self.peer is not None
-        self.sock.sendto(msg.pack(self.mav), self.peer)
-
-    def request(self, msg_id: int, t: str, timeout: float = 10.0):
-        for _ in range(3):
-            self.send(self.mav.command_long_encode(self.target, 1, mavlink.MAV_CMD_REQUEST_MESSAGE, 0, msg_id,
-                                                   0, 0, 0, 0, 0, 0))
-            m = self.recv(lambda m: m.get_type() == t, timeout / 3)
-            if m is not None:
-                return m
-        return None
-
-
 @pytest.fixture
 def gcs(autopilot):
+    """A pymavlink ground station (system 255) bound where the autopilot sends; it reads the autopilot's
+    frames alone (its system, component 1)."""
     kind, port, sysid = autopilot
-    g = Gcs(port, sysid)
+    g = MavPeer(port, source=(sysid, 1), timeout=10.0)
     g.kind = kind
-    assert g.recv(lambda m: m.get_type() == "HEARTBEAT", 30.0) is not None
+    assert g.recv("HEARTBEAT", 30.0) is not None
     yield g
     g.close()
 
 
 # --------------------------------------------------------------------------- what QGC asks on connect
 def test_heartbeat_says_px4_quadrotor(gcs):
-    hb = gcs.recv(lambda m: m.get_type() == "HEARTBEAT")
+    hb = gcs.recv("HEARTBEAT")
     assert (hb.type, hb.autopilot) == (mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_AUTOPILOT_PX4)
     assert hb.base_mode & mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
 
 
 def test_autopilot_version_capabilities(gcs):
-    v = gcs.request(mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION, "AUTOPILOT_VERSION")
+    v = gcs.request_message(mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION, 10.0, tries=3)
     assert v is not None
-    need = (mavlink.MAV_PROTOCOL_CAPABILITY_MISSION_INT | mavlink.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
-            | mavlink.MAV_PROTOCOL_CAPABILITY_MAVLINK2 | mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT)
+    need = (
+        mavlink.MAV_PROTOCOL_CAPABILITY_MISSION_INT
+        | mavlink.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
+        | mavlink.MAV_PROTOCOL_CAPABILITY_MAVLINK2
+        | mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT
+    )
     assert v.capabilities & need == need
 
 
 def test_param_request_list_gives_every_parameter_once_with_its_count(gcs):
-    gcs.send(gcs.mav.param_request_list_encode(gcs.target, 1))
-    seen, count = {}, None
-    deadline = time.monotonic() + 60.0
-    while time.monotonic() < deadline and (count is None or len(seen) < count):
-        m = gcs.recv(lambda m: m.get_type() == "PARAM_VALUE", 2.0)
-        if m is None:
-            break
-        count = m.param_count
-        seen[m.param_index] = m.param_id
+    seen, count = gcs.param_list(60.0, gap=2.0)
     assert count and len(seen) >= 0.95 * count  # UDP: a few may be lost, QGC asks for those again
-    names = set(seen.values())
+    names = {m.param_id for m in seen.values()}
     assert {"MIS_TAKEOFF_ALT", "MPC_XY_CRUISE"} <= names
 
 
@@ -185,11 +137,10 @@ def test_parameter_bounds_are_px4s_metadata_where_it_has_them():
 
 def _param_set(gcs, name: bytes, value: float, seconds: float = 3.0) -> tuple[list, list]:
     """PARAM_SET `name` = value (REAL32); the PARAM_VALUEs of `name` and the PARAM_ERRORs that follow."""
-    gcs.send(gcs.mav.param_set_encode(gcs.target, 1, name, value, mavlink.MAV_PARAM_TYPE_REAL32))
-    values, errors, deadline = [], [], time.monotonic() + seconds
-    while time.monotonic() < deadline:
-        m = gcs.recv(lambda m: m.get_type() in ("PARAM_VALUE", "PARAM_ERROR"), 0.2)
-        if m is not None and m.param_id == name.decode():
+    gcs.param_set(name, value, mavlink.MAV_PARAM_TYPE_REAL32)
+    values, errors = [], []
+    for m in gcs.collect({"PARAM_VALUE", "PARAM_ERROR"}, seconds):
+        if m.param_id == name.decode():
             (values if m.get_type() == "PARAM_VALUE" else errors).append(m)
     return values, errors
 
@@ -203,8 +154,10 @@ def test_param_set_outside_the_metadata_range(gcs):
     try:
         values, errors = _param_set(gcs, name, -1.0)
         assert values, "no PARAM_VALUE echo"
-        print(f"{gcs.kind}: PARAM_SET {name.decode()} = -1 -> PARAM_VALUE {[v.param_value for v in values]}, "
-              f"PARAM_ERROR {[e.error for e in errors]}")
+        print(
+            f"{gcs.kind}: PARAM_SET {name.decode()} = -1 -> PARAM_VALUE {[v.param_value for v in values]}, "
+            f"PARAM_ERROR {[e.error for e in errors]}"
+        )
         if gcs.kind == "px4":
             assert values[-1].param_value == -1.0 and not errors
         else:
@@ -216,57 +169,52 @@ def test_param_set_outside_the_metadata_range(gcs):
 
 
 def test_home_position_is_the_home(gcs):
-    h = gcs.request(mavlink.MAVLINK_MSG_ID_HOME_POSITION, "HOME_POSITION", 20.0)
+    h = gcs.request_message(mavlink.MAVLINK_MSG_ID_HOME_POSITION, 20.0, tries=3)
     assert h is not None
     assert abs(h.latitude * 1e-7 - HOME[0]) < 1e-4 and abs(h.longitude * 1e-7 - HOME[1]) < 1e-4
 
 
 def test_extended_sys_state_on_the_ground(gcs):
-    m = gcs.recv(lambda m: m.get_type() == "EXTENDED_SYS_STATE", 20.0)
+    m = gcs.recv("EXTENDED_SYS_STATE", 20.0)
     assert m is not None and m.landed_state == mavlink.MAV_LANDED_STATE_ON_GROUND
 
 
 def test_sys_status_reports_gps_gyro_accel_present_enabled_healthy(gcs):
-    m = gcs.recv(lambda m: m.get_type() == "SYS_STATUS", 20.0)
-    bits = (mavlink.MAV_SYS_STATUS_SENSOR_3D_GYRO | mavlink.MAV_SYS_STATUS_SENSOR_3D_ACCEL
-            | mavlink.MAV_SYS_STATUS_SENSOR_GPS)
+    m = gcs.recv("SYS_STATUS", 20.0)
+    bits = (
+        mavlink.MAV_SYS_STATUS_SENSOR_3D_GYRO
+        | mavlink.MAV_SYS_STATUS_SENSOR_3D_ACCEL
+        | mavlink.MAV_SYS_STATUS_SENSOR_GPS
+    )
     assert m is not None
-    for field in (m.onboard_control_sensors_present, m.onboard_control_sensors_enabled,
-                  m.onboard_control_sensors_health):
+    for field in (
+        m.onboard_control_sensors_present,
+        m.onboard_control_sensors_enabled,
+        m.onboard_control_sensors_health,
+    ):
         assert field & bits == bits, hex(field)
 
 
 def test_mission_protocol_edge_cases(gcs):
-    t = gcs.target
-    gcs.send(gcs.mav.mission_clear_all_encode(t, 1, mavlink.MAV_MISSION_TYPE_MISSION))
-    ack = gcs.recv(lambda m: m.get_type() == "MISSION_ACK")
+    t, c = gcs.target
+    ack = gcs.clear_mission()
     assert ack is not None and ack.type == mavlink.MAV_MISSION_ACCEPTED
-    gcs.send(gcs.mav.mission_request_list_encode(t, 1, mavlink.MAV_MISSION_TYPE_MISSION))
-    count = gcs.recv(lambda m: m.get_type() == "MISSION_COUNT")
+    gcs.send(gcs.mav.mission_request_list_encode(t, c, mavlink.MAV_MISSION_TYPE_MISSION))
+    count = gcs.recv("MISSION_COUNT")
     assert count is not None and count.count == 0
-    gcs.send(gcs.mav.mission_count_encode(t, 1, 0, mavlink.MAV_MISSION_TYPE_MISSION))  # upload nothing
-    ack = gcs.recv(lambda m: m.get_type() == "MISSION_ACK")
+    gcs.send(gcs.mav.mission_count_encode(t, c, 0, mavlink.MAV_MISSION_TYPE_MISSION))  # upload nothing
+    ack = gcs.recv("MISSION_ACK")
     # a known difference (docs/mavlink.md): PX4 v1.16 answers an upload of 0 items with MAV_MISSION_ERROR,
     # the builtin accepts it as an empty mission; clients clear with MISSION_CLEAR_ALL, which both accept
     want = {"px4": mavlink.MAV_MISSION_ERROR, "builtin": mavlink.MAV_MISSION_ACCEPTED}[gcs.kind]
     assert ack is not None and ack.type == want
-    gcs.send(gcs.mav.mission_request_int_encode(t, 1, 3, mavlink.MAV_MISSION_TYPE_MISSION))  # past the end
-    ans = gcs.recv(lambda m: m.get_type() in ("MISSION_ACK", "MISSION_ITEM_INT"), 3.0)
+    gcs.send(gcs.mav.mission_request_int_encode(t, c, 3, mavlink.MAV_MISSION_TYPE_MISSION))  # past the end
+    ans = gcs.recv({"MISSION_ACK", "MISSION_ITEM_INT"}, 3.0)
     assert ans is None or (ans.get_type() == "MISSION_ACK" and ans.type != mavlink.MAV_MISSION_ACCEPTED)
 
 
-def _acks(gcs, command: int, seconds: float) -> list:
-    """The results of every COMMAND_ACK for `command` within `seconds` (PX4 may send two)."""
-    out, deadline = [], time.monotonic() + seconds
-    while time.monotonic() < deadline:
-        m = gcs.recv(lambda m: m.get_type() == "COMMAND_ACK" and m.command == command, deadline - time.monotonic())
-        if m is not None:
-            out.append(m.result)
-    return out
-
-
 def _mode_of(gcs, timeout: float = 5.0):
-    hb = gcs.recv(lambda m: m.get_type() == "HEARTBEAT", timeout)
+    hb = gcs.recv("HEARTBEAT", timeout)
     return None if hb is None else px4_decode_custom_mode(hb.custom_mode)
 
 
@@ -276,10 +224,12 @@ def test_do_land_start_flies_the_missions_landing_sequence(gcs):
     lat, lon = HOME[0], HOME[1]
     d = 40.0 / 111_320.0
     rel = mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT
-    items = [(mavlink.MAV_CMD_NAV_WAYPOINT, rel, lat + d, lon, 10.0),
-             (mavlink.MAV_CMD_DO_LAND_START, mavlink.MAV_FRAME_MISSION, 0.0, 0.0, 0.0),
-             (mavlink.MAV_CMD_NAV_WAYPOINT, rel, lat, lon + d, 10.0),
-             (mavlink.MAV_CMD_NAV_LAND, rel, lat, lon + d, 0.0)]
+    items = [
+        (mavlink.MAV_CMD_NAV_WAYPOINT, rel, lat + d, lon, 10.0),
+        (mavlink.MAV_CMD_DO_LAND_START, mavlink.MAV_FRAME_MISSION, 0.0, 0.0, 0.0),
+        (mavlink.MAV_CMD_NAV_WAYPOINT, rel, lat, lon + d, 10.0),
+        (mavlink.MAV_CMD_NAV_LAND, rel, lat, lon + d, 0.0),
+    ]
     assert _upload(gcs, items) == mavlink.MAV_MISSION_ACCEPTED
     # PX4 checks a new mission a cycle after its upload and may accept a command that needs it before
     # then without acting on it (as with MISSION_START), or answer an attempt otherwise (CANCELLED
@@ -287,37 +237,40 @@ def test_do_land_start_flies_the_missions_landing_sequence(gcs):
     cur, answers = None, []
     try:
         for _ in range(3):
-            gcs.send(gcs.mav.command_long_encode(gcs.target, 0, mavlink.MAV_CMD_DO_LAND_START, 0, 0, 0, 0, 0, 0, 0, 0))
-            answers += _acks(gcs, mavlink.MAV_CMD_DO_LAND_START, 1.5)
+            gcs.command(mavlink.MAV_CMD_DO_LAND_START, target=(gcs.target[0], 0))
+            answers += gcs.acks(mavlink.MAV_CMD_DO_LAND_START, 1.5)
             # the mission goes on from the first item with a position after the marker, in AUTO.MISSION
-            cur = gcs.recv(lambda m: m.get_type() == "MISSION_CURRENT" and m.seq >= 1, 10.0)
+            cur = gcs.recv("MISSION_CURRENT", 10.0, lambda m: m.seq >= 1)
             if cur is not None:
                 break
         assert mavlink.MAV_RESULT_ACCEPTED in answers, answers
         assert cur is not None and cur.seq == 2
         assert _mode_of(gcs) == MODE_MISSION
     finally:  # the next tests start from hold with no mission, whatever happened here
-        gcs.send(gcs.mav.set_mode_encode(gcs.target, mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
-                                         px4_custom_mode(*MODE_LOITER)))
-        gcs.send(gcs.mav.mission_clear_all_encode(gcs.target, 1, mavlink.MAV_MISSION_TYPE_MISSION))
-        gcs.recv(lambda m: m.get_type() == "MISSION_ACK")
+        gcs.send(
+            gcs.mav.set_mode_encode(
+                gcs.target[0], mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, px4_custom_mode(*MODE_LOITER)
+            )
+        )
+        gcs.clear_mission()
 
 
 def test_set_mode_acknowledged_and_posctl_armed_needs_manual_control(gcs):
-    t, A = gcs.target, mavlink.MAV_RESULT_ACCEPTED
+    (t, c), A = gcs.target, mavlink.MAV_RESULT_ACCEPTED
     gcs.send(gcs.mav.set_mode_encode(t, mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, px4_custom_mode(*MODE_LOITER)))
-    assert _acks(gcs, mavlink.MAV_CMD_DO_SET_MODE, 1.5)[-1:] == [A]  # SET_MODE answered as its DO_SET_MODE
-    gcs.send(gcs.mav.command_long_encode(t, 1, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0, 0, 0))
-    assert _acks(gcs, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1.5) == [A]
-    posctl = gcs.mav.command_long_encode(t, 1, mavlink.MAV_CMD_DO_SET_MODE, 0, mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
-                                         MODE_POSCTL[0], 0, 0, 0, 0, 0)
-    armed = gcs.recv(lambda m: m.get_type() == "HEARTBEAT" and m.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED, 5.0)
+    assert gcs.acks(mavlink.MAV_CMD_DO_SET_MODE, 1.5)[-1:] == [A]  # SET_MODE answered as its DO_SET_MODE
+    gcs.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1)
+    assert gcs.acks(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1.5) == [A]
+    posctl = gcs.mav.command_long_encode(
+        t, c, mavlink.MAV_CMD_DO_SET_MODE, 0, mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, MODE_POSCTL[0], 0, 0, 0, 0, 0
+    )
+    armed = gcs.recv("HEARTBEAT", 5.0, lambda m: m.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
     assert armed is not None and px4_decode_custom_mode(armed.custom_mode) == MODE_LOITER
-    _acks(gcs, mavlink.MAV_CMD_DO_SET_MODE, 0.5)  # a late second answer to the SET_MODE above is not this one's
+    gcs.acks(mavlink.MAV_CMD_DO_SET_MODE, 0.5)  # a late second answer to the SET_MODE above is not this one's
     gcs.send(posctl)
     # PX4 v1.16 answers this one twice, ACCEPTED then TEMPORARILY_REJECTED (on a loaded machine the
     # rejection once came more than 1.5 s after), and stays in hold; the builtin sends the rejection alone
-    acks = _acks(gcs, mavlink.MAV_CMD_DO_SET_MODE, 3.0)
+    acks = gcs.acks(mavlink.MAV_CMD_DO_SET_MODE, 3.0)
     assert mavlink.MAV_RESULT_TEMPORARILY_REJECTED in acks, acks
     if gcs.kind == "builtin":
         assert acks == [mavlink.MAV_RESULT_TEMPORARILY_REJECTED]
@@ -330,25 +283,39 @@ def test_set_mode_acknowledged_and_posctl_armed_needs_manual_control(gcs):
         if sent_mode_at is not None and time.monotonic() > sent_mode_at:
             gcs.send(posctl)
             sent_mode_at = None
-        hb = gcs.recv(lambda m: m.get_type() == "HEARTBEAT", 0.05)
+        hb = gcs.recv("HEARTBEAT", 0.05)
         switched = hb is not None and px4_decode_custom_mode(hb.custom_mode)[0] == MODE_POSCTL[0]
-    gcs.send(gcs.mav.command_long_encode(t, 1, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0, 0, 0, 0, 0, 0, 0, 0))
-    _acks(gcs, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1.0)
+    gcs.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0)
+    gcs.acks(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1.0)
     gcs.send(gcs.mav.set_mode_encode(t, mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, px4_custom_mode(*MODE_LOITER)))
     assert switched
 
 
 def _upload(gcs, items) -> int:
     """Upload (command, frame, lat, lon, alt) items with MISSION_ITEM_INT; the MISSION_ACK type."""
-    t = gcs.target
-    gcs.send(gcs.mav.mission_count_encode(t, 1, len(items), mavlink.MAV_MISSION_TYPE_MISSION))
-    while True:
-        m = gcs.recv(lambda m: m.get_type() in ("MISSION_REQUEST_INT", "MISSION_REQUEST", "MISSION_ACK"))
-        if m is None or m.get_type() == "MISSION_ACK":
-            return None if m is None else m.type
-        cmd, frame, la, lo, alt = items[m.seq]
-        gcs.send(gcs.mav.mission_item_int_encode(t, 1, m.seq, frame, cmd, 0, 1, 0, 0, 0, 0, int(la * 1e7),
-                                                 int(lo * 1e7), alt, mavlink.MAV_MISSION_TYPE_MISSION))
+    t, c = gcs.target
+    return gcs.upload_mission(
+        [
+            gcs.mav.mission_item_int_encode(
+                t,
+                c,
+                seq,
+                frame,
+                cmd,
+                0,
+                1,
+                0,
+                0,
+                0,
+                0,
+                int(la * 1e7),
+                int(lo * 1e7),
+                alt,
+                mavlink.MAV_MISSION_TYPE_MISSION,
+            )
+            for seq, (cmd, frame, la, lo, alt) in enumerate(items)
+        ]
+    )
 
 
 # --------------------------------------------------------------------------- MAVSDK
@@ -357,6 +324,7 @@ async def _first(gen, pred=lambda v: True, timeout: float = 60.0):
         async for v in gen:
             if pred(v):
                 return v
+
     return await asyncio.wait_for(run(), timeout)
 
 
@@ -381,9 +349,24 @@ async def _mavsdk_flight(port: int, out: dict) -> dict:
         lat0, lon0 = home.latitude_deg, home.longitude_deg
         dlat, dlon = 40.0 / 111_320.0, 40.0 / (111_320.0 * math.cos(math.radians(lat0)))
         wps = [(lat0 + dlat, lon0), (lat0 + dlat, lon0 + dlon)]
-        items = [MissionItem(i, mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, mavlink.MAV_CMD_NAV_WAYPOINT,
-                             1 if i == 0 else 0, 1, 0.0, 1.0, 0.0, float("nan"), int(la * 1e7), int(lo * 1e7),
-                             10.0, 0) for i, (la, lo) in enumerate(wps)]
+        items = [
+            MissionItem(
+                i,
+                mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
+                mavlink.MAV_CMD_NAV_WAYPOINT,
+                1 if i == 0 else 0,
+                1,
+                0.0,
+                1.0,
+                0.0,
+                float("nan"),
+                int(la * 1e7),
+                int(lo * 1e7),
+                10.0,
+                0,
+            )
+            for i, (la, lo) in enumerate(wps)
+        ]
         for attempt in range(5):  # PX4 may still close another client's transfer (its timeouts are simulated)
             try:
                 await mis.upload_mission(items)
@@ -394,8 +377,9 @@ async def _mavsdk_flight(port: int, out: dict) -> dict:
                 await asyncio.sleep(1.0)
         step("uploaded")
         back = await mis.download_mission()
-        out["round_trip"] = [(b.x, b.y, round(b.z, 2), b.command) for b in back] == \
-            [(a.x, a.y, a.z, a.command) for a in items]
+        out["round_trip"] = [(b.x, b.y, round(b.z, 2), b.command) for b in back] == [
+            (a.x, a.y, a.z, a.command) for a in items
+        ]
         await act.set_takeoff_altitude(10.0)
         await act.arm()
         await act.takeoff()
@@ -407,6 +391,7 @@ async def _mavsdk_flight(port: int, out: dict) -> dict:
         out["progress"] = (prog.current, prog.total)
         step("mission flown")
         await act.return_to_launch()
+
         def over_home(p) -> bool:
             dn = (p.latitude_deg - lat0) * 111_320.0
             de = (p.longitude_deg - lon0) * 111_320.0 * math.cos(math.radians(lat0))
@@ -439,7 +424,9 @@ def test_mavsdk_discovers_flies_a_mission_returns_and_lands(autopilot):
 # from MAVProxy's own output. Its default modules include a console, a map and terrain downloads:
 # only those the script uses are loaded.
 MAVPROXY_MODULES = "mode,wp,param,arm,cmdlong,misc,fence"
-_ACK = re.compile(r"COMMAND_ACK: (?P<cmd>\w+): (?P<res>\w+)|COMMAND_ACK \{command : (?P<cid>\d+), result : (?P<rid>\d+)")
+_ACK = re.compile(
+    r"COMMAND_ACK: (?P<cmd>\w+): (?P<res>\w+)|COMMAND_ACK \{command : (?P<cid>\d+), result : (?P<rid>\d+)"
+)
 
 
 def _mavproxy_exe() -> str:
@@ -455,10 +442,23 @@ class MavProxy:
     def __init__(self, port: int, sysid: int, workdir: Path):
         env = {**os.environ, "HOME": str(workdir), "PYTHONUNBUFFERED": "1"}  # no ~/.mavinit.scr of the user's
         self.proc = subprocess.Popen(
-            [sys.executable, _mavproxy_exe(), f"--master=udpin:127.0.0.1:{port}", f"--target-system={sysid}",
-             "--target-component=1", "--no-state", f"--default-modules={MAVPROXY_MODULES}"],
-            cwd=workdir, env=env, stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
-            text=True, process_group=0)
+            [
+                sys.executable,
+                _mavproxy_exe(),
+                f"--master=udpin:127.0.0.1:{port}",
+                f"--target-system={sysid}",
+                "--target-component=1",
+                "--no-state",
+                f"--default-modules={MAVPROXY_MODULES}",
+            ],
+            cwd=workdir,
+            env=env,
+            stdin=subprocess.PIPE,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.STDOUT,
+            text=True,
+            process_group=0,
+        )
         self.lines: list[str] = []
         self.mark = 0  # where the answer to the last command starts
         self._cv = threading.Condition()
@@ -500,7 +500,7 @@ class MavProxy:
     def acks(self) -> list[tuple[str, str]]:
         """(command, result) of every COMMAND_ACK MAVProxy printed since the last command."""
         with self._cv:
-            found = [_ACK.search(line) for line in self.lines[self.mark:]]
+            found = [_ACK.search(line) for line in self.lines[self.mark :]]
         return [_ack_names(m) for m in found if m]
 
     def close(self) -> None:
@@ -522,7 +522,9 @@ def _ack_names(m) -> tuple[str, str]:
     names = {6: "CANCELLED"}  # MAVProxy prints acks it has no name for as numbers
     enum = mavlink.enums["MAV_RESULT"]
     name = names.get(res) or (enum[res].name.removeprefix("MAV_RESULT_") if res in enum else str(res))
-    return mavlink.enums["MAV_CMD"][cmd].name.removeprefix("MAV_CMD_") if cmd in mavlink.enums["MAV_CMD"] else str(cmd), name
+    return mavlink.enums["MAV_CMD"][cmd].name.removeprefix("MAV_CMD_") if cmd in mavlink.enums["MAV_CMD"] else str(
+        cmd
+    ), name
 
 
 def _mode_seen(mp: MavProxy, name: str, timeout: float) -> bool:
@@ -548,9 +550,14 @@ def _mavproxy_script(mp: MavProxy, sysid: int, workdir: Path) -> dict:
     lat, lon = HOME[0], HOME[1]
     d = 40.0 / 111_320.0
     square = [(lat + d, lon), (lat + d, lon + d), (lat, lon + d)]
-    (workdir / "square.txt").write_text("QGC WPL 110\n" + "".join(
-        f"{i}\t0\t{mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT}\t{mavlink.MAV_CMD_NAV_WAYPOINT}\t0\t0\t0\t0\t"
-        f"{la:.7f}\t{lo:.7f}\t10\t1\n" for i, (la, lo) in enumerate(square)))
+    (workdir / "square.txt").write_text(
+        "QGC WPL 110\n"
+        + "".join(
+            f"{i}\t0\t{mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT}\t{mavlink.MAV_CMD_NAV_WAYPOINT}\t0\t0\t0\t0\t"
+            f"{la:.7f}\t{lo:.7f}\t10\t1\n"
+            for i, (la, lo) in enumerate(square)
+        )
+    )
     mp.send(f"wp load {workdir / 'square.txt'}")
     m = mp.expect(r"MISSION_ACK: TYPE_MISSION: (\w+)", 30.0)
     out["wp load"] = m.group(1) if m else None
@@ -570,8 +577,10 @@ def _mavproxy_script(mp: MavProxy, sysid: int, workdir: Path) -> dict:
         mp.send(f"long DO_SET_MODE {base} {main} {sub}")
         seen = mp.expect(rf"\bMode {name}\b|\b{name}> |COMMAND_ACK: DO_SET_MODE: (?!ACCEPTED)", 10.0)
         time.sleep(0.5)  # a second ack (PX4 sends two) comes with the first
-        out[f"DO_SET_MODE {name}"] = ([r for c, r in mp.acks() if c == "DO_SET_MODE"],
-                                      seen is not None and "ACK" not in seen.group(0) or _mode_seen(mp, name, 0.0))
+        out[f"DO_SET_MODE {name}"] = (
+            [r for c, r in mp.acks() if c == "DO_SET_MODE"],
+            seen is not None and "ACK" not in seen.group(0) or _mode_seen(mp, name, 0.0),
+        )
         if name == "MISSION":
             out["waypoint reached"] = mp.expect(r"^(\S+> )?waypoint \d", 30.0) is not None
     out["landed"] = mp.expect(r"\bDISARMED\b", 60.0) is not None

@@ -10,19 +10,22 @@ from __future__ import annotations
 
 import asyncio
 import math
-import socket
 import struct
 import time
 
 import pytest
-
+from peers import MavPeer
 from pymavlink.dialects.v20 import common as mavlink
 
-from ports import free_port_block
-from mavlink_bridge.contract import (MODE_LOITER, PX4_AUTO_MISSION, PX4_MAIN_AUTO, px4_custom_mode,
-                                     px4_decode_custom_mode)
-from sitl.model.geodesy import DEFAULT_ORIGIN, Geodesy
+from mavlink_bridge.contract import (
+    MODE_LOITER,
+    PX4_AUTO_MISSION,
+    PX4_MAIN_AUTO,
+    px4_custom_mode,
+    px4_decode_custom_mode,
+)
 from sitl.fleet import Fleet
+from sitl.model.geodesy import DEFAULT_ORIGIN, Geodesy
 
 pytestmark = pytest.mark.interop
 
@@ -31,11 +34,11 @@ LAT0, LON0, H0 = DEFAULT_ORIGIN
 
 
 @pytest.fixture
-def make_fleet():
+def make_fleet(port_block):
     fleets = []
 
     def make(count=1, **kw):
-        base = free_port_block(count)
+        base = port_block(count)
         kw.setdefault("speedup", SPEEDUP)
         kw.setdefault("gcs", None)
         f = Fleet(count, base_port=base, **kw)
@@ -93,8 +96,9 @@ async def _mavsdk_flight(fleet: Fleet, port: int) -> None:
         tel, act, mis = TelemetryAsync(system), ActionAsync(system), MissionRawAsync(system)
 
         # --- telemetry on the ground
-        health = await _until(tel.health, lambda h: h.is_armable and h.is_home_position_ok
-                              and h.is_global_position_ok, 10, "health")
+        health = await _until(
+            tel.health, lambda h: h.is_armable and h.is_home_position_ok and h.is_global_position_ok, 10, "health"
+        )
         assert all(vars(health).values()), vars(health)
         assert await _until(tel.health_all_ok, bool, 5, "health_all_ok")
         home = await _until(tel.home, lambda h: h.latitude_deg != 0 and math.isfinite(h.latitude_deg), 10, "home")
@@ -120,11 +124,23 @@ async def _mavsdk_flight(fleet: Fleet, port: int) -> None:
         items = []
         for i, (dn, de) in enumerate(corners):
             lat, lon = _offset(dn, de)
-            items.append(MissionItem(
-                seq=i, frame=mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, command=mavlink.MAV_CMD_NAV_WAYPOINT,
-                current=1 if i == 0 else 0, autocontinue=1, param1=0.0, param2=1.0, param3=0.0,
-                param4=float("nan"), x=int(round(lat * 1e7)), y=int(round(lon * 1e7)), z=15.0, mission_type=0,
-            ))
+            items.append(
+                MissionItem(
+                    seq=i,
+                    frame=mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
+                    command=mavlink.MAV_CMD_NAV_WAYPOINT,
+                    current=1 if i == 0 else 0,
+                    autocontinue=1,
+                    param1=0.0,
+                    param2=1.0,
+                    param3=0.0,
+                    param4=float("nan"),
+                    x=int(round(lat * 1e7)),
+                    y=int(round(lon * 1e7)),
+                    z=15.0,
+                    mission_type=0,
+                )
+            )
         await asyncio.wait_for(mis.upload_mission(items), 10)
         assert len(uav.missions[0]) == 4
 
@@ -150,8 +166,14 @@ async def _mavsdk_flight(fleet: Fleet, port: int) -> None:
         assert await asyncio.wait_for(mis.is_mission_finished(), 5) is True
         # it holds at the last waypoint (telemetry lags the 40x-fast vehicle by a few frames)
         lat, lon = _offset(*corners[-1])
-        await _until(tel.position, lambda p: _dist_m(lat, lon, p.latitude_deg, p.longitude_deg) < 1.0
-                     and abs(p.relative_altitude_m - 15.0) < 0.5, 5, "holding at the last waypoint")
+        await _until(
+            tel.position,
+            lambda p: (
+                _dist_m(lat, lon, p.latitude_deg, p.longitude_deg) < 1.0 and abs(p.relative_altitude_m - 15.0) < 0.5
+            ),
+            5,
+            "holding at the last waypoint",
+        )
 
         # --- download and compare with what was uploaded
         down = await asyncio.wait_for(mis.download_mission(), 10)
@@ -165,8 +187,10 @@ async def _mavsdk_flight(fleet: Fleet, port: int) -> None:
         # --- land, see landed, auto-disarm
         await asyncio.wait_for(act.land(), 5)
         await _until(tel.in_air, lambda v: v is False, 15, "landed (in_air False)")
-        assert await _until(tel.landed_state, lambda s: s == LandedState.ON_GROUND, 5, "ON_GROUND") \
+        assert (
+            await _until(tel.landed_state, lambda s: s == LandedState.ON_GROUND, 5, "ON_GROUND")
             == LandedState.ON_GROUND
+        )
         await _until(tel.armed, lambda v: v is False, 5, "auto-disarm after landing")
         await _until(tel.position, lambda p: abs(p.relative_altitude_m) < 0.2, 5, "on the ground")
         assert uav.acks_sent == uav.commands_received
@@ -179,60 +203,14 @@ def test_mavsdk_discover_telemetry_mission_flight(make_fleet):
 
 
 # --------------------------------------------------------------------------- pymavlink client
-class Client:
-    """A bare pymavlink GCS bound on the UAV's API port."""
-
-    def __init__(self, port: int, sysid: int = 255, compid: int = 190):
-        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        self.sock.bind(("127.0.0.1", port))
-        self.sock.settimeout(0.05)
-        self.mav = mavlink.MAVLink(None, srcSystem=sysid, srcComponent=compid)
-        self.mav.robust_parsing = True
-        self.peer = None
-
-    def close(self):
-        self.sock.close()
-
-    def send(self, msg):
-        self.sock.sendto(msg.pack(self.mav), self.peer)
-
-    def send_raw(self, data: bytes):
-        self.sock.sendto(data, self.peer)
-
-    def recv(self, types, timeout=2.0, pred=lambda m: True):
-        """Messages of the given types, until pred() holds for one (returned) or timeout (None)."""
-        deadline = time.monotonic() + timeout
-        while time.monotonic() < deadline:
-            try:
-                data, addr = self.sock.recvfrom(65535)
-            except socket.timeout:
-                continue
-            for m in self.mav.parse_buffer(data) or []:
-                if m.get_type() == "HEARTBEAT" and self.peer is None:
-                    self.peer = addr
-                if m.get_type() in types and pred(m):
-                    return m
-        return None
-
-    def collect(self, types, duration):
-        out = []
-        deadline = time.monotonic() + duration
-        while time.monotonic() < deadline:
-            try:
-                data, _ = self.sock.recvfrom(65535)
-            except socket.timeout:
-                continue
-            out += [m for m in self.mav.parse_buffer(data) or [] if m.get_type() in types]
-        return out
-
-
 @pytest.fixture
 def client_for(make_fleet):
     clients = []
 
     def make(count=1, index=0, **kw):
+        """A bare pymavlink GCS (system 255, component 190) bound on UAV `index`'s API port."""
         fleet, base = make_fleet(count, **kw)
-        c = Client(base + index)
+        c = MavPeer(base + index, target=(index + 1, 1), dialect=mavlink)
         clients.append(c)
         hb = c.recv({"HEARTBEAT"}, timeout=5)
         assert hb is not None, "no heartbeat"
@@ -245,15 +223,7 @@ def client_for(make_fleet):
 
 def test_pymavlink_params_list_and_set(client_for):
     fleet, c, hb = client_for(1)
-    c.send(c.mav.param_request_list_encode(1, 1))
-    values = {}
-    count = None
-    deadline = time.monotonic() + 5
-    while time.monotonic() < deadline and (count is None or len(values) < count):
-        m = c.recv({"PARAM_VALUE"}, timeout=0.5)
-        if m is not None:
-            count = m.param_count
-            values[m.param_index] = m
+    values, count = c.param_list(5)
     assert count is not None and sorted(values) == list(range(count))
     names = {m.param_id: m for m in values.values()}
     for n in ("MIS_TAKEOFF_ALT", "MPC_XY_CRUISE", "RTL_RETURN_ALT"):
@@ -263,16 +233,16 @@ def test_pymavlink_params_list_and_set(client_for):
     assert sysid.param_type == mavlink.MAV_PARAM_TYPE_INT32
     assert struct.unpack("<i", struct.pack("<f", sysid.param_value))[0] == 1
 
-    c.send(c.mav.param_set_encode(1, 1, b"MPC_XY_CRUISE", 8.5, mavlink.MAV_PARAM_TYPE_REAL32))
-    m = c.recv({"PARAM_VALUE"}, timeout=2, pred=lambda m: m.param_id == "MPC_XY_CRUISE")
+    c.param_set("MPC_XY_CRUISE", 8.5, mavlink.MAV_PARAM_TYPE_REAL32)
+    m = c.param_value("MPC_XY_CRUISE", timeout=2)
     assert m is not None and m.param_value == pytest.approx(8.5)
     assert fleet.vehicles[0].param("MPC_XY_CRUISE") == pytest.approx(8.5)
-    c.send(c.mav.param_request_read_encode(1, 1, b"MPC_XY_CRUISE", -1))
-    m = c.recv({"PARAM_VALUE"}, timeout=2, pred=lambda m: m.param_id == "MPC_XY_CRUISE")
+    c.param_read("MPC_XY_CRUISE")
+    m = c.param_value("MPC_XY_CRUISE", timeout=2)
     assert m is not None and m.param_value == pytest.approx(8.5)
     # unknown parameter: ignored, nothing changes
-    c.send(c.mav.param_set_encode(1, 1, b"NO_SUCH_PARAM", 1.0, mavlink.MAV_PARAM_TYPE_REAL32))
-    assert c.recv({"PARAM_VALUE"}, timeout=0.3, pred=lambda m: m.param_id == "NO_SUCH_PARAM") is None
+    c.param_set("NO_SUCH_PARAM", 1.0, mavlink.MAV_PARAM_TYPE_REAL32)
+    assert c.param_value("NO_SUCH_PARAM", timeout=0.3) is None
 
 
 @pytest.mark.slow
@@ -296,7 +266,7 @@ def test_pymavlink_heartbeat_commands_and_bad_input(client_for):
     assert not uav.armed
 
     # exactly one COMMAND_ACK, addressed to the sender
-    c.send(c.mav.command_long_encode(2, 1, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0, 0, 0))
+    c.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1)
     acks = c.collect({"COMMAND_ACK"}, 0.5)
     assert len(acks) == 1
     a = acks[0]
@@ -306,25 +276,40 @@ def test_pymavlink_heartbeat_commands_and_bad_input(client_for):
     hb2 = c.recv({"HEARTBEAT"}, timeout=2, pred=lambda m: m.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
     assert hb2 is not None
     # unsupported command
-    c.send(c.mav.command_long_encode(2, 1, mavlink.MAV_CMD_DO_SET_SERVO, 0, 1, 1500, 0, 0, 0, 0, 0))
+    c.command(mavlink.MAV_CMD_DO_SET_SERVO, 1, 1500)
     acks = c.collect({"COMMAND_ACK"}, 0.4)
     assert [(a.command, a.result) for a in acks] == [(mavlink.MAV_CMD_DO_SET_SERVO, mavlink.MAV_RESULT_UNSUPPORTED)]
     # COMMAND_INT: DO_SET_MODE to mission with no mission is denied; REQUEST_MESSAGE answers
-    c.send(c.mav.command_int_encode(2, 1, 0, mavlink.MAV_CMD_DO_SET_MODE, 0, 0,
-                                    mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, PX4_MAIN_AUTO, PX4_AUTO_MISSION,
-                                    0, 0, 0, 0))
+    c.send(
+        c.mav.command_int_encode(
+            2,
+            1,
+            0,
+            mavlink.MAV_CMD_DO_SET_MODE,
+            0,
+            0,
+            mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
+            PX4_MAIN_AUTO,
+            PX4_AUTO_MISSION,
+            0,
+            0,
+            0,
+            0,
+        )
+    )
     a = c.recv({"COMMAND_ACK"}, timeout=1)
     assert a is not None and a.result == mavlink.MAV_RESULT_DENIED
-    c.send(c.mav.command_long_encode(2, 1, mavlink.MAV_CMD_REQUEST_MESSAGE, 0,
-                                     mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION, 0, 0, 0, 0, 0, 0))
-    av = c.recv({"AUTOPILOT_VERSION"}, timeout=1)
+    av = c.request_message(mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION, timeout=1)
     assert av is not None
-    need = (mavlink.MAV_PROTOCOL_CAPABILITY_MISSION_INT | mavlink.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
-            | mavlink.MAV_PROTOCOL_CAPABILITY_MAVLINK2 | mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT)
+    need = (
+        mavlink.MAV_PROTOCOL_CAPABILITY_MISSION_INT
+        | mavlink.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
+        | mavlink.MAV_PROTOCOL_CAPABILITY_MAVLINK2
+        | mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT
+    )
     assert av.capabilities & need == need
     # disarm
-    c.send(c.mav.command_long_encode(2, 1, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0, 0, 0, 0, 0, 0, 0, 0))
-    a = c.recv({"COMMAND_ACK"}, timeout=1)
+    a = c.command_ack(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0, timeout=1)
     assert a is not None and a.result == mavlink.MAV_RESULT_ACCEPTED and not uav.armed
 
     # PING and TIMESYNC
@@ -347,9 +332,23 @@ def test_pymavlink_mission_upload_with_lost_item_and_clear(client_for):
 
     def item(seq):
         lat, lon = _offset(10.0 * seq, 0.0)
-        return c.mav.mission_item_int_encode(1, 1, seq, mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
-                                             mavlink.MAV_CMD_NAV_WAYPOINT, 0, 1, 0, 0, 0, float("nan"),
-                                             int(lat * 1e7), int(lon * 1e7), 10.0, 0)
+        return c.mav.mission_item_int_encode(
+            1,
+            1,
+            seq,
+            mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
+            mavlink.MAV_CMD_NAV_WAYPOINT,
+            0,
+            1,
+            0,
+            0,
+            0,
+            float("nan"),
+            int(lat * 1e7),
+            int(lon * 1e7),
+            10.0,
+            0,
+        )
 
     c.send(c.mav.mission_count_encode(1, 1, n, 0))
     req = c.recv({"MISSION_REQUEST_INT"}, timeout=1)
@@ -388,8 +387,7 @@ def test_pymavlink_mission_upload_with_lost_item_and_clear(client_for):
     c.send(c.mav.mission_set_current_encode(1, 1, 2))
     cur = c.recv({"MISSION_CURRENT"}, timeout=1, pred=lambda m: m.seq == 2)
     assert cur is not None and cur.total == n
-    c.send(c.mav.mission_clear_all_encode(1, 1, 0))
-    ack = c.recv({"MISSION_ACK"}, timeout=1)
+    ack = c.clear_mission(timeout=1)
     assert ack is not None and ack.type == mavlink.MAV_MISSION_ACCEPTED
     assert uav.missions[0] == []
 
@@ -412,8 +410,24 @@ async def _mavsdk_mission_plugin_goto_rtl(fleet: Fleet, port: int) -> None:
 
         # Mission plugin: 3 waypoints at 10 m; MAVSDK adds DO_CHANGE_SPEED items
         corners = [(20.0, 0.0), (20.0, 20.0), (0.0, 20.0)]
-        wps = [MissionItem(*_offset(dn, de), 10.0, 5.0, True, nan, nan, MissionItem.CameraAction.NONE, nan, nan,
-                           1.0, nan, nan, MissionItem.VehicleAction.NONE) for dn, de in corners]
+        wps = [
+            MissionItem(
+                *_offset(dn, de),
+                10.0,
+                5.0,
+                True,
+                nan,
+                nan,
+                MissionItem.CameraAction.NONE,
+                nan,
+                nan,
+                1.0,
+                nan,
+                nan,
+                MissionItem.VehicleAction.NONE,
+            )
+            for dn, de in corners
+        ]
         await asyncio.wait_for(mis.upload_mission(MissionPlan(wps)), 10)
         assert len(uav.missions[0]) >= 3
         # arming in a mission starts it from the ground (PX4 climbs to MIS_TAKEOFF_ALT first)
@@ -430,8 +444,14 @@ async def _mavsdk_mission_plugin_goto_rtl(fleet: Fleet, port: int) -> None:
         # goto (DO_REPOSITION), then RTL to home and auto-disarm
         lat, lon = _offset(-15.0, 10.0)
         await asyncio.wait_for(act.goto_location(lat, lon, H0 + 12.0, 0.0), 5)
-        await _until(tel.position, lambda p: _dist_m(lat, lon, p.latitude_deg, p.longitude_deg) < 1.0
-                     and abs(p.relative_altitude_m - 12.0) < 0.5, 10, "reached the goto target")
+        await _until(
+            tel.position,
+            lambda p: (
+                _dist_m(lat, lon, p.latitude_deg, p.longitude_deg) < 1.0 and abs(p.relative_altitude_m - 12.0) < 0.5
+            ),
+            10,
+            "reached the goto target",
+        )
         await act.set_return_to_launch_altitude(20.0)
         assert uav.param("RTL_RETURN_ALT") == pytest.approx(20.0)
         await asyncio.wait_for(act.return_to_launch(), 5)
@@ -449,7 +469,7 @@ def test_mavsdk_mission_plugin_goto_and_rtl(make_fleet):
 
 
 @pytest.mark.slow
-def test_rescue_ctl_sitl_subprocess_serves_every_uav_and_stops_on_sigterm():
+def test_rescue_ctl_sitl_subprocess_serves_every_uav_and_stops_on_sigterm(port_block):
     """`rescue-ctl sitl` as a user runs it: every UAV heartbeats to its API port, MAVSDK
     discovers UAV 0 at its scenario start position, SIGTERM stops it cleanly."""
     import signal
@@ -462,11 +482,26 @@ def test_rescue_ctl_sitl_subprocess_serves_every_uav_and_stops_on_sigterm():
     from sitl.model.world import uav_start_positions
 
     scn = load("tiny")
-    base = free_port_block(scn.uav.count)
+    base = port_block(scn.uav.count)
     proc = subprocess.Popen(
-        [sys.executable, "-m", "controller.cli", "sitl", "--scenario", "tiny", "--speedup", "20",
-         "--base-port", str(base), "--gcs", "none"],
-        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        [
+            sys.executable,
+            "-m",
+            "controller.cli",
+            "sitl",
+            "--scenario",
+            "tiny",
+            "--speedup",
+            "20",
+            "--base-port",
+            str(base),
+            "--gcs",
+            "none",
+        ],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     try:
         lines = [proc.stdout.readline() for _ in range(2 + scn.uav.count)]
         assert lines[0].startswith("sitl: scenario tiny, seed 0, 2 UAVs, 4 GERs"), lines
@@ -475,8 +510,9 @@ def test_rescue_ctl_sitl_subprocess_serves_every_uav_and_stops_on_sigterm():
         link = mavutil.mavlink_connection(f"udpin:0.0.0.0:{base + 1}", source_system=250)
         try:
             # the autopilot's heartbeat (component 1; the rescue payload beside it is component 191)
-            hb = link.recv_match(type="HEARTBEAT", blocking=True, timeout=10,
-                                 condition="HEARTBEAT.get_srcComponent() == 1")
+            hb = link.recv_match(
+                type="HEARTBEAT", blocking=True, timeout=10, condition="HEARTBEAT.get_srcComponent() == 1"
+            )
             assert hb is not None and hb.get_srcSystem() == 2
             assert hb.autopilot == mavlink.MAV_AUTOPILOT_PX4
         finally:
@@ -501,8 +537,7 @@ def test_rescue_ctl_sitl_subprocess_serves_every_uav_and_stops_on_sigterm():
 
         pos = asyncio.run(asyncio.wait_for(where(), 30))
         z = scn.zone
-        lat, lon, _ = Geodesy(z.origin_lat, z.origin_lon, z.origin_alt_m).to_geodetic(
-            *uav_start_positions(scn)[0], 0.0)
+        lat, lon, _ = Geodesy(z.origin_lat, z.origin_lon, z.origin_alt_m).to_geodetic(*uav_start_positions(scn)[0], 0.0)
         assert _dist_m(pos.latitude_deg, pos.longitude_deg, lat, lon) < 50.0
     finally:
         proc.send_signal(signal.SIGTERM)
@@ -538,8 +573,14 @@ def test_fuzz_100k_mutated_frames_then_mission_upload(client_for, caplog):
     frames = [m.pack(c.mav) for m in valid]
     absurd = [float("nan"), float("inf"), float("-inf"), -1e30, 1e30, -1.0, 0.0, 1e9, -1e9, 3.4e38]
     names = [n.encode() for n in PARAM_BOUNDS]
-    refused = (mavlink.MAV_CMD_DO_SET_MODE, mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, mavlink.MAV_CMD_REQUEST_MESSAGE,
-               mavlink.MAV_CMD_COMPONENT_ARM_DISARM, mavlink.MAV_CMD_DO_CHANGE_SPEED, mavlink.MAV_CMD_NAV_TAKEOFF)
+    refused = (
+        mavlink.MAV_CMD_DO_SET_MODE,
+        mavlink.MAV_CMD_SET_MESSAGE_INTERVAL,
+        mavlink.MAV_CMD_REQUEST_MESSAGE,
+        mavlink.MAV_CMD_COMPONENT_ARM_DISARM,
+        mavlink.MAV_CMD_DO_CHANGE_SPEED,
+        mavlink.MAV_CMD_NAV_TAKEOFF,
+    )
 
     def hostile() -> bytes:
         """A well-formed frame carrying values no autopilot may take: out-of-range or non-finite
@@ -558,8 +599,9 @@ def test_fuzz_100k_mutated_frames_then_mission_upload(client_for, caplog):
         bad = rng.choice([float("nan"), float("inf"), float("-inf")])
         cmd = rng.choice(refused)
         p = [0.0] * 7
-        p[{mavlink.MAV_CMD_DO_CHANGE_SPEED: 1, mavlink.MAV_CMD_NAV_TAKEOFF: 6}.get(cmd, 0)] = float("inf") \
-            if cmd == mavlink.MAV_CMD_NAV_TAKEOFF else bad
+        p[{mavlink.MAV_CMD_DO_CHANGE_SPEED: 1, mavlink.MAV_CMD_NAV_TAKEOFF: 6}.get(cmd, 0)] = (
+            float("inf") if cmd == mavlink.MAV_CMD_NAV_TAKEOFF else bad
+        )
         if cmd == mavlink.MAV_CMD_SET_MESSAGE_INTERVAL and rng.random() < 0.5:
             p[0], p[1] = rng.choice(list(DEFAULT_STREAMS)), bad
         return c.mav.command_long_encode(1, 1, cmd, 0, *p).pack(c.mav)
@@ -616,23 +658,37 @@ def test_fuzz_100k_mutated_frames_then_mission_upload(client_for, caplog):
     sitl_logs = [r for r in caplog.records if r.name.startswith("sitl")]
     assert len(sitl_logs) <= 20 * (len(uav.faults) + 1) and not any(r.exc_info for r in sitl_logs)
     # a 4-waypoint mission, flown in full (retrying the count once if a stale transfer is open)
-    c.send(c.mav.mission_clear_all_encode(1, 1, 0))
-    c.recv({"MISSION_ACK"}, timeout=2)
+    c.clear_mission(timeout=2)
     n = 4
     c.send(c.mav.mission_count_encode(1, 1, n, 0))
     for seq in range(n):
         req = c.recv({"MISSION_REQUEST_INT"}, timeout=3, pred=lambda m, s=seq: m.seq == s)
         assert req is not None, f"no request for item {seq} after the fuzz"
         lat, lon = _offset(20.0 * seq, 10.0 * (seq % 2))
-        c.send(c.mav.mission_item_int_encode(1, 1, seq, mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
-                                             mavlink.MAV_CMD_NAV_WAYPOINT, 0, 1, 0, 1, 0, float("nan"),
-                                             int(lat * 1e7), int(lon * 1e7), 12.0, 0))
+        c.send(
+            c.mav.mission_item_int_encode(
+                1,
+                1,
+                seq,
+                mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
+                mavlink.MAV_CMD_NAV_WAYPOINT,
+                0,
+                1,
+                0,
+                1,
+                0,
+                float("nan"),
+                int(lat * 1e7),
+                int(lon * 1e7),
+                12.0,
+                0,
+            )
+        )
     ack = c.recv({"MISSION_ACK"}, timeout=3)
     assert ack is not None and ack.type == mavlink.MAV_MISSION_ACCEPTED
     assert [it.seq for it in fleet.vehicles[0].missions[0]] == list(range(n))
     for cmd, p1 in ((mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1.0), (mavlink.MAV_CMD_MISSION_START, 0.0)):
-        c.send(c.mav.command_long_encode(1, 1, cmd, 0, p1, 0, 0, 0, 0, 0, 0))
-        a = c.recv({"COMMAND_ACK"}, timeout=3, pred=lambda m, k=cmd: m.command == k)
+        a = c.command_ack(cmd, p1, timeout=3)
         assert a is not None and a.result == mavlink.MAV_RESULT_ACCEPTED, (cmd, a)
     reached = set()
     t_end = time.monotonic() + 60
@@ -641,9 +697,11 @@ def test_fuzz_100k_mutated_frames_then_mission_upload(client_for, caplog):
         if m is not None:
             reached.add(m.seq)
     assert reached == set(range(n)), f"flew {len(reached)}/{n}: {sorted(reached)}"
-    print(f"fuzz: {uav.rx_datagrams - start} datagrams, {uav.rx_bad} bad, {uav.params.refused} parameter "
-          f"writes refused, faults {dict(uav.faults)}, worst heartbeat gap {max(b - a for a, b in zip(beats, beats[1:])):.2f} s, "
-          f"mission {len(reached)}/{n}")
+    print(
+        f"fuzz: {uav.rx_datagrams - start} datagrams, {uav.rx_bad} bad, {uav.params.refused} parameter "
+        f"writes refused, faults {dict(uav.faults)}, worst heartbeat gap {max(b - a for a, b in zip(beats, beats[1:])):.2f} s, "
+        f"mission {len(reached)}/{n}"
+    )
 
 
 def _stream_names() -> list[str]:

@@ -9,20 +9,19 @@ from __future__ import annotations
 
 import math
 import select
-import socket
 import time
 
 import numpy as np
 import pytest
+from peers import MavPeer
 
-from mavlink_bridge.dialect import rescue as mavlink
-from ports import free_port_block
 from mavlink_bridge.contract import AIRSHIP_SYSID, GATEWAY_SYSID, PAYLOAD_COMPID
+from mavlink_bridge.dialect import rescue as mavlink
+from mavlink_bridge.signing import enable_signing, signing_key
+from sitl.fleet import Fleet
 from sitl.model import channel, latency
 from sitl.model import scenario as scenario_mod
 from sitl.model.world import World, link_gain, uav_start_positions
-from mavlink_bridge.signing import signing_key
-from sitl.fleet import Fleet
 from sitl.vehicle import FORCE_MAGIC
 
 pytestmark = pytest.mark.interop
@@ -31,69 +30,65 @@ SCN = scenario_mod.load("tiny")
 
 
 class Client:
-    """One socket per system link, bound where the system sends; a pymavlink parser each. A frame
-    goes to the address of the component it is addressed to (a UAV's payload has its own socket)."""
+    """A `MavPeer` per system link, bound where the system sends, each parsing without the key. One
+    encoder (signing with `key`) packs what is sent; a frame goes to the address of the component it
+    is addressed to (a UAV's payload has its own socket)."""
 
     def __init__(self, base: int, key: bytes | None = None, src: int = 250):
-        self.links = {}
-        for name, port in [("gateway", base - 10), ("airship", base - 9)] + \
-                [(f"uav{i}", base + i) for i in range(SCN.uav.count)]:
-            s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-            s.bind(("127.0.0.1", port))
-            s.setblocking(False)
-            p = mavlink.MAVLink(None, src, 190)
-            p.robust_parsing = True
-            self.links[name] = [s, p, {}]
+        ports = [("gateway", base - 10), ("airship", base - 9)] + [(f"uav{i}", base + i) for i in range(SCN.uav.count)]
+        self.links = {name: MavPeer(port, sysid=src) for name, port in ports}
         self.enc = mavlink.MAVLink(None, src, 190)
         self.history: list = []
         if key is not None:
-            from mavlink_bridge.signing import enable_signing
-
             enable_signing(self.enc, key, sign_outgoing=True)
 
     def close(self):
-        for s, _, _ in self.links.values():
-            s.close()
+        for p in self.links.values():
+            p.close()
+
+    def address(self, link: str, compid: int = 1):
+        """Where component `compid` of the link's system last sent from, or None."""
+        return {c: addr for (_, c), addr in self.links[link].heard.items()}.get(compid)
 
     def pump(self, seconds: float, want=None) -> list:
         """Receive for up to `seconds`; returns (link, msg) pairs; stops early when want(msgs) is true."""
         got = []
         deadline = time.monotonic() + seconds
-        by_sock = {entry[0]: (name, entry) for name, entry in self.links.items()}
+        by_sock = {p.sock: name for name, p in self.links.items()}
         while time.monotonic() < deadline:
             ready, _, _ = select.select(list(by_sock), [], [], 0.05)
             for s in ready:  # drain every ready socket: no backlog builds up behind the streams
-                name, entry = by_sock[s]
-                while True:
-                    try:
-                        data, addr = s.recvfrom(65535)
-                    except (socket.timeout, BlockingIOError):
-                        break
-                    for m in entry[1].parse_buffer(data) or []:
-                        if m.get_type() != "BAD_DATA":
-                            entry[2][m.get_srcComponent()] = addr
-                            got.append((name, m))
-                            self.history.append((name, m))
+                name = by_sock[s]
+                for m in self.links[name].drain():
+                    got.append((name, m))
+                    self.history.append((name, m))
             if want is not None and want(got):
                 break
         return got
 
     def send(self, link: str, msg) -> None:
-        s, _, addrs = self.links[link]
-        addr = addrs.get(getattr(msg, "target_component", 1) or 1)
+        addr = self.address(link, getattr(msg, "target_component", 1) or 1)
         assert addr is not None, f"no frame from {link} yet"
-        s.sendto(msg.pack(self.enc), addr)
+        self.links[link].send_raw(msg.pack(self.enc), addr)
 
 
 @pytest.fixture
-def sitl():
+def sitl(port_block):
     made = []
 
     def make(**kw):
-        base = free_port_block(above=4, below=10)
+        base = port_block(above=4, below=10)
         client = Client(base, kw.pop("client_key", None))
-        fleet = Fleet(SCN.uav.count, speedup=kw.pop("speedup", 50.0), base_port=base, gcs=None,
-                      homes=[tuple(p) for p in uav_start_positions(SCN)], scenario=SCN, seed=3, **kw)
+        fleet = Fleet(
+            SCN.uav.count,
+            speedup=kw.pop("speedup", 50.0),
+            base_port=base,
+            gcs=None,
+            homes=[tuple(p) for p in uav_start_positions(SCN)],
+            scenario=SCN,
+            seed=3,
+            **kw,
+        )
         fleet.start()
         made.append((fleet, client))
         client.pump(1.5, lambda got: {n for n, _ in got} >= set(client.links))
@@ -111,9 +106,14 @@ def _types(got, link):
 
 def test_gateway_and_airship_identities_and_streams(sitl):
     fleet, c = sitl()
-    c.pump(3.0, lambda g: {m.get_srcSystem() for _, m in c.history if m.get_type() == "HEARTBEAT"}
-           >= {1, 2, GATEWAY_SYSID, AIRSHIP_SYSID}
-           and sum(m.get_type() == "RESCUE_OBSTACLE" for _, m in c.history) >= SCN.obstacles.count)
+    c.pump(
+        3.0,
+        lambda g: (
+            {m.get_srcSystem() for _, m in c.history if m.get_type() == "HEARTBEAT"}
+            >= {1, 2, GATEWAY_SYSID, AIRSHIP_SYSID}
+            and sum(m.get_type() == "RESCUE_OBSTACLE" for _, m in c.history) >= SCN.obstacles.count
+        ),
+    )
     got = c.history
     hb = {m.get_srcSystem(): m for _, m in got if m.get_type() == "HEARTBEAT" and m.get_srcComponent() == 1}
     assert hb[GATEWAY_SYSID].type == mavlink.MAV_TYPE_GROUND_ROVER
@@ -131,22 +131,39 @@ def test_gateway_and_airship_identities_and_streams(sitl):
     st = [m for _, m in got if m.get_type() == "RESCUE_UAV_STATE" and m.get_srcSystem() == 1][-1]
     assert (st.x, st.y) == tuple(world.start_xy[0]) and st.tx_power_w == world.tx_power[0, 0]
     # the command protocol on the gateway: exactly one ACK each
-    c.send("gateway", c.enc.command_long_encode(GATEWAY_SYSID, 1, mavlink.MAV_CMD_REQUEST_MESSAGE, 0,
-                                                mavlink.MAVLINK_MSG_ID_RESCUE_SLOT_STATUS, 0, 0, 0, 0, 0, 0))
-    c.send("gateway", c.enc.command_long_encode(GATEWAY_SYSID, 1, mavlink.MAV_CMD_NAV_TAKEOFF, 0,
-                                                0, 0, 0, 0, 0, 0, 0))
+    c.send(
+        "gateway",
+        c.enc.command_long_encode(
+            GATEWAY_SYSID,
+            1,
+            mavlink.MAV_CMD_REQUEST_MESSAGE,
+            0,
+            mavlink.MAVLINK_MSG_ID_RESCUE_SLOT_STATUS,
+            0,
+            0,
+            0,
+            0,
+            0,
+            0,
+        ),
+    )
+    c.send("gateway", c.enc.command_long_encode(GATEWAY_SYSID, 1, mavlink.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, 0, 0))
     got = c.pump(2.0, lambda g: sum(m.get_type() == "COMMAND_ACK" for _, m in g) >= 2)
     acks = [m for n, m in got if m.get_type() == "COMMAND_ACK"]
-    assert sorted((a.command, a.result) for a in acks) == sorted([
-        (mavlink.MAV_CMD_REQUEST_MESSAGE, mavlink.MAV_RESULT_ACCEPTED),
-        (mavlink.MAV_CMD_NAV_TAKEOFF, mavlink.MAV_RESULT_UNSUPPORTED)])
+    assert sorted((a.command, a.result) for a in acks) == sorted(
+        [
+            (mavlink.MAV_CMD_REQUEST_MESSAGE, mavlink.MAV_RESULT_ACCEPTED),
+            (mavlink.MAV_CMD_NAV_TAKEOFF, mavlink.MAV_RESULT_UNSUPPORTED),
+        ]
+    )
 
 
-def _offload(c, uav: int, task: int, slot=0, area=0, kind=mavlink.RESCUE_TARGET_AIRSHIP, cand=None, ger=-1,
-             share=0.0):
+def _offload(c, uav: int, task: int, slot=0, area=0, kind=mavlink.RESCUE_TARGET_AIRSHIP, cand=None, ger=-1, share=0.0):
     cand = SCN.k_max if cand is None else cand
-    c.send(f"uav{uav}", c.enc.rescue_offload_command_encode(uav + 1, PAYLOAD_COMPID, task, slot, area, kind, cand,
-                                                            ger, share))
+    c.send(
+        f"uav{uav}",
+        c.enc.rescue_offload_command_encode(uav + 1, PAYLOAD_COMPID, task, slot, area, kind, cand, ger, share),
+    )
 
 
 def _results(c, n, seconds=20.0):
@@ -170,11 +187,28 @@ def test_bad_offload_commands_are_rejected_at_once(sitl):
 def _hover(fleet, c):
     """Arm and take off every UAV to H over MAVLink; wait until they hold there."""
     for i, v in enumerate(fleet.vehicles):
-        c.send(f"uav{i}", c.enc.command_long_encode(v.sysid, 1, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0,
-                                                     1, FORCE_MAGIC, 0, 0, 0, 0, 0))
-        c.send(f"uav{i}", c.enc.command_long_encode(v.sysid, 1, mavlink.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0,
-                                                     math.nan, math.nan, math.nan,
-                                                     SCN.zone.origin_alt_m + SCN.uav.altitude_m))  # AMSL
+        c.send(
+            f"uav{i}",
+            c.enc.command_long_encode(
+                v.sysid, 1, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, FORCE_MAGIC, 0, 0, 0, 0, 0
+            ),
+        )
+        c.send(
+            f"uav{i}",
+            c.enc.command_long_encode(
+                v.sysid,
+                1,
+                mavlink.MAV_CMD_NAV_TAKEOFF,
+                0,
+                0,
+                0,
+                0,
+                math.nan,
+                math.nan,
+                math.nan,
+                SCN.zone.origin_alt_m + SCN.uav.altitude_m,
+            ),
+        )  # AMSL
     deadline = time.monotonic() + 10
     while not all(abs(v.pos[2] - SCN.uav.altitude_m) < 1e-6 for v in fleet.vehicles):
         c.pump(0.1)
@@ -200,10 +234,13 @@ def test_offload_result_equals_the_slot_model_for_the_same_geometry(sitl):
         r = res[task]
         tx = np.array([[[[*world.start_xy[u], SCN.uav.altitude_m]]]])
         cand = SCN.k_max if airship else 0
-        rx = (np.asarray(SCN.airship_xyz, float)[None, None, None] if airship
-              else np.array([[[[*world.ger_xy[0, ger], SCN.ger.height_m]]]]))
+        rx = (
+            np.asarray(SCN.airship_xyz, float)[None, None, None]
+            if airship
+            else np.array([[[[*world.ger_xy[0, ger], SCN.ger.height_m]]]])
+        )
         d = draws.gather(np.full((1, SCN.uav.count, 1), cand))
-        d = type(d)(*(a[:, u:u + 1] for a in (d.fading_los, d.fading_nlos, d.shadow_los_db, d.shadow_nlos_db)))
+        d = type(d)(*(a[:, u : u + 1] for a in (d.fading_los, d.fading_nlos, d.shadow_los_db, d.shadow_nlos_db)))
         gain = link_gain(view, tx, rx, d, always_los=airship)[0, 0, 0]
         bw = SCN.airship.bandwidth_hz if airship else world.bandwidth[0, u]  # one airship user: n_g = 1
         rate = channel.rate(bw, world.tx_power[0, u], gain, channel.dbm_to_w(SCN.channel.noise_dbm))
@@ -240,14 +277,23 @@ def test_signing_rejects_unsigned_and_wrongly_signed_commands(sitl):
     key = signing_key("correct horse battery staple")
     fleet, c = sitl(signing_key=key)
     uav = fleet.vehicles[0]
-    arm = lambda enc: enc.command_long_encode(1, 1, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0,  # noqa: E731
-                                              1, FORCE_MAGIC, 0, 0, 0, 0, 0)
+    arm = lambda enc: enc.command_long_encode(
+        1,
+        1,
+        mavlink.MAV_CMD_COMPONENT_ARM_DISARM,
+        0,  # noqa: E731
+        1,
+        FORCE_MAGIC,
+        0,
+        0,
+        0,
+        0,
+        0,
+    )
     c.send("uav0", arm(c.enc))  # unsigned
     wrong = mavlink.MAVLink(None, 250, 190)
-    from mavlink_bridge.signing import enable_signing
-
     enable_signing(wrong, signing_key("wrong"), sign_outgoing=True)
-    c.links["uav0"][0].sendto(arm(wrong).pack(wrong), c.links["uav0"][2][1])
+    c.links["uav0"].send_raw(arm(wrong).pack(wrong), c.address("uav0"))
     # an unsigned read-only request is still answered (a GCS without the key can watch)
     c.send("uav0", c.enc.param_request_read_encode(1, 1, b"MIS_TAKEOFF_ALT", -1))
     got = c.pump(2.0, lambda g: any(m.get_type() == "PARAM_VALUE" for _, m in g))
@@ -259,7 +305,7 @@ def test_signing_rejects_unsigned_and_wrongly_signed_commands(sitl):
     assert beats and all(m.get_msgbuf()[2] & mavlink.MAVLINK_IFLAG_SIGNED for m in beats)
     signed = mavlink.MAVLink(None, 250, 190)
     enable_signing(signed, key, sign_outgoing=True)
-    c.links["uav0"][0].sendto(arm(signed).pack(signed), c.links["uav0"][2][1])
+    c.links["uav0"].send_raw(arm(signed).pack(signed), c.address("uav0"))
     got = c.pump(2.0, lambda g: any(m.get_type() == "COMMAND_ACK" for _, m in g))
     acks = [m for _, m in got if m.get_type() == "COMMAND_ACK"]
     assert [a.result for a in acks] == [mavlink.MAV_RESULT_ACCEPTED] and uav.armed
@@ -277,25 +323,35 @@ class _Sink:
         return len(data)
 
 
-def test_every_system_kind_serves_streams_and_commands_with_the_same_rules():
+def test_every_system_kind_serves_streams_and_commands_with_the_same_rules(port_block):
     """SET_MESSAGE_INTERVAL, REQUEST_MESSAGE and unknown commands on a UAV, the gateway and the
     airship, through each node's whole receive path: one ACK per command, the same rules, each
     kind's shortest interval."""
-    fleet = Fleet(SCN.uav.count, gcs=None, homes=[tuple(p) for p in uav_start_positions(SCN)],
-                  scenario=SCN, seed=3)
+    fleet = Fleet(
+        SCN.uav.count,
+        base_port=port_block(above=SCN.uav.count, below=10),
+        gcs=None,
+        homes=[tuple(p) for p in uav_start_positions(SCN)],
+        scenario=SCN,
+        seed=3,
+    )
     gcs = mavlink.MAVLink(None, 250, 190)
     hb = mavlink.MAVLINK_MSG_ID_HEARTBEAT
     try:
-        kinds = {"uav": (fleet.vehicles[0], 0.01), "airship": (fleet.rescue_world.airship, 0.01),
-                 "ger-gateway": (fleet.rescue_world.gateway, 0.01)}
+        kinds = {
+            "uav": (fleet.vehicles[0], 0.01),
+            "airship": (fleet.rescue_world.airship, 0.01),
+            "ger-gateway": (fleet.rescue_world.gateway, 0.01),
+        }
         for name, (node, shortest) in kinds.items():
             assert node.NAME == name
             node.sock = sink = _Sink()
 
             def command(cmd, p1=0.0, p2=0.0):
                 sink.sent.clear()
-                node.on_datagram(gcs.command_long_encode(node.sysid, 1, cmd, 0, p1, p2, 0, 0, 0, 0, 0).pack(gcs),
-                                 ("127.0.0.1", 9))
+                node.on_datagram(
+                    gcs.command_long_encode(node.sysid, 1, cmd, 0, p1, p2, 0, 0, 0, 0, 0).pack(gcs), ("127.0.0.1", 9)
+                )
                 parser = mavlink.MAVLink(None, 250, 190)
                 out = [m for data in sink.sent for m in parser.parse_buffer(data) or []]
                 acks = [m for m in out if m.get_type() == "COMMAND_ACK"]
@@ -315,8 +371,10 @@ def test_every_system_kind_serves_streams_and_commands_with_the_same_rules():
             assert command(interval, hb, float("nan"))[0] == mavlink.MAV_RESULT_DENIED
             assert command(interval, 999_999, 100_000)[0] == mavlink.MAV_RESULT_DENIED
             assert node.telemetry.interval(hb) == pytest.approx(1.0)
-            assert command(mavlink.MAV_CMD_REQUEST_MESSAGE, hb) == (mavlink.MAV_RESULT_ACCEPTED,
-                                                                     ["COMMAND_ACK", "HEARTBEAT"])
+            assert command(mavlink.MAV_CMD_REQUEST_MESSAGE, hb) == (
+                mavlink.MAV_RESULT_ACCEPTED,
+                ["COMMAND_ACK", "HEARTBEAT"],
+            )
             assert command(mavlink.MAV_CMD_REQUEST_MESSAGE, 999_999)[0] == mavlink.MAV_RESULT_DENIED
             assert command(mavlink.MAV_CMD_DO_SET_SERVO, 1, 1500)[0] == mavlink.MAV_RESULT_UNSUPPORTED
             assert node.acks_sent == node.commands_received == 10
@@ -331,22 +389,27 @@ def test_rescue_payload_runs_on_a_component_of_its_own():
     streams nothing without a rescue world, and records the track from the position."""
     from sitl.clock import SimClock
     from sitl.payload import RescuePayload
-    from sitl.services import MavNode, Telemetry
+    from sitl.services import MavNode, StreamServer
 
     compid = mavlink.MAV_COMP_ID_ONBOARD_COMPUTER
     node = MavNode(1, clock=SimClock(), targets=[], compid=compid)
-    telemetry = Telemetry(node, {})
+    telemetry = StreamServer(node, {})
     pos = np.array([10.0, 20.0, 30.0])
     payload = RescuePayload(node, telemetry, position=lambda: pos)
     node.sock = sink = _Sink()
     gcs = mavlink.MAVLink(None, 250, 190)
     for target in (1, compid):  # the autopilot's component is not the payload's
-        node.on_datagram(gcs.rescue_offload_command_encode(1, target, 7, 0, 0, mavlink.RESCUE_TARGET_AIRSHIP,
-                                                           SCN.k_max, -1, 0.5).pack(gcs), ("127.0.0.1", 9))
+        node.on_datagram(
+            gcs.rescue_offload_command_encode(
+                1, target, 7, 0, 0, mavlink.RESCUE_TARGET_AIRSHIP, SCN.k_max, -1, 0.5
+            ).pack(gcs),
+            ("127.0.0.1", 9),
+        )
     parser = mavlink.MAVLink(None, 250, 190)
     out = [m for data in sink.sent for m in parser.parse_buffer(data) or []]
     assert [(m.get_type(), m.get_srcComponent(), m.task_id, m.result) for m in out] == [
-        ("RESCUE_OFFLOAD_RESULT", compid, 7, mavlink.RESCUE_RESULT_REJECTED)]
+        ("RESCUE_OFFLOAD_RESULT", compid, 7, mavlink.RESCUE_RESULT_REJECTED)
+    ]
     assert telemetry.interval(mavlink.MAVLINK_MSG_ID_RESCUE_UAV_STATE) == pytest.approx(0.5)
     assert telemetry.build_all(mavlink.MAVLINK_MSG_ID_RESCUE_UAV_STATE) == []
     payload.sample()

@@ -19,14 +19,14 @@ from pathlib import Path
 import numpy as np
 import pytest
 from mcap.reader import make_reader
+from peers import MavPeer
 
-from ports import free_port_block
 from mavlink_bridge.contract import CONTROLLER_SYSID, PAYLOAD_COMPID
 from mavlink_bridge.dialect import rescue as mavlink
 from mavlink_bridge.recorder import Recorder
 from mavlink_bridge.relay import Relay
 from mavlink_bridge.replay import iter_raw
-from mavlink_bridge.signing import enable_signing, parse_datagram, signing_key, verifying_parser
+from mavlink_bridge.signing import parse_datagram, signing_key, verifying_parser
 from sitl.fleet import Fleet
 
 pytestmark = pytest.mark.interop
@@ -35,46 +35,12 @@ pytestmark = pytest.mark.interop
 TRUNCATED = bytes([0xFD, 0xFF, 0, 0, 0, 0xFF, 0xBE, 0, 0, 0]) + bytes(20)
 
 
-class Peer:
-    """A bare pymavlink endpoint on its own UDP socket (a ground station, or an attacker)."""
-
-    def __init__(self, sysid: int = 255, compid: int = 190, key: bytes | None = None):
-        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        self.sock.bind(("127.0.0.1", 0))
-        self.sock.settimeout(0.05)
-        self.mav = mavlink.MAVLink(None, srcSystem=sysid, srcComponent=compid)
-        self.mav.robust_parsing = True
-        if key is not None:
-            enable_signing(self.mav, key, sign_outgoing=True)
-
-    def pack(self, msg) -> bytes:
-        return msg.pack(self.mav)
-
-    def sendto(self, data: bytes, addr) -> None:
-        self.sock.sendto(data, addr)
-
-    def recv(self, types, timeout: float, pred=lambda m: True):
-        deadline = time.monotonic() + timeout
-        while time.monotonic() < deadline:
-            try:
-                data, _ = self.sock.recvfrom(65535)
-            except socket.timeout:
-                continue
-            for m in self.mav.parse_buffer(data) or []:
-                if m.get_type() in types and pred(m):
-                    return m
-        return None
-
-    def close(self) -> None:
-        self.sock.close()
-
-
 @pytest.fixture
-def fleet_of():
+def fleet_of(port_block):
     made = []
 
     def make(**kw):
-        base = free_port_block(1)
+        base = port_block(1)
         f = Fleet(1, base_port=base, speedup=40.0, gcs=None, **kw)
         made.append(f)
         f.start()
@@ -93,12 +59,12 @@ def _uav_addr(fleet) -> tuple:
 def test_sitl_answers_a_ping_right_after_a_truncated_datagram(fleet_of):
     fleet, _ = fleet_of()
     uav = _uav_addr(fleet)
-    p = Peer()
+    p = MavPeer()
     try:
         answered = 0
         for seq in range(10):
-            p.sendto(TRUNCATED, uav)
-            p.sendto(p.pack(p.mav.ping_encode(seq, seq, 0, 0)), uav)
+            p.send_raw(TRUNCATED, uav)
+            p.send(p.mav.ping_encode(seq, seq, 0, 0), uav)
             if p.recv({"PING"}, 1.0, lambda m, s=seq: m.seq == s and m.target_system == 255) is not None:
                 answered += 1
         assert answered == 10
@@ -107,18 +73,18 @@ def test_sitl_answers_a_ping_right_after_a_truncated_datagram(fleet_of):
         p.close()
 
 
-def test_relay_decodes_a_frame_right_after_a_truncated_datagram(tmp_path):
+def test_relay_decodes_a_frame_right_after_a_truncated_datagram(tmp_path, port_block):
     got = []
     rec = Recorder(tmp_path / "r.mcap")
     relay = Relay(rec, lambda link, m: got.append(m))
-    port = free_port_block(1, host="127.0.0.1")
+    port = port_block(1, host="127.0.0.1")
     relay.add("uav0", port, 1)
     relay.start()
-    p = Peer(sysid=1, compid=1)
+    p = MavPeer(sysid=1, compid=1)
     try:
         for seq in range(10):
-            p.sendto(TRUNCATED, ("127.0.0.1", port))
-            p.sendto(p.pack(p.mav.ping_encode(seq, seq, 0, 0)), ("127.0.0.1", port))
+            p.send_raw(TRUNCATED, ("127.0.0.1", port))
+            p.send(p.mav.ping_encode(seq, seq, 0, 0), ("127.0.0.1", port))
         deadline = time.monotonic() + 5
         while len(got) < 10 and time.monotonic() < deadline:
             time.sleep(0.02)
@@ -136,24 +102,24 @@ def test_sitl_refuses_a_captured_signed_arm_resent_from_a_new_port(fleet_of):
     fleet, _ = fleet_of(signing_key=key)
     uav = _uav_addr(fleet)
     v = fleet.vehicles[0]
-    gcs, attacker = Peer(key=key), Peer()
+    gcs, attacker = MavPeer(key=key), MavPeer()
     try:
-        arm = gcs.pack(gcs.mav.command_long_encode(1, 1, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0,
-                                                   1, 0, 0, 0, 0, 0, 0))
-        gcs.sendto(arm, uav)
+        arm = gcs.pack(gcs.mav.command_long_encode(1, 1, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0, 0, 0))
+        gcs.send_raw(arm, uav)
         ack = gcs.recv({"COMMAND_ACK"}, 2.0, lambda m: m.command == mavlink.MAV_CMD_COMPONENT_ARM_DISARM)
         assert ack is not None and ack.result == mavlink.MAV_RESULT_ACCEPTED
         refused = v.rx_rejected_unsigned
-        attacker.sendto(arm, uav)  # the same bytes from a new source port
+        attacker.send_raw(arm, uav)  # the same bytes from a new source port
         assert attacker.recv({"COMMAND_ACK"}, 1.0) is None
         assert v.rx_rejected_unsigned == refused + 1
         assert v.streams.replayed >= 1
-        gcs.sendto(arm, uav)  # and from the original port, too
+        gcs.send_raw(arm, uav)  # and from the original port, too
         assert gcs.recv({"COMMAND_ACK"}, 1.0) is None
         # a fresh signed frame from the new port is a new frame: accepted
-        fresh = Peer(key=key)
-        fresh.sendto(fresh.pack(fresh.mav.command_long_encode(1, 1, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0,
-                                                               0, 0, 0, 0, 0, 0, 0)), uav)
+        fresh = MavPeer(key=key)
+        fresh.send(
+            fresh.mav.command_long_encode(1, 1, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0, 0, 0, 0, 0, 0, 0, 0), uav
+        )
         assert fresh.recv({"COMMAND_ACK"}, 2.0) is not None
         fresh.close()
     finally:
@@ -165,14 +131,14 @@ def test_a_forged_signature_does_not_move_a_stream_timestamp(fleet_of):
     key = signing_key("wire trust")
     fleet, _ = fleet_of(signing_key=key)
     uav = _uav_addr(fleet)
-    gcs, forger = Peer(key=key), Peer(key=b"\x01" * 32)
+    gcs, forger = MavPeer(key=key), MavPeer(key=b"\x01" * 32)
     try:
-        forger.mav.signing.timestamp += 10 ** 12  # far in the future, wrong key
-        forger.sendto(forger.pack(forger.mav.command_long_encode(1, 1, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0,
-                                                                 1, 0, 0, 0, 0, 0, 0)), uav)
+        forger.mav.signing.timestamp += 10**12  # far in the future, wrong key
+        forger.send(
+            forger.mav.command_long_encode(1, 1, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0, 0, 0), uav
+        )
         assert forger.recv({"COMMAND_ACK"}, 0.5) is None
-        gcs.sendto(gcs.pack(gcs.mav.command_long_encode(1, 1, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0,
-                                                        1, 0, 0, 0, 0, 0, 0)), uav)
+        gcs.send(gcs.mav.command_long_encode(1, 1, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0, 0, 0), uav)
         assert gcs.recv({"COMMAND_ACK"}, 2.0) is not None
     finally:
         gcs.close()
@@ -183,18 +149,35 @@ def test_a_forged_signature_does_not_move_a_stream_timestamp(fleet_of):
 def _flood_results(ports: list[int], stop: threading.Event, sent: list) -> None:
     """Unsigned RESCUE_OFFLOAD_RESULTs claiming to be each UAV's payload: every task a success
     in 0.123 s for 0 Wh."""
-    peers = [Peer(sysid=u + 1, compid=PAYLOAD_COMPID) for u in range(len(ports))]
+    peers = [MavPeer(sysid=u + 1, compid=PAYLOAD_COMPID) for u in range(len(ports))]
     try:
         while not stop.is_set():
             for u, port in enumerate(ports):
                 p = peers[u]
                 for task in range(1, 6):
                     for slot in range(2):
-                        data = p.pack(p.mav.rescue_offload_result_encode(
-                            task, slot, mavlink.RESCUE_RESULT_OK, mavlink.RESCUE_TARGET_LOCAL, -1, 0, 1.0,
-                            0.0, 0.123, 0.0, 0.0, 0.123, 0.0, 0.0, 0.0, 0.0))
+                        data = p.pack(
+                            p.mav.rescue_offload_result_encode(
+                                task,
+                                slot,
+                                mavlink.RESCUE_RESULT_OK,
+                                mavlink.RESCUE_TARGET_LOCAL,
+                                -1,
+                                0,
+                                1.0,
+                                0.0,
+                                0.123,
+                                0.0,
+                                0.0,
+                                0.123,
+                                0.0,
+                                0.0,
+                                0.0,
+                                0.0,
+                            )
+                        )
                         try:
-                            p.sendto(data, ("127.0.0.1", port))
+                            p.send_raw(data, ("127.0.0.1", port))
                             sent[0] += 1
                         except OSError:
                             pass
@@ -205,18 +188,42 @@ def _flood_results(ports: list[int], stop: threading.Event, sent: list) -> None:
 
 
 @pytest.mark.slow
-def test_forged_unsigned_results_change_no_figure_of_a_signed_run(tmp_path):
-    base = free_port_block(above=4, below=10)
+def test_forged_unsigned_results_change_no_figure_of_a_signed_run(tmp_path, port_block):
+    base = port_block(above=4, below=10)
     record = tmp_path / "run.mcap"
     stop, sent = threading.Event(), [0]
     flood = threading.Thread(target=_flood_results, args=([base, base + 1], stop, sent), daemon=True)
     flood.start()
     try:
         proc = subprocess.run(
-            [sys.executable, "-m", "controller.cli", "run", "--sitl", "--scenario", "tiny", "--policy", "greedy",
-             "--base-port", str(base), "--gcs", "none", "--record", str(record), "--slots", "2",
-             "--speedup", "100", "--signing-key", "wire trust", "--json"],
-            capture_output=True, text=True, timeout=240)
+            [
+                sys.executable,
+                "-m",
+                "controller.cli",
+                "run",
+                "--sitl",
+                "--scenario",
+                "tiny",
+                "--policy",
+                "greedy",
+                "--base-port",
+                str(base),
+                "--gcs",
+                "none",
+                "--record",
+                str(record),
+                "--slots",
+                "2",
+                "--speedup",
+                "100",
+                "--signing-key",
+                "wire trust",
+                "--json",
+            ],
+            capture_output=True,
+            text=True,
+            timeout=240,
+        )
     finally:
         stop.set()
         flood.join(5)
@@ -230,8 +237,10 @@ def test_forged_unsigned_results_change_no_figure_of_a_signed_run(tmp_path):
         np.testing.assert_allclose(live["energy_wh"], model["energy_wh"], rtol=5e-3)
         assert all(v != pytest.approx(0.123) for v in live["latency_s"])
     rejected = s["rejected"]
-    print(f"forged: {sent[0]} sent, rejected {rejected}, latencies {[r['latency_s'] for r in s['slots']]}, "
-          f"model {[m['latency_s'] for m in out['slot_model']]}")
+    print(
+        f"forged: {sent[0]} sent, rejected {rejected}, latencies {[r['latency_s'] for r in s['slots']]}, "
+        f"model {[m['latency_s'] for m in out['slot_model']]}"
+    )
     assert rejected["uav0"]["unsigned or badly signed"] > 100
     assert rejected["uav1"]["unsigned or badly signed"] > 100
     with open(record, "rb") as f:
@@ -259,8 +268,8 @@ as a 2-byte big-endian length and its bytes. Unknown ids (8, 380, 411, 436), uin
 def _px4_datagrams() -> list[bytes]:
     data, out, i = PX4_STREAM.read_bytes(), [], 0
     while i < len(data):
-        n = int.from_bytes(data[i:i + 2], "big")
-        out.append(data[i + 2:i + 2 + n])
+        n = int.from_bytes(data[i : i + 2], "big")
+        out.append(data[i + 2 : i + 2 + n])
         i += 2 + n
     return out
 
@@ -305,11 +314,11 @@ def _inject(ports: list[int], stop: threading.Event, sent: list, garbage_sent: l
 
 
 @pytest.mark.slow
-def test_a_px4_stream_and_garbage_on_every_controller_port_change_no_decision(tmp_path):
+def test_a_px4_stream_and_garbage_on_every_controller_port_change_no_decision(tmp_path, port_block):
     """A recorded PX4 stream (a foreign system) and garbage arrive on every socket the controller listens
     on during a whole run: each datagram is recorded raw, foreign frames are counted and not decoded
     into state, no thread dies (the run completes) and the decisions are the slot model's."""
-    base = free_port_block(above=4, below=10)
+    base = port_block(above=4, below=10)
     record = tmp_path / "run.mcap"
     ports = [base, base + 1, base - 10, base - 9]
     stop, sent, garbage = threading.Event(), [0], []
@@ -317,9 +326,32 @@ def test_a_px4_stream_and_garbage_on_every_controller_port_change_no_decision(tm
     flood.start()
     try:
         proc = subprocess.run(
-            [sys.executable, "-m", "controller.cli", "run", "--sitl", "--scenario", "tiny", "--policy", "greedy",
-             "--base-port", str(base), "--gcs", "none", "--record", str(record), "--slots", "2",
-             "--speedup", "100", "--json"], capture_output=True, text=True, timeout=240)
+            [
+                sys.executable,
+                "-m",
+                "controller.cli",
+                "run",
+                "--sitl",
+                "--scenario",
+                "tiny",
+                "--policy",
+                "greedy",
+                "--base-port",
+                str(base),
+                "--gcs",
+                "none",
+                "--record",
+                str(record),
+                "--slots",
+                "2",
+                "--speedup",
+                "100",
+                "--json",
+            ],
+            capture_output=True,
+            text=True,
+            timeout=240,
+        )
     finally:
         stop.set()
         flood.join(5)
@@ -329,8 +361,11 @@ def test_a_px4_stream_and_garbage_on_every_controller_port_change_no_decision(tm
     out = json.loads(proc.stdout)
     s = out["summary"]
     for live, model in zip(s["slots"], out["slot_model"], strict=True):
-        assert (live["areas"], live["target"], live["local_share"]) == (model["area"], model["target"],
-                                                                     model["local_share"])
+        assert (live["areas"], live["target"], live["local_share"]) == (
+            model["area"],
+            model["target"],
+            model["local_share"],
+        )
         np.testing.assert_allclose(live["latency_s"], model["latency_s"], rtol=5e-3)
     for link in ("uav0", "uav1", "ger-gateway", "airship"):
         assert s["rejected"][link]["not from the link's system"] > 100, s["rejected"]
@@ -351,7 +386,7 @@ def test_a_px4_stream_and_garbage_on_every_controller_port_change_no_decision(tm
 
 
 # --------------------------------------------------------------------------- exposure and floods
-def _count_datagrams(p: Peer, seconds: float) -> int:
+def _count_datagrams(p: MavPeer, seconds: float) -> int:
     n, deadline = 0, time.monotonic() + seconds
     while time.monotonic() < deadline:
         try:
@@ -371,9 +406,9 @@ def test_the_sitl_binds_the_loopback_address_by_default(fleet_of):
 @pytest.mark.parametrize("key", [None, signing_key("wire trust")], ids=["unsigned", "signed"])
 def test_one_unsigned_heartbeat_buys_at_most_5_datagrams_in_5_s(fleet_of, key):
     fleet, _ = fleet_of(signing_key=key)
-    p = Peer()
+    p = MavPeer()
     try:
-        p.sendto(p.pack(p.mav.heartbeat_encode(6, 8, 0, 0, 0)), _uav_addr(fleet))
+        p.send(p.mav.heartbeat_encode(6, 8, 0, 0, 0), _uav_addr(fleet))
         got = _count_datagrams(p, 5.0)
         assert got <= 5 if key is None else got == 0, got
     finally:
@@ -424,7 +459,7 @@ def _arrival(anc) -> float:
 
 @pytest.mark.slow
 @pytest.mark.parametrize("sources", [1, 64])
-def test_a_request_flood_over_the_fleet_never_stops_the_heartbeats(sources, tmp_path):
+def test_a_request_flood_over_the_fleet_never_stops_the_heartbeats(sources, tmp_path, port_block):
     """20 000 requests/s (parameter lists, REQUEST_MESSAGE, mission lists, pings) from another
     process (one source port, or 64), spread over every system of a `rescue-ctl sitl` of the
     `default` scenario (UAVs, their payloads, GER gateway, airship) at speed-up 1: every system's
@@ -443,7 +478,7 @@ def test_a_request_flood_over_the_fleet_never_stops_the_heartbeats(sources, tmp_
     from sitl.model.scenario import load
 
     u = load("default").uav.count
-    base = free_port_block(u, below=10)
+    base = port_block(u, below=10)
     api_ports = [base + i for i in range(u)] + [base + GATEWAY_PORT_OFFSET, base + AIRSHIP_PORT_OFFSET]
     clients = []
     for port in api_ports:
@@ -480,23 +515,43 @@ def test_a_request_flood_over_the_fleet_never_stops_the_heartbeats(sources, tmp_
         return len(senders) == 2 * u + 2 and {i for _, i, ms in heard if ms is None} == set(range(len(clients)))
 
     stats = tmp_path / "stats.json"
-    sitl = subprocess.Popen([*CLI, "sitl", "--scenario", "default", "--speedup", "1", "--base-port", str(base),
-                             "--gcs", "none", "--stats", str(stats)], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
-                            text=True)
+    sitl = subprocess.Popen(
+        [
+            *CLI,
+            "sitl",
+            "--scenario",
+            "default",
+            "--speedup",
+            "1",
+            "--base-port",
+            str(base),
+            "--gcs",
+            "none",
+            "--stats",
+            str(stats),
+        ],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     try:
         listen(120.0, until=everyone)
         assert everyone(), senders  # every UAV, its payload and both stations heard from
         heard.clear()
         listen(1.5)
         ports = ",".join(str(a[1]) for a in senders)
-        flood = subprocess.Popen([sys.executable, "-c", FLOOD, ports, "20000", "8", str(sources)], stdout=subprocess.PIPE,
-                                 text=True, env={**os.environ})
+        flood = subprocess.Popen(
+            [sys.executable, "-c", FLOOD, ports, "20000", "8", str(sources)],
+            stdout=subprocess.PIPE,
+            text=True,
+            env={**os.environ},
+        )
         listen(8.0)
         rate = float(flood.communicate(timeout=30)[0])
-        p = Peer()
+        p = MavPeer()
         try:
             t0 = time.monotonic()
-            p.sendto(p.pack(p.mav.ping_encode(7, 7, 0, 0)), next(a for a, sc in senders.items() if sc == (1, 1)))
+            p.send(p.mav.ping_encode(7, 7, 0, 0), next(a for a, sc in senders.items() if sc == (1, 1)))
             answered = p.recv({"PING"}, 1.0, lambda m: m.seq == 7) is not None
             ping_s = time.monotonic() - t0
         finally:
@@ -521,8 +576,10 @@ def test_a_request_flood_over_the_fleet_never_stops_the_heartbeats(sources, tmp_
         assert len(b) >= 8, (i, len(b))
         worst_wall = max(worst_wall, *(y[0] - x[0] for x, y in zip(b, b[1:])))
         worst_sim = max(worst_sim, *(y[1] - x[1] for x, y in zip(b, b[1:])))
-    print(f"flood {rate:.0f}/s over {len(senders)} systems: served {served}, "
-          f"worst heartbeat gap {worst_wall:.2f} s wall, {worst_sim:.2f} s sim; ping after {ping_s:.3f} s")
+    print(
+        f"flood {rate:.0f}/s over {len(senders)} systems: served {served}, "
+        f"worst heartbeat gap {worst_wall:.2f} s wall, {worst_sim:.2f} s sim; ping after {ping_s:.3f} s"
+    )
     # the flood ran well past what the SITL admits from strangers (8 systems x 500/s); a niced sender
     # beside CPU hogs reaches 11 000-16 000 of its 20 000/s
     assert rate > 10_000, rate
@@ -531,11 +588,10 @@ def test_a_request_flood_over_the_fleet_never_stops_the_heartbeats(sources, tmp_
 
 
 # --------------------------------------------------------------------------- the relay's peers
-def _relay(tmp_path, key=None):
+def _relay(tmp_path, port: int, key=None):
     got = []
     rec = Recorder(tmp_path / "r.mcap")
     relay = Relay(rec, lambda link, m: got.append(m), key)
-    port = free_port_block(1, host="127.0.0.1")
     relay.add("uav0", port, 1)
     relay.start()
     return relay, rec, got, ("127.0.0.1", port)
@@ -549,26 +605,30 @@ def _wait(pred, timeout=5.0):
 
 
 @pytest.mark.parametrize("signed", [False, True], ids=["unsigned", "signed"])
-def test_a_relay_link_keeps_its_peer_and_moves_only_for_a_signed_frame(tmp_path, signed):
+def test_a_relay_link_keeps_its_peer_and_moves_only_for_a_signed_frame(tmp_path, signed, port_block):
     key = signing_key("wire trust") if signed else None
-    relay, rec, got, addr = _relay(tmp_path, key)
-    first, other, stranger = Peer(1, 1, key), Peer(1, 1, key), Peer(7, 1, key)
+    relay, rec, got, addr = _relay(tmp_path, port_block(1, host="127.0.0.1"), key)
+    first, other, stranger = (
+        MavPeer(sysid=1, compid=1, key=key),
+        MavPeer(sysid=1, compid=1, key=key),
+        MavPeer(sysid=7, compid=1, key=key),
+    )
     link = relay.links["uav0"]
     try:
-        first.sendto(first.pack(first.mav.ping_encode(1, 1, 0, 0)), addr)
-        assert _wait(lambda: len(got) == 1) and link.peer == first.sock.getsockname()
-        stranger.sendto(stranger.pack(stranger.mav.ping_encode(2, 2, 0, 0)), addr)  # another system id
+        first.send(first.mav.ping_encode(1, 1, 0, 0), addr)
+        assert _wait(lambda: len(got) == 1) and link.peer == first.address
+        stranger.send(stranger.mav.ping_encode(2, 2, 0, 0), addr)  # another system id
         assert _wait(lambda: link.rejected["not from the link's system"] == 1)
-        other.sendto(other.pack(other.mav.ping_encode(3, 3, 0, 0)), addr)  # the same system, a new address
+        other.send(other.mav.ping_encode(3, 3, 0, 0), addr)  # the same system, a new address
         if signed:  # proven by the key: the peer moves, as an event
-            assert _wait(lambda: link.peer == other.sock.getsockname()) and link.peer_changes == 1
+            assert _wait(lambda: link.peer == other.address) and link.peer_changes == 1
         else:  # anyone can claim system 1: the first peer stays
             assert _wait(lambda: link.rejected["not from the link's peer"] == 1)
-            assert link.peer == first.sock.getsockname()
+            assert link.peer == first.address
         assert [m.seq for m in got] == ([1, 3] if signed else [1])
         if signed:
-            unsigned = Peer(1, 1)
-            unsigned.sendto(unsigned.pack(unsigned.mav.ping_encode(4, 4, 0, 0)), addr)
+            unsigned = MavPeer(sysid=1, compid=1)
+            unsigned.send(unsigned.mav.ping_encode(4, 4, 0, 0), addr)
             assert _wait(lambda: link.rejected["unsigned or badly signed"] == 1)
             unsigned.close()
     finally:
@@ -582,8 +642,8 @@ def test_a_relay_link_keeps_its_peer_and_moves_only_for_a_signed_frame(tmp_path,
     assert raw == (4 if signed else 3)  # dropped frames are still recorded
 
 
-def test_offload_results_count_only_for_the_command_sent(tmp_path):
-    from controller.telemetry import Telemetry
+def test_offload_results_count_only_for_the_command_sent(tmp_path, port_block):
+    from controller.live.telemetry import Telemetry
     from sitl.model.scenario import load
 
     rec = Recorder(tmp_path / "t.mcap")
@@ -591,24 +651,27 @@ def test_offload_results_count_only_for_the_command_sent(tmp_path):
     rejected = []
     tel.on_reject = lambda link, reason: rejected.append(reason)
     relay = Relay(rec, tel.on_message)
-    links = [relay.add(f"uav{i}", free_port_block(1, host="127.0.0.1"), i + 1) for i in range(2)]
+    links = [relay.add(f"uav{i}", port_block(1, host="127.0.0.1"), i + 1) for i in range(2)]
     try:
         tel.expect(1, 0, 0)  # task 1 went to uav0 (system 1) in slot 0
         nan = float("nan")
 
         def result(sysid, task, slot, latency=100.0, e=1.0, compid=PAYLOAD_COMPID):
             mav = mavlink.MAVLink(None, sysid, compid)
-            m = mav.rescue_offload_result_encode(task, slot, mavlink.RESCUE_RESULT_OK, 0, -1, 0, 1.0, 0.0,
-                                                 latency, 0.0, 0.0, latency, e, e, e, e)
+            m = mav.rescue_offload_result_encode(
+                task, slot, mavlink.RESCUE_RESULT_OK, 0, -1, 0, 1.0, 0.0, latency, 0.0, 0.0, latency, e, e, e, e
+            )
             return mavlink.MAVLink(None).parse_buffer(m.pack(mav))[0]
 
-        for sysid, link, kw in ((2, links[1], {"task": 1, "slot": 0}),  # another UAV
-                                (1, links[0], {"task": 1, "slot": 1}),  # another slot
-                                (1, links[0], {"task": 2, "slot": 0}),  # a task never sent
-                                (1, links[0], {"task": 1, "slot": 0, "compid": 1}),  # not the payload
-                                (1, links[0], {"task": 1, "slot": 0, "latency": nan}),
-                                (1, links[0], {"task": 1, "slot": 0, "latency": -1.0}),
-                                (1, links[0], {"task": 1, "slot": 0, "e": float("inf")})):
+        for sysid, link, kw in (
+            (2, links[1], {"task": 1, "slot": 0}),  # another UAV
+            (1, links[0], {"task": 1, "slot": 1}),  # another slot
+            (1, links[0], {"task": 2, "slot": 0}),  # a task never sent
+            (1, links[0], {"task": 1, "slot": 0, "compid": 1}),  # not the payload
+            (1, links[0], {"task": 1, "slot": 0, "latency": nan}),
+            (1, links[0], {"task": 1, "slot": 0, "latency": -1.0}),
+            (1, links[0], {"task": 1, "slot": 0, "e": float("inf")}),
+        ):
             tel.on_message(link, result(sysid, **kw))
         assert tel.results == {} and len(rejected) == 7
         tel.on_message(links[0], result(1, 1, 0))
@@ -623,10 +686,12 @@ def test_the_sitl_childs_output_is_read_as_it_comes():
     """`run --sitl` reads its SITL child's pipes while it runs: a child writing far more than a
     pipe holds (64 KiB) to stderr and stdout still finishes, and the end of its stderr is kept
     for the error message."""
-    from controller.runner import _drain
+    from controller.live.runner import _drain
 
-    child = ("import sys\nfor i in range(20000):\n    print('log line', i, file=sys.stderr)\n"
-             "    print('out', i)\nprint('the last word', file=sys.stderr)\n")
+    child = (
+        "import sys\nfor i in range(20000):\n    print('log line', i, file=sys.stderr)\n"
+        "    print('out', i)\nprint('the last word', file=sys.stderr)\n"
+    )
     proc = subprocess.Popen([sys.executable, "-c", child], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     output = _drain(proc)
     assert proc.wait(timeout=60) == 0
