@@ -277,19 +277,10 @@ def test_signing_rejects_unsigned_and_wrongly_signed_commands(sitl):
     key = signing_key("correct horse battery staple")
     fleet, c = sitl(signing_key=key)
     uav = fleet.vehicles[0]
-    arm = lambda enc: enc.command_long_encode(
-        1,
-        1,
-        mavlink.MAV_CMD_COMPONENT_ARM_DISARM,
-        0,  # noqa: E731
-        1,
-        FORCE_MAGIC,
-        0,
-        0,
-        0,
-        0,
-        0,
-    )
+
+    def arm(enc):
+        return enc.command_long_encode(1, 1, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, FORCE_MAGIC, 0, 0, 0, 0, 0)
+
     c.send("uav0", arm(c.enc))  # unsigned
     wrong = mavlink.MAVLink(None, 250, 190)
     enable_signing(wrong, signing_key("wrong"), sign_outgoing=True)
