@@ -30,10 +30,11 @@ as protobuf's style guide asks, so a frame that lost its direction is never read
 from __future__ import annotations
 
 import json
+import logging
 import math
 import threading
 import time
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 from types import TracebackType
 from typing import Any
@@ -73,6 +74,7 @@ from .foxglove_scene import (
 from .live_view import SubprotocolBridge
 from .recording_schemas import DIRECTIONS, JSON_SCHEMAS, MAVLINK_FRAME_SCHEMA, MavlinkFrame, mavlink_frame_descriptor
 from .recording_schemas import summary_message as summary_message
+from .write_failure import SDK_LOGGER, WriteFailureWatch, write_cause
 
 RAW_TOPIC = "/mavlink/raw"
 SCENE_TOPIC = "/scene"
@@ -135,7 +137,9 @@ class Recorder:
     """Writes one MCAP recording (and optionally serves it live); safe to call from several threads.
 
     ``counts[(link, direction)]`` is the number of raw frames written so far per link and
-    direction. Calls after ``close()`` raise `RecordingError`.
+    direction. Calls after ``close()`` raise `RecordingError`. A failed write of the file (disk
+    full, file-size limit) stops the recording: ``failure`` says what happened, later messages
+    are dropped, ``close()`` still returns, and what was flushed before stays readable.
     """
 
     def __init__(
@@ -146,6 +150,7 @@ class Recorder:
         live_port: int | None = None,
         metadata: dict[str, str] | None = None,
         vehicles: Sequence[str] = (),
+        on_failure: Callable[[str], None] | None = None,
     ):
         """Open `path` for writing (it must not exist) and start the flush timer.
 
@@ -153,6 +158,8 @@ class Recorder:
         127.0.0.1:live_port (0 picks a free port; see `live_port` afterwards).
         metadata: written as the MCAP metadata record "rescue-ctl".
         vehicles: names whose "/<vehicle>/fix" channels (and colours) exist from the start.
+        on_failure: called once, with `failure`, when a write of the file fails (from the writing
+        thread, with the recorder's lock held: it must not call the recorder).
         Every channel, these and the controller's JSON topics, is registered here, before any
         message: a live client that connects early is subscribed before slot 0 is written.
         """
@@ -167,6 +174,10 @@ class Recorder:
         self._lock = threading.Lock()
         self._closed = False
         self._logged = 0  # messages logged, to skip flushes with nothing new
+        self.failure: str | None = None
+        self._on_failure = on_failure
+        self._watch = WriteFailureWatch(self._failed)
+        logging.getLogger(SDK_LOGGER).addFilter(self._watch)
         self._context = foxglove.Context()
         options = MCAPWriteOptions(compression=MCAPCompression.Zstd, chunk_size=CHUNK_BYTES)
         self._writer = foxglove.open_mcap(self.path, context=self._context, writer_options=options)
@@ -225,7 +236,8 @@ class Recorder:
         encoded = msg.SerializeToString()
         key = (link, direction)
         with self._lock:
-            self._check_open()
+            if not self._writable():
+                return
             self._raw.log(encoded, log_time=ns)
             self.counts[key] = self.counts.get(key, 0) + 1
             self._logged += 1
@@ -239,7 +251,8 @@ class Recorder:
         ns, _ = _stamp(t)
         data = _encode_json(obj)
         with self._lock:
-            self._check_open()
+            if not self._writable():
+                return
             channel = self._json.get(topic)
             if channel is None:
                 channel = foxglove.Channel(topic, schema=JSON_SCHEMAS.get(topic), context=self._context)
@@ -251,7 +264,8 @@ class Recorder:
         """A `foxglove.LocationFix` on "/<vehicle>/fix": latitude and longitude in degrees, altitude in m."""
         ns, stamp = _stamp(t)
         with self._lock:
-            self._check_open()
+            if not self._writable():
+                return
             channel = self._fix_channel(vehicle)
             fix = LocationFix(
                 timestamp=stamp,
@@ -291,7 +305,8 @@ class Recorder:
             stamp, obstacles=obstacles, subareas=subareas, gers=gers, airship=airship, zone_extent=self._extent
         )
         with self._lock:
-            self._check_open()
+            if not self._writable():
+                return
             for vehicle, points in (trajectories or {}).items():
                 entities.append(
                     SceneEntity(
@@ -320,7 +335,8 @@ class Recorder:
         last message of each, which a viewer shows after a seek, holds every UAV."""
         ns, stamp = _stamp(t)
         with self._lock:
-            self._check_open()
+            if not self._writable():
+                return
             for name in vehicles:
                 self._color(name)
             colors = {name: self._rgb[name] for name in vehicles}
@@ -358,7 +374,8 @@ class Recorder:
             ]
         )
         with self._lock:
-            self._check_open()
+            if not self._writable():
+                return
             self._tf.log(msg, log_time=ns)
             self._logged += 1
 
@@ -369,7 +386,8 @@ class Recorder:
             raise RecordingError(f"level = {level!r}: must be one of {', '.join(LOG_LEVELS)}")
         ns, stamp = _stamp(t)
         with self._lock:
-            self._check_open()
+            if not self._writable():
+                return
             self._events.log(Log(timestamp=stamp, level=fox_level, message=message, name=name), log_time=ns)
             self._logged += 1
 
@@ -386,7 +404,11 @@ class Recorder:
         if self._server is not None:
             self._bridge.close()
             self._server.stop()
-        self._writer.close()
+        try:
+            self._writer.close()
+        except (RuntimeError, OSError) as exc:  # the summary and footer could not be written
+            self._failed(str(exc))
+        logging.getLogger(SDK_LOGGER).removeFilter(self._watch)
 
     def __enter__(self) -> Recorder:
         return self
@@ -405,7 +427,11 @@ class Recorder:
             if logged != flushed:
                 # The Rust writer locks itself; holding our lock here would stall loggers while
                 # the chunk compresses. close() joins this thread before closing the writer.
-                self._writer.flush()
+                try:
+                    self._writer.flush()
+                except (RuntimeError, OSError) as exc:
+                    self._failed(str(exc))
+                    return
                 flushed = logged
 
     def _fix_channel(self, vehicle: str) -> LocationFixChannel:
@@ -415,9 +441,24 @@ class Recorder:
             self._color(vehicle)  # colours in order of registration: uav0 blue, uav1 orange, ...
         return channel
 
-    def _check_open(self) -> None:
+    def _writable(self) -> bool:
+        """Whether a message may be written: raises once closed; False once a write of the file failed."""
         if self._closed:
             raise RecordingError(f"{self.path}: the recorder is closed")
+        return self.failure is None
+
+    def _failed(self, detail: str) -> None:
+        """A write of the file failed (disk full, file-size limit): stop writing, say so once.
+
+        Called from inside a logging call of the SDK's writer, with `_lock` held: it takes no lock
+        and writes nothing. What was flushed before stays readable (`rescue-ctl recover`)."""
+        if self.failure is not None:
+            return
+        self.failure = (
+            f"{self.path}: writing stopped after {self._logged} messages: {write_cause(self.path, detail, CHUNK_BYTES)}"
+        )
+        if self._on_failure is not None:
+            self._on_failure(self.failure)
 
     def _color(self, vehicle: str) -> Color:
         color = self._colors.get(vehicle)

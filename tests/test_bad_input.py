@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import asyncio
 import os
+import socket
 import subprocess
 import sys
 import time
@@ -109,6 +110,9 @@ IN_PROCESS = [
     ),
     (["train", "--out", "/proc/nope", "--scenario", "tiny"], "--out = /proc/nope: cannot be created"),
     (["experiment", "fig10", "--out", "/proc/nope"], "--out = /proc/nope: cannot be created"),
+    (["experiment", "fig10", "--seeds", "-1"], "--seeds = -1: must be ≥ 0 (0: 3 seeds, or 2 with --quick)"),
+    (["replay", "{figs}"], "a folder, not a recording"),
+    (["recover", "{figs}"], "a folder, not a recording"),
     (["train", "--set", "batch=-1", "--scenario", "tiny", "--out", "{dir}/t-batch"], "batch = -1: must be ≥ 1"),
     (["train", "--set", "gamma=nan", "--scenario", "tiny", "--out", "{dir}/t-gamma"], "gamma = nan: must be a finite"),
     (
@@ -144,7 +148,7 @@ IN_PROCESS = [
     (["run", "--sitl", "--live", "--live-port", "-1", "--scenario", "tiny", "--policy", "greedy"], "'--live-port'"),
     (
         ["run", "--sitl", "--record", "/proc/nope/x.mcap", "--scenario", "tiny", "--policy", "greedy"],
-        "--record = /proc/nope/x.mcap: its folder /proc/nope cannot be created",
+        "--record = /proc/nope/x.mcap: its folder /proc/nope does not exist",
     ),
     (["run", "--sitl", "--gcs", "999.1.1.1:14550", "--scenario", "tiny", "--policy", "greedy"], "host '999.1.1.1'"),
 ]
@@ -163,7 +167,7 @@ SUBPROCESS = [
     (["sitl", "--seed", "-1"], "'--seed'"),
     (["sitl", "--speedup", "inf"], "'--speedup': inf: must be a finite number > 0"),
     (["sitl", "--physics-hz", "nan"], "--physics-hz = nan"),
-    (["sitl", "--stats", "/proc/nope/s.json"], "--stats = /proc/nope/s.json: its folder /proc/nope cannot be created"),
+    (["sitl", "--stats", "/proc/nope/s.json"], "--stats = /proc/nope/s.json: its folder /proc/nope does not exist"),
     (["sitl", "--stats", "{stats}"], "already exists"),
     (["sitl", "--bind", "192.0.2.1"], "--bind = '192.0.2.1': not an IPv4 address of this machine"),
     (["sitl", "--bind", "nonsense"], "--bind = 'nonsense'"),
@@ -192,6 +196,34 @@ def test_nothing_existing_is_overwritten(files, capsys):
     assert (files["figs"] / "fig10.png").read_bytes() == b"precious figure"
     assert (files["figs"] / "sweep.csv").read_text() == "precious sweep"
     assert files["stats"].read_text() == '{"precious": 1}'
+
+
+def test_a_live_port_in_use_is_exit_2_and_leaves_no_recording(tmp_path, capsys):
+    taken = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+    taken.bind(("127.0.0.1", 0))
+    taken.listen()
+    port, record = taken.getsockname()[1], tmp_path / "live.mcap"
+    try:
+        args = ["run", "--sitl", "--scenario", "tiny", "--policy", "greedy", "--live", "--live-port", str(port)]
+        line = _in_process(args + ["--record", str(record)], capsys)
+    finally:
+        taken.close()
+    assert f"--live-port {port}: tcp 127.0.0.1:{port} is taken" in line
+    assert not record.exists()
+
+
+@pytest.mark.parametrize(
+    "args",
+    [
+        ["run", "--sitl", "--scenario", "tiny", "--record", "{missing}/x.mcap"],
+        ["sitl", "--scenario", "tiny", "--stats", "{missing}/stats.json"],
+    ],
+)
+def test_no_folder_is_made_for_a_file_the_user_names(tmp_path, args, capsys):
+    missing = tmp_path / "no" / "such"
+    line = _in_process([a.replace("{missing}", str(missing)) for a in args], capsys)
+    assert f"its folder {missing} does not exist" in line
+    assert not (tmp_path / "no").exists()
 
 
 def test_an_empty_existing_folder_is_a_fine_train_out(tmp_path):
@@ -284,3 +316,35 @@ def test_run_reports_the_sitl_childs_own_error(tmp_path):
     assert res.error.startswith("the SITL exited with code 2: rescue-ctl: scenario "), res.error
     assert "gone.toml': no such file" in res.error and "MAVSDK found" not in res.error
     assert res.record is None and not record.exists()
+
+
+def test_the_sitl_childs_end_is_named_by_its_signal_or_its_last_error_line():
+    from controller.live.runner import sitl_exit
+
+    banner = "pybullet build time: Jan  1 2026 00:00:00\n"
+    assert sitl_exit(-9, banner) == "the SITL was killed by SIGKILL"
+    assert (
+        sitl_exit(2, "rescue-ctl: no such scenario\n" + banner)
+        == "the SITL exited with code 2: rescue-ctl: no such scenario"
+    )
+    assert sitl_exit(1, banner) == "the SITL exited with code 1"
+
+
+def test_a_taken_px4_link_port_says_what_frees_it(capsys):
+    """With PX4 the UAV links are PX4's own ports: the advice is to free the port, not to move it."""
+    from px4_build import px4_build
+
+    build = px4_build()
+    taken = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        taken.bind(("127.0.0.1", 14540))
+    except OSError:
+        taken.close()
+        pytest.skip("udp 14540 is in use here already")
+    try:
+        args = ["run", "--sitl", "--autopilot", "px4", "--px4", str(build), "--scenario", "px4-tiny"]
+        line = _in_process(args + ["--policy", "greedy"], capsys)
+    finally:
+        taken.close()
+    assert "udp 127.0.0.1:14540, uav0's link, is taken" in line
+    assert "PX4 SITL instance i always sends to 14540 + i" in line and "--base-port" not in line

@@ -159,3 +159,36 @@ def test_experiment_fig10_writes_its_files(tmp_path: Path):
 def test_experiment_unknown_figure_is_exit_2():
     line = _one_line_error(cli("experiment", "fig99"))
     assert "fig99" in line and "fig5" in line
+
+
+def test_the_run_summary_tells_lost_from_re_admitted_and_a_lost_uav_had_no_task(capsys):
+    """What `rescue-ctl run` prints of a run with a fault: a UAV lost before a slot has no task in
+    it, a UAV lost and heard again is named as such, and the slot model's column says it has no faults."""
+    from controller.cli.run import _print_run
+    from controller.live.runner import RunResult
+    from controller.live.slots import LiveSummary, SlotRecord
+
+    def record(slot, alive, status):
+        return SlotRecord(
+            slot,
+            [3, 4],
+            [0, 1],
+            ["local", "ger2"],
+            [1.0, 0.5],
+            [10.0, None],
+            [True, False],
+            [1.0, 0.0],
+            [0.0, 0.0],
+            alive,
+            status,
+            ["", "uav lost"],
+        )
+
+    slots = [record(0, [True, True], ["completed", "completed"]), record(1, [True, False], ["completed", "none"])]
+    lost = {"uav1": {"slot": 1, "silent_s": 2.0}, "uav0": {"slot": 0, "silent_s": 2.0, "readmitted_slot": 1}}
+    summary = LiveSummary("tiny", "greedy", 0, slots, lost, 1.0, {}, {}, 100.0)
+    _print_run(RunResult(summary, "x.mcap", {}, []), json_out=False, faults=True)
+    out = capsys.readouterr().out
+    assert "slot model s: the same episode in the slot model, without the --fail faults" in out
+    assert "no task" in out
+    assert "; lost: uav1 (slot 1); lost and re-admitted: uav0 (slot 0, back at slot 1)" in out

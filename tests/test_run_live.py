@@ -11,6 +11,7 @@ from __future__ import annotations
 import json
 import os
 import re
+import resource
 import select
 import signal
 import socket
@@ -28,6 +29,7 @@ from ports import free_port_block
 from controller.live.liveness import LOST_AFTER_S
 from mavlink_bridge.dialect import rescue as mavlink
 from mavlink_bridge.replay import iter_raw, summarise
+from sitl.model.scenario import load
 
 pytestmark = [pytest.mark.slow, pytest.mark.interop]
 
@@ -235,17 +237,18 @@ def test_fault_injection_replans_and_finishes(tmp_path):
     assert any(b"uav1 lost" in e for e in events)
 
 
-def _start_long_run(tmp_path: Path) -> tuple[subprocess.Popen, Path]:
+def _start_long_run(tmp_path: Path, sigint=signal.SIG_DFL) -> tuple[subprocess.Popen, Path]:
+    """A run at speed-up 10, returned once frames are on disk. By default with SIGINT as a
+    terminal's foreground job has it; `sigint=signal.SIG_IGN` as a shell without job control
+    starts a background job (and as pytest may pass it on)."""
     record = tmp_path / "long.mcap"
-    # SIGINT as a terminal's foreground job has it: a shell without job control starts background
-    # jobs with SIGINT ignored, and the run would inherit that from pytest and ignore Ctrl-C.
     proc = subprocess.Popen(
         _run_cmd(tmp_path, "--speedup", "10", base=free_port_block(above=4, below=10), record=record),
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,
         process_group=0,
-        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
+        preexec_fn=lambda: signal.signal(signal.SIGINT, sigint),
     )
     deadline = time.monotonic() + 60
     while time.monotonic() < deadline:  # until frames are on disk (the recorder flushes every 2 s)
@@ -285,12 +288,67 @@ def test_ctrl_c_stops_everything_and_still_closes_the_recording(tmp_path):
     assert any(b"interrupted" in e for e in events)
 
 
+def _children(pid: int) -> list[int]:
+    """The processes whose parent is `pid` (from /proc)."""
+    out = []
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            fields = stat.read_text().rsplit(")", 1)[1].split()
+        except OSError:
+            continue
+        if int(fields[1]) == pid:
+            out.append(int(stat.parent.name))
+    return out
+
+
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGHUP])
+def test_sigterm_and_sighup_end_a_run_as_ctrl_c_does(tmp_path, sig):
+    """`kill`, `timeout`, systemd and a closed terminal: the recording finished and indexed, the SITL
+    stopped, one line, exit 128 + the signal. SIGINT ignored, as in a shell's background job."""
+    proc, record = _start_long_run(tmp_path, sigint=signal.SIG_IGN)
+    sitl = _children(proc.pid)
+    assert sitl, "the run has no SITL child"
+    proc.send_signal(sig)  # to the controller alone
+    _, stderr = proc.communicate(timeout=60)
+    assert proc.returncode == 128 + sig, stderr[-2000:]
+    assert "Traceback" not in stderr
+    assert stderr.strip().splitlines()[-1] == f"rescue-ctl: run stopped by {sig.name}"
+    with open(record, "rb") as f:
+        summary = make_reader(f).get_summary()
+    assert summary is not None and summary.statistics.channel_message_counts
+    assert not [pid for pid in sitl if Path(f"/proc/{pid}").exists()]
+
+
+def test_a_recording_that_cannot_be_written_stops_once_and_the_run_flies_on(tmp_path):
+    """A file-size limit (`ulimit -f`) reached mid-run: one line about the recording, no
+    traceback and no message per dropped frame, the whole run's summary, exit 1, and the file
+    readable up to the failure."""
+    record, limit = tmp_path / "cut.mcap", 150_000  # a whole tiny run records about 400 kB
+    proc = subprocess.run(
+        _run_cmd(tmp_path, "--speedup", "100", base=free_port_block(above=4, below=10), record=record),
+        capture_output=True,
+        text=True,
+        timeout=300,
+        preexec_fn=lambda: resource.setrlimit(resource.RLIMIT_FSIZE, (limit, limit)),
+    )
+    assert proc.returncode == 1, proc.stderr[-2000:]
+    assert "Traceback" not in proc.stderr and "error logging message" not in proc.stderr
+    about = [line for line in proc.stderr.splitlines() if "recording" in line and not line.startswith("run: scenario")]
+    assert len(about) == 1 and "file-size limit" in about[0] and "rescue-ctl recover" in about[0], about
+    assert f"over {load('tiny').episode.slots} slots" in proc.stdout
+    assert record.stat().st_size <= limit
+    s = summarise(record)
+    assert not s["complete"] and s["frames"]["uav0"]["rx"] > 0
+
+
 @pytest.mark.parametrize(
     "args, needle",
     [
         (["run"], "exactly one of --sitl or --connect"),
         (["run", "--sitl", "--fail", "uav9@slot1", "--scenario", "tiny"], "uav0…uav1"),
         (["run", "--sitl", "--fail", "bogus"], "uavN@slotK"),
+        (["run", "--sitl", "--fail", "uav1@slot3", "--scenario", "tiny"], "flies slots 0…2"),
+        (["run", "--sitl", "--fail", "uav1@slot1", "--scenario", "tiny", "--slots", "1"], "flies slots 0…0"),
         (["run", "--sitl", "--policy", "oracle"], "oracle"),
         (["run", "--sitl", "--policy", "no/such.pt"], "checkpoint"),
         (["run", "--sitl", "--speedup", "0"], "--speedup"),

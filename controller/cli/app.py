@@ -15,6 +15,7 @@ from controller.policy.names import PolicyNameError
 from policies.checkpoint import CheckpointError
 from sitl.model.scenario import ScenarioError
 
+from . import signals
 from .bench import bench
 from .checks import UsageProblem
 from .cluster import RayOptionCommand
@@ -54,6 +55,14 @@ def _fail(message: str) -> None:
 
 
 def main(argv: list[str] | None = None) -> None:
+    previous = signals.install()
+    try:
+        _main(argv)
+    finally:
+        signals.restore(previous)
+
+
+def _main(argv: list[str] | None) -> None:
     command = typer.main.get_command(app)
     try:
         code = command.main(args=argv, prog_name="rescue-ctl", standalone_mode=False)
@@ -62,8 +71,8 @@ def main(argv: list[str] | None = None) -> None:
     except SweepFailed:  # logged where it was raised; the finished runs are kept
         sys.exit(1)
     except typer.Abort:
-        print("rescue-ctl: interrupted", file=sys.stderr)
-        sys.exit(130)
+        print("rescue-ctl: interrupted" + (f" by {signals.name()}" if signals.received else ""), file=sys.stderr)
+        sys.exit(signals.exit_code())
     except typer.TyperException as exc:  # usage errors from the parser
         if type(exc).__name__ == "NoArgsIsHelpError":  # help was shown: not an error
             sys.exit(0)

@@ -116,8 +116,9 @@ def base_port_room(base_port: int, uavs: int, gcs: Optional[tuple] = None) -> in
     return base_port
 
 
-def ports_free(base_port: int, uavs: int, host: str = "127.0.0.1") -> None:
-    """Every UDP port the controller listens on is free on `host`; else exit 2 naming the first taken."""
+def ports_free(base_port: int, uavs: int, host: str = "127.0.0.1", px4: bool = False) -> None:
+    """Every UDP port the controller listens on is free on `host`; else exit 2 naming the first taken
+    and what frees it. `px4`: the UAV links are PX4's own fixed ports, which no option moves."""
     from mavlink_bridge.contract import port_plan
 
     for name, port in port_plan(base_port, uavs).items():
@@ -125,10 +126,13 @@ def ports_free(base_port: int, uavs: int, host: str = "127.0.0.1") -> None:
         try:
             s.bind((host, port))
         except OSError as exc:
-            raise UsageProblem(
-                f"udp {host}:{port}, {name}'s link, is taken ({exc.strerror}): another run or "
-                "ground station uses it; choose another --base-port"
-            ) from None
+            fix = (
+                "PX4 SITL instance i always sends to 14540 + i, so stop what holds it "
+                f"(`ss -uapn 'sport = :{port}'` names it: another run or a ground station)"
+                if px4
+                else "another run or ground station uses it; choose another --base-port"
+            )
+            raise UsageProblem(f"udp {host}:{port}, {name}'s link, is taken ({exc.strerror}): {fix}") from None
         finally:
             s.close()
 
@@ -144,8 +148,9 @@ def link_faults(loss: float, dup: float, reorder: float, seed: int):
     return spec if spec.active else None
 
 
-def failures(specs: list[str], uav_count: int) -> dict[int, int]:
-    """--fail uavN@slotK (N 0-based, as the status table names UAVs) → {N: K}."""
+def failures(specs: list[str], uav_count: int, slots: int) -> dict[int, int]:
+    """--fail uavN@slotK (N 0-based, as the status table names UAVs) → {N: K}; K must be one of the
+    `slots` slots flown (a fault after the last would never happen)."""
     out = {}
     for spec in specs:
         m = re.fullmatch(r"uav(\d+)@slot(\d+)", spec.strip())
@@ -154,6 +159,10 @@ def failures(specs: list[str], uav_count: int) -> dict[int, int]:
         u, k = int(m.group(1)), int(m.group(2))
         if u >= uav_count:
             raise UsageProblem(f"--fail = {spec!r}: the scenario has uav0…uav{uav_count - 1}")
+        if k >= slots:
+            raise UsageProblem(
+                f"--fail = {spec!r}: the run flies slots 0…{slots - 1}, so this fault would never happen"
+            )
         out[u] = k
     return out
 
@@ -185,12 +194,28 @@ def out_dir(flag: str, path: Path, given: Path | None = None, create: bool = Tru
     return path
 
 
-def new_file(flag: str, path: Path, what: str = "files") -> Path:
-    """`path` as a file to create: it must not exist, and its folder must be creatable."""
+def new_file(flag: str, path: Path, what: str = "files", make_folder: bool = False) -> Path:
+    """`path` as a file to create: it must not exist, and its folder must exist and be writable.
+    `make_folder`: the folder is the product's own default (logs/), created if missing; a folder
+    the user named is never created for a file."""
     if path.exists() or path.is_symlink():
         raise UsageProblem(f"{flag} = {path}: already exists; {what} are never overwritten, give a new name")
+    if not make_folder and not path.parent.exists():
+        raise UsageProblem(f"{flag} = {path}: its folder {path.parent} does not exist; make it first or name another")
     out_dir(flag, path.parent, given=path)
     return path
+
+
+def tcp_port_free(flag: str, host: str, port: int) -> int:
+    """A TCP port the command will listen on (`--live-port`) is free on `host`; else exit 2 naming it."""
+    s = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+    try:
+        s.bind((host, port))
+    except OSError as exc:
+        raise UsageProblem(f"{flag} {port}: tcp {host}:{port} is taken ({exc.strerror}); give another {flag}") from None
+    finally:
+        s.close()
+    return port
 
 
 TRAIN_OUTPUTS = ("checkpoint.pt", "policy.pt", "policy-pretrained.pt", "scalars.csv")

@@ -35,7 +35,7 @@ def experiment(
     if fig != "all" and fig not in EXPERIMENTS:
         raise UsageProblem(f"experiment '{fig}': use one of {', '.join(EXPERIMENTS)} or all")
     if seeds < 0:
-        raise UsageProblem(f"--seeds = {seeds}: must be ≥ 1")
+        raise UsageProblem(f"--seeds = {seeds}: must be ≥ 0 (0: 3 seeds, or 2 with --quick)")
     n = seeds or (2 if quick else 3)
     if ray is not None:
         from controller.experiments.distributed import check_address

@@ -21,7 +21,8 @@ def recover_command(
     from mavlink_bridge.recover import recover
 
     if not file.is_file():
-        raise UsageProblem(f"recover: {file}: no such file")
+        what = "a folder, not a recording" if file.is_dir() else "no such file"
+        raise UsageProblem(f"recover: {file}: {what}")
     try:
         res = recover(file, out)
     except RecordingError as exc:

@@ -26,7 +26,8 @@ def replay(
     from mavlink_bridge.replay import resend, summarise
 
     if not file.is_file():
-        raise UsageProblem(f"replay: {file}: no such file")
+        what = "a folder, not a recording" if file.is_dir() else "no such file"
+        raise UsageProblem(f"replay: {file}: {what}")
     if not speed > 0:
         raise UsageProblem(f"--speed = {speed}: must be > 0 (inf for as fast as possible)")
     if direction not in ("rx", "tx"):

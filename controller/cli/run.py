@@ -12,6 +12,7 @@ from rich.table import Table
 from controller.policy.names import check_policy
 from sitl.model import scenario as scenario_mod
 
+from . import signals
 from .autopilot import check_autopilot
 from .checks import PORT, SEED, UsageProblem, finite_positive, signing
 from .checks import failures as _failures
@@ -64,7 +65,7 @@ def run(
     from controller.live.runner import RunOptions, run_episode
     from sitl.px4 import Px4Error
 
-    from .checks import base_port_room, connect_address, new_file, ports_free
+    from .checks import base_port_room, connect_address, new_file, ports_free, tcp_port_free
 
     if sitl == (connect is not None):
         raise UsageProblem("run: give exactly one of --sitl or --connect udpin://HOST:PORT")
@@ -81,7 +82,7 @@ def run(
         host, base_port = connect_address(connect)
     gcs_addr = _host_port("--gcs", gcs)
     base_port_room(base_port, scn.uav.count, gcs_addr)
-    _failures(fail, scn.uav.count)
+    _failures(fail, scn.uav.count, min(slots or scn.episode.slots, scn.episode.slots))
     if fail and not sitl:
         raise UsageProblem("--fail needs --sitl (faults are injected in the SITL)")
     signing(signing_key)
@@ -90,8 +91,11 @@ def run(
     )
     make = _policy_factory(policy, scn, seed)
     make()  # a bad checkpoint fails here, before anything starts
-    record = new_file("--record", record or Path("logs") / _time.strftime("run-%Y%m%d-%H%M%S.mcap"), "recordings")
-    ports_free(base_port, scn.uav.count, host)
+    default = Path("logs") / _time.strftime("run-%Y%m%d-%H%M%S.mcap")
+    record = new_file("--record", record or default, "recordings", make_folder=record is None)
+    ports_free(base_port, scn.uav.count, host, px4=build is not None)
+    if live:
+        tcp_port_free("--live-port", "127.0.0.1", live_port)
 
     use_live = err.is_terminal and not json_out
     display = Live(console=err, refresh_per_second=4, transient=False) if use_live else None
@@ -140,9 +144,19 @@ def run(
     finally:
         if display is not None:
             display.stop()
-    _print_run(res, json_out)
+    _print_run(res, json_out, faults=bool(fail))
     if res.interrupted:
-        raise typer.Exit(130)
+        if signals.received:
+            err.print(f"rescue-ctl: run stopped by {signals.name()}", markup=False, highlight=False)
+        raise typer.Exit(signals.exit_code())
+    if res.record_failure and not res.error:  # the run flew to its end; its recording did not
+        err.print(
+            f"rescue-ctl: the recording stopped early: {res.record_failure}; the summary above is the whole run's, "
+            f"and rescue-ctl recover {res.record} makes the file whole",
+            markup=False,
+            highlight=False,
+        )
+        raise typer.Exit(1)
     if res.error:
         err.print(f"rescue-ctl: run failed: {res.error}", markup=False, highlight=False)
         raise typer.Exit(1)
@@ -155,7 +169,27 @@ def _policy_factory(policy: str, scn, seed: int):
     return lambda: resolve_policy(policy, scn, seed)
 
 
-def _print_run(res, json_out: bool) -> None:
+def _target_cell(name: str, alive: bool, idle: bool) -> str:
+    if idle:
+        return "no task"
+    return name if alive else "lost"
+
+
+def _losses(lost: dict) -> str:
+    """ "; lost: uav1 (slot 2); lost and re-admitted: uav0 (slot 1, back at slot 2)", or ""."""
+    gone = [f"{n} (slot {v['slot']})" for n, v in lost.items() if "readmitted_slot" not in v]
+    back = [
+        f"{n} (slot {v['slot']}, back at slot {v['readmitted_slot']})"
+        for n, v in lost.items()
+        if "readmitted_slot" in v
+    ]
+    return (f"; lost: {', '.join(gone)}" if gone else "") + (
+        f"; lost and re-admitted: {', '.join(back)}" if back else ""
+    )
+
+
+def _print_run(res, json_out: bool, faults: bool = False) -> None:
+    """The summary table and lines; `faults`: the run injected --fail faults (the slot model has none)."""
     s = res.summary
     if json_out:
         print(
@@ -178,21 +212,24 @@ def _print_run(res, json_out: bool) -> None:
             table.add_column(col, justify="right")
         for rec, m in zip(s.slots, res.model + [None] * len(s.slots)):
             fmt = lambda v: "\n".join("—" if x is None else f"{x:.2f}" for x in v)  # noqa: E731
+            idle = [st == "none" for st in rec.status]  # lost before the slot began: no task
             table.add_row(
                 str(rec.slot),
-                "\n".join(map(str, rec.areas)),
-                "\n".join(n if a else "lost" for n, a in zip(rec.target_name, rec.alive)),
-                "\n".join(f"{x:.3f}" for x in rec.local_share),
+                "\n".join("—" if no else str(a) for a, no in zip(rec.areas, idle)),
+                "\n".join(_target_cell(n, a, no) for n, a, no in zip(rec.target_name, rec.alive, idle)),
+                "\n".join("—" if no else f"{x:.3f}" for x, no in zip(rec.local_share, idle)),
                 fmt(rec.latency_s),
                 fmt(m["latency_s"]) if m else "",
                 fmt(rec.energy_wh),
                 fmt(rec.queue_wh),
             )
         out.print(table)
+        if faults:
+            out.print("slot model s: the same episode in the slot model, without the --fail faults", highlight=False)
         tasks = ", ".join(f"{n} {k}" for k, n in sorted(s.task_counts().items()))
         out.print(
             f"mean latency {s.mean_latency_s:.3f} s over {len(s.slots)} slots; tasks: {tasks}; wall "
-            f"{s.wall_s:.1f} s at {s.sim_speed:.3g}×" + (f"; lost: {', '.join(s.lost)}" if s.lost else ""),
+            f"{s.wall_s:.1f} s at {s.sim_speed:.3g}×" + _losses(s.lost),
             markup=False,
             highlight=False,
         )

@@ -62,7 +62,7 @@ def sitl_command(
     gcs_addr = _host_port("--gcs", gcs)
     api = _host_port("--api-host", f"{api_host}:{base_port}")[0]
     base_port_room(base_port, scn.uav.count, gcs_addr)
-    failures = _failures(fail, scn.uav.count)
+    failures = _failures(fail, scn.uav.count, scn.episode.slots)
     build = check_autopilot(autopilot, px4, scn, speedup, base_port, signing_key)
     faults = link_faults(link_loss, link_dup, link_reorder, link_seed)
     z = scn.zone

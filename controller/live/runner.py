@@ -9,6 +9,7 @@ for comparison (evaluate's world 0 of the seed).
 from __future__ import annotations
 
 import asyncio
+import signal
 import threading
 import time
 from dataclasses import dataclass
@@ -109,6 +110,8 @@ class RunResult:
     model: list
     error: Optional[str] = None
     interrupted: bool = False
+    record_failure: Optional[str] = None
+    """Why the recording stopped before the run ended (a failed write: disk full, file-size limit)."""
 
 
 def run_episode(
@@ -239,8 +242,7 @@ def run_episode(
                 )
             summary.frames = frames
         if proc is not None and proc.returncode not in (0, -signal.SIGTERM) and not (interrupted or killed):
-            last = next((ln for ln in reversed((sitl_err or "").splitlines()) if ln.strip()), "")
-            sitl_error = f"the SITL exited with code {proc.returncode}: {last.strip()[-300:]}"
+            sitl_error = sitl_exit(proc.returncode, sitl_err or "")
             error = f"{sitl_error} ({error})" if error else sitl_error
             recorder.log("error", sitl_error)
         if summary is not None:
@@ -249,11 +251,20 @@ def run_episode(
         if (error is not None or interrupted) and not recorder.counts:
             Path(o.record).unlink(missing_ok=True)  # nothing was heard or sent: no stub file
             kept = None
-        elif error is not None or interrupted:
+        elif error is not None:  # an interrupted run closed its recording: the file is whole
             log(f"if the recording will not open, make it whole with: rescue-ctl recover {o.record}")
     stats = json.loads(stats_path.read_text()) if stats_path.exists() else {}
     model = slot_model_run(o.scenario, o.make_policy(), o.seed, len(summary.slots)) if summary and summary.slots else []
-    return RunResult(summary, kept, stats, model, error, interrupted)
+    return RunResult(summary, kept, stats, model, error, interrupted, recorder.failure)
+
+
+def sitl_exit(code: int, stderr: str) -> str:
+    """What the SITL child's end says: the signal that killed it, or its exit code and last error
+    line (pybullet's start-up banner is not one)."""
+    if code < 0:
+        return f"the SITL was killed by {signal.Signals(-code).name}"
+    lines = [ln.strip() for ln in stderr.splitlines() if ln.strip() and not ln.startswith("pybullet build time")]
+    return f"the SITL exited with code {code}" + (f": {lines[-1][-300:]}" if lines else "")
 
 
 def sitl_child_args(o: RunOptions, stats_path: Path) -> list[str]:
