@@ -13,13 +13,21 @@ reads `foxglovePanelTitle` and Lichtblick `lichtblickPanelTitle`.
 from __future__ import annotations
 
 import json
+import math
 import sys
 from pathlib import Path
+
+import pymap3d
 
 from .foxglove_scene import PALETTE
 
 DOCS = Path(__file__).resolve().parents[1] / "docs"
 FILES = {3: DOCS / "foxglove-layout.json", 10: DOCS / "foxglove-layout-10.json"}
+ORIGIN = (25.2736, 110.2900)
+"""Latitude and longitude of the zone's south-west corner in both presets (`[zone] origin_lat`,
+`origin_lon`; the default's, which `large` keeps)."""
+MAP_PX = 400
+"""The height in pixels the Map panel's framing assumes: its share of a 1920 × 1200 window."""
 
 
 def _hex(i: int) -> str:
@@ -41,7 +49,9 @@ def _plot(title: str, series: list[dict], unit: str, **extra) -> dict:
         "paths": series,
         "xAxisVal": "timestamp",
         "showLegend": True,
-        "legendDisplay": "floating",
+        # beside the plot, not over it: a floating legend covers half of a small plot
+        "legendDisplay": "left",
+        "sidebarDimension": 240,
         "showPlotValuesInLegend": True,
         "showXAxisLabels": True,
         "showYAxisLabels": True,
@@ -53,9 +63,10 @@ def _plot(title: str, series: list[dict], unit: str, **extra) -> dict:
     return {k: v for k, v in config.items() if v is not None}
 
 
-def _per_uav(topic: str, field: str, uavs: int, unit: str = "") -> list[dict]:
-    suffix = f" ({unit})" if unit else ""
-    return [_series(f"{topic}.{field}[{i}]", f"uav{i} {field}{suffix}", _hex(i)) for i in range(uavs)]
+def _per_uav(topic: str, field: str, uavs: int) -> list[dict]:
+    """One series per UAV, labelled by its name alone (the panel's title names the field and its
+    unit), so that the legend beside the plot has room for the value at the playhead."""
+    return [_series(f"{topic}.{field}[{i}]", f"uav{i}", _hex(i)) for i in range(uavs)]
 
 
 def _raw(topic: str, diff: bool = False) -> dict:
@@ -72,9 +83,21 @@ def _split(direction: str, first, second, percent: float) -> dict:
     return {"direction": direction, "first": first, "second": second, "splitPercentage": percent}
 
 
-def layout(uavs: int, zone_m: float = 50_000.0) -> dict:
-    """The layout for a fleet of `uavs` over a square zone of side `zone_m` (the camera's framing)."""
+def map_view(origin: tuple[float, float], width_m: float, height_m: float, px: int = MAP_PX) -> tuple[dict, int]:
+    """The Map panel's centre (the zone's centre as latitude and longitude) and the largest whole
+    zoom level (Leaflet's, 256-pixel Web Mercator tiles) at which the zone's larger side fits in
+    `px` pixels."""
+    lat, lon, _ = pymap3d.enu2geodetic(width_m / 2, height_m / 2, 0.0, origin[0], origin[1], 0.0)
+    metres_per_px_at_zoom_0 = 2 * math.pi * 6_378_137 / 256 * math.cos(math.radians(float(lat)))
+    zoom = math.floor(math.log2(metres_per_px_at_zoom_0 * px / max(width_m, height_m)))
+    return {"lat": round(float(lat), 6), "lon": round(float(lon), 6)}, zoom
+
+
+def layout(uavs: int, zone_m: float = 50_000.0, origin: tuple[float, float] = ORIGIN) -> dict:
+    """The layout for a fleet of `uavs` over a square zone of side `zone_m` whose south-west corner
+    is at `origin` (latitude, longitude): the 3D camera and the Map panel frame the whole zone."""
     half = zone_m / 2
+    centre, zoom = map_view(origin, zone_m, zone_m)
     configs = {
         "3D!scene": {
             **_title("Scene (frame map, ENU m)"),
@@ -110,22 +133,25 @@ def layout(uavs: int, zone_m: float = 50_000.0) -> dict:
         "map!uavs": {
             **_title("UAV fixes"),
             "layer": "map",
-            "zoomLevel": 10 if uavs <= 3 else 9,
+            # a fixed view: without a centre the panel centres on the first fix (a home at the
+            # zone's foot) and, live, before any fix arrives, on latitude 0, longitude 0
+            "center": centre,
+            "zoomLevel": zoom,
             "disabledTopics": [],
             "topicColors": {f"/uav{i}/fix": _hex(i) for i in range(uavs)},
         },
         "Plot!latency": _plot(
-            "Task latency per UAV (s; 0 where no result)", _per_uav("/controller/latency", "latency_s", uavs, "s"), "s"
+            "Task latency per UAV (s; 0 where no result)", _per_uav("/controller/latency", "latency_s", uavs), "s"
         ),
         "Plot!energy": _plot(
             "Energy per slot vs budget Ē_u (Wh)",
-            _per_uav("/controller/queues", "energy_wh", uavs, "Wh")
-            + [_series("/controller/queues.budget_wh", "budget Ē_u (Wh)", "#000000")],
+            _per_uav("/controller/queues", "energy_wh", uavs)
+            + [_series("/controller/queues.budget_wh", "budget Ē_u", "#000000")],
             "Wh",
         ),
         # no fixed y minimum: queues that stay at 0 (within budget) then draw mid-panel, not on the axis
         "Plot!queues": _plot(
-            "Energy queue per UAV (Wh)", _per_uav("/controller/queues", "queue_wh", uavs, "Wh"), "Wh", minYValue=None
+            "Energy queue per UAV (Wh)", _per_uav("/controller/queues", "queue_wh", uavs), "Wh", minYValue=None
         ),
         "Plot!completion": _plot(
             "Task completion rate (so far)",
@@ -164,8 +190,8 @@ def layout(uavs: int, zone_m: float = 50_000.0) -> dict:
     )
     tree = _split(
         "row",
-        _split("column", "3D!scene", "map!uavs", 64),
-        _split("column", plots, _split("row", "RosOut!events", "Tab!mavlink", 45), 62),
+        _split("column", "3D!scene", "map!uavs", 58),
+        _split("column", plots, _split("row", "RosOut!events", "Tab!mavlink", 60), 62),
         56,
     )
     return {

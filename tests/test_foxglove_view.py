@@ -168,3 +168,25 @@ def test_live_view_takes_either_subprotocol_name(tmp_path, offered, answered):
             rec.log("info", "still writing")
         finally:
             client.close()
+
+
+@pytest.mark.parametrize("uavs", [3, 10])
+def test_layout_frames_the_whole_zone_and_keeps_legends_off_the_plots(uavs):
+    """The Map panel is centred on the zone's centre at a zoom where the 50 km zone fits the panel;
+    every plot's legend stands beside it, not floating over it."""
+    from mavlink_bridge.foxglove_layout import MAP_PX, ORIGIN, layout, map_view
+    from sitl.model.geodesy import Geodesy
+    from sitl.model.scenario import load
+
+    zone = load("default" if uavs == 3 else "large").zone
+    assert (zone.origin_lat, zone.origin_lon) == ORIGIN and zone.width_m == zone.height_m == 50_000
+    configs = layout(uavs)["configById"]
+    m = configs["map!uavs"]
+    lat, lon, _ = Geodesy(zone.origin_lat, zone.origin_lon, 0.0).to_geodetic(25_000, 25_000, 0.0)
+    assert m["center"] == pytest.approx({"lat": lat, "lon": lon}, abs=1e-5)
+    assert (m["center"], m["zoomLevel"]) == map_view(ORIGIN, 50_000, 50_000)
+    metres_per_px = 156_543.034 * math.cos(math.radians(lat)) / 2 ** m["zoomLevel"]
+    assert MAP_PX / 2 < 50_000 / metres_per_px <= MAP_PX  # fits, and one zoom level more would not
+    for pid, cfg in configs.items():
+        if pid.startswith("Plot!"):
+            assert cfg["legendDisplay"] in ("left", "top"), pid

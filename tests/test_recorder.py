@@ -493,6 +493,11 @@ def _panels(node) -> list[str]:
     return _panels(node["first"]) + _panels(node["second"])
 
 
+LICHTBLICK_KEYS = {"map": {"center"}}
+"""Panel keys Lichtblick reads that the foxglove-sdk model lacks: the Map panel's `center` (its own
+default layout sets `"center": {"lat": …, "lon": …}` beside `zoomLevel`)."""
+
+
 @pytest.mark.parametrize("uavs", [3, 10])
 def test_layout_files_are_consistent_with_foxglove_schema(uavs):
     """docs/foxglove-layout.json (3 UAVs) and -10.json: Foxglove's exported layout shape (configById +
@@ -524,7 +529,7 @@ def test_layout_files_are_consistent_with_foxglove_schema(uavs):
         kind = pid.split("!")[0]
         if kind == "Tab":
             continue
-        fields = {f.name for f in dataclasses.fields(known[kind])}
+        fields = {f.name for f in dataclasses.fields(known[kind])} | LICHTBLICK_KEYS.get(kind, set())
         assert {_snake(k) for k in cfg} - {"foxglove_panel_title", "lichtblick_panel_title"} <= fields, pid
         for series in cfg.get("paths", []):
             assert {_snake(k) for k in series} <= {f.name for f in dataclasses.fields(fl.PlotSeries)}

@@ -8,6 +8,7 @@ taken back to back in one process moves much less, so the targets are ratios
 from __future__ import annotations
 
 import platform
+import re
 import time
 from collections.abc import Callable
 
@@ -372,6 +373,24 @@ def recording_overhead(quick: bool) -> dict:
     }
 
 
+_BOUND = re.compile(r"^(≥|≤)\s*([0-9][0-9.]*)\s*(.*)$")
+
+
+def target_met(figure: dict) -> bool | None:
+    """Whether a figure meets its `target`: every comma-separated bound of it, each `≥ N` or `≤ N`
+    with N followed by `×` alone (a bound on `ratio`) or by the figure's unit (`/s`, `%`,
+    `× real time`: a bound on `value`). None for a figure without a bound ("report …")."""
+    bounds = [_BOUND.match(part.strip()) for part in figure.get("target", "").split(",")]
+    if not bounds or not all(bounds):
+        return None
+    met = True
+    for m in bounds:
+        op, number, rest = m.group(1), float(m.group(2)), m.group(3).strip()
+        have = figure["ratio"] if rest == "×" else figure["value"]
+        met &= have >= number if op == "≥" else have <= number
+    return bool(met)
+
+
 def run_all(quick: bool = False, log: Callable[[str], None] = print) -> dict:
     seconds = 0.3 if quick else 3.0
     worlds = 64 if quick else 1024
@@ -398,6 +417,8 @@ def run_all(quick: bool = False, log: Callable[[str], None] = print) -> dict:
     figures += bench_recorder(quick)
     log("bench: recording overhead on a live run …")
     figures.append(recording_overhead(quick))
+    for f in figures:
+        f["target_met"] = target_met(f)
     return {
         "machine": {"python": platform.python_version(), "processor": platform.machine(), "numpy": np.__version__},
         "quick": quick,

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import time
 from pathlib import Path
 from typing import Optional
 
@@ -109,6 +110,7 @@ def train(
     train_out(out, resume)
     torch.set_num_threads(threads)
     scn = scenario_mod.load(scenario)
+    plain = None if err.is_terminal else PlainProgress(f"{algo} on {scn.name}", episodes, resume)
     with Progress(
         TextColumn(f"{algo} on {scn.name}"),
         BarColumn(),
@@ -116,11 +118,13 @@ def train(
         TextColumn("episodes {task.fields[info]}"),
         TimeElapsedColumn(),
         console=err,
-        disable=not err.is_terminal,
+        disable=plain is not None,
     ) as bar:
         task = bar.add_task("train", total=episodes, info="")
 
         def progress(n: int, row: dict) -> None:
+            if plain is not None:
+                plain.update(n, row)
             if "pretrain" in row:
                 bar.update(task, info=f"pre-training {row['pretrain']} updates, demo loss {row['losses/demo']:.3g}")
                 return
@@ -144,12 +148,49 @@ def train(
             demos=demos,
             demo_episodes=demo_episodes,
         )
+    if row.get("complete"):
+        print(
+            f"{out} already holds a complete run of {algo} on {scn.name}: {row['episodes']} episodes "
+            f"(asked for {episodes}), last P3 cost {row.get('charts/p3_cost', float('nan')):.4g}; "
+            "nothing trained, nothing rewritten (a larger --episodes continues it)"
+        )
+        return
     out_print = (
         f"trained {algo} on {scn.name}: {row.get('episodes')} episodes, "
         f"last P3 cost {row.get('charts/p3_cost', float('nan')):.4g}, "
         f"{row.get('charts/wall_s', 0):.0f} s; wrote {out}/policy.pt, checkpoint.pt, scalars.csv"
     )
     print(out_print)
+
+
+class PlainProgress:
+    """Progress as plain lines on stderr, where it is not a terminal (rich's bar is off there): one
+    at each further tenth of the episodes, at the last one, and whenever `every_s` seconds have
+    passed without a line (the demonstrations' pre-training too)."""
+
+    def __init__(self, what: str, total: int, resume: bool = False, every_s: float = 60.0):
+        self.what, self.total, self.every_s = what, total, every_s
+        self.done, self.tenth = 0, 0
+        self.start = self.last = time.monotonic()
+        self.resume = resume  # no line before the first report: a bad checkpoint stays a one-line error
+
+    def update(self, n: int, row: dict) -> None:
+        now = time.monotonic()
+        if "pretrain" in row:
+            if now - self.last >= self.every_s:
+                self._line(f"pre-training: {row['pretrain']} updates, demo loss {row['losses/demo']:.3g}")
+            return
+        self.done = int(row.get("episodes", self.done + n))  # a resumed run counts from its checkpoint
+        tenth = min(10, self.done * 10 // self.total)
+        if tenth > self.tenth or self.done >= self.total or now - self.last >= self.every_s:
+            self.tenth = tenth
+            cost = row.get("charts/p3_cost", float("nan"))
+            resumed = " (resumed)" if self.resume else ""
+            self._line(f"{self.done}/{self.total} episodes{resumed}, last P3 cost {cost:.4g}")
+
+    def _line(self, text: str) -> None:
+        self.last = time.monotonic()
+        err.print(f"train {self.what}: {text}, {self.last - self.start:.0f} s", markup=False, highlight=False)
 
 
 def _algorithm(algo: str):

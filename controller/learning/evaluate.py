@@ -1,7 +1,9 @@
 """Policy evaluation over many episodes, with 95 % intervals (`rescue-ctl evaluate`).
 
 Episode e of seed s runs in the world whose stream is SeedSequence(s, spawn_key=(e,)),
-so a result does not depend on how the episodes are batched.
+so a result does not depend on how the episodes are batched. A metric's interval is a
+Student-t interval over the episodes' values, except for the shares of tasks (`PROPORTIONS`),
+whose interval is the Wilson score interval over all tasks: it stays within [0, 1].
 """
 
 from __future__ import annotations
@@ -25,6 +27,8 @@ METRICS = {
     "queue_rate_wh": "Q/T: final mean queue over the number of slots (Wh per slot)",
     "p3_cost": "mean per-slot P3 objective V·T^tota + Σ_u Q_u y_u (S22)",
 }
+PROPORTIONS = ("completion_rate",)
+"""The metrics that are shares of tasks: their 95 % interval is `proportion_interval`'s."""
 
 
 def interval(values: np.ndarray, level: float = 0.95) -> dict:
@@ -39,6 +43,13 @@ def interval(values: np.ndarray, level: float = 0.95) -> dict:
         return {"mean": mean, "ci95": [mean, mean], "n": n}
     half = float(stats.t.ppf(0.5 + level / 2, n - 1) * x.std(ddof=1) / np.sqrt(n))
     return {"mean": mean, "ci95": [mean - half, mean + half], "n": n}
+
+
+def proportion_interval(successes: int, trials: int, level: float = 0.95) -> list[float]:
+    """The Wilson score interval of a share of `successes` in `trials` (within [0, 1], unlike a
+    normal or Student-t interval near 0 or 1)."""
+    ci = stats.binomtest(successes, trials).proportion_ci(confidence_level=level, method="wilson")
+    return [float(ci.low), float(ci.high)]
 
 
 @dataclass
@@ -115,6 +126,9 @@ def evaluate(
     """The report of `rescue-ctl evaluate`: every metric with its 95 % interval."""
     # a heuristic per batch of worlds; a learned policy (name or checkpoint) loaded once
     ep = run_episodes(scenario, policy_factory(policy_name, scenario, seed), episodes, seed, batch, progress)
+    metrics = {k: interval(getattr(ep, k)) for k in METRICS}
+    for k in PROPORTIONS:  # the mean stays the episodes' mean; the interval is over the tasks
+        metrics[k]["ci95"] = proportion_interval(ep.tasks - ep.failures, ep.tasks)
     return {
         "policy": policy_name,
         "scenario": scenario.name,
@@ -123,5 +137,5 @@ def evaluate(
         "seed": seed,
         "tasks": ep.tasks,
         "failures": ep.failures,
-        "metrics": {k: interval(getattr(ep, k)) for k in METRICS},
+        "metrics": metrics,
     }

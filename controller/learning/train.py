@@ -98,7 +98,9 @@ def train(
     demos: str | None = None,
     demo_episodes: int = 0,
 ) -> dict:
-    """Train and write out/; returns the last iteration's scalars.
+    """Train and write out/; returns the last iteration's scalars. A `resume` of a run that
+    already holds `episodes` episodes trains nothing, rewrites nothing and returns the scalars
+    its checkpoint holds, with "complete": True.
 
     `demos` names a heuristic (e.g. "greedy") whose `demo_episodes` episodes, in worlds of
     their own (first world 10⁶), seed the replay and the behaviour-cloning set of the
@@ -142,6 +144,8 @@ def train(
             raise checkpoint.CheckpointError(
                 f"checkpoint '{out / 'checkpoint.pt'}': does not load ({type(exc).__name__})"
             ) from None
+        if episodes_done >= episodes:  # nothing to train: out/ is left as it is
+            return {**meta.get("metrics", {}), "episodes": episodes_done, "complete": True}
     else:
         with csv_path.open("w", newline="") as f:
             csv.writer(f).writerow(SCALARS)

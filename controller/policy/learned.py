@@ -31,6 +31,19 @@ def load_learner_state(learner, state: dict) -> None:
         learner.load_state_dict(state)
 
 
+TRAINING_ONLY = ("optim", "replay", "rng", "demos", "fleet_demos")
+"""What `checkpoint.pt` holds of an HG-MADDPG or MADDPG learner beyond `policy.pt`: optimisers,
+replay, demonstrations, and the generator states where training stopped."""
+
+
+def acting_state(state: dict) -> dict:
+    """A learner's state as a policy acts from it: without `TRAINING_ONLY`. Loading the diffusion
+    actor's generator state from a checkpoint would make its DDPM chain draw other noise than the
+    same run's `policy.pt` (whose generator starts from the evaluation seed), so both files of a
+    run act alike only without it."""
+    return {k: v for k, v in state.items() if k not in TRAINING_ONLY}
+
+
 def load_policy(name: str, scenario: Scenario, seed: int = 0) -> "LearnedPolicy":
     """A policy (SlotContext → Decision) from a shipped name or a checkpoint file."""
     path = checkpoint_path(name)
@@ -53,7 +66,8 @@ def load_policy(name: str, scenario: Scenario, seed: int = 0) -> "LearnedPolicy"
             learner.load_actor(state["learner"])
         else:
             learner = make_learner(algo, scenario, seed, config)
-            load_learner_state(learner, state["learner"])
+            full = hasattr(learner, "load_state_dict_full")  # MAPPO's one state has no such parts
+            load_learner_state(learner, acting_state(state["learner"]) if full else state["learner"])
     except (KeyError, RuntimeError, TypeError, ValueError) as exc:
         raise checkpoint.CheckpointError(f"checkpoint '{path}': networks do not load ({type(exc).__name__})") from None
     return LearnedPolicy(learner, meta)
