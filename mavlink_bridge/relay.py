@@ -10,15 +10,20 @@ raw (DESIGN.md, recording contract); it decodes what it receives with the `rescu
 and hands each message to a callback. With a signing key it signs the controller's frames and
 re-signs MAVSDK's on their way out.
 
-What the controller acts on (the callback and MAVSDK) is only what the relay trusts: frames from
-the link's system, from the peer of their component, and, with a signing key, signed with it and new
-(replay protection per link id, system and component). A system's components may sit on different
-sockets (the autopilot, PX4 or builtin, and the rescue payload beside it): each component's peer is
-the address of its first such frame; with a key, a signed frame from a new address moves that peer
-(an event in the recording), without one the peer stays. MAVSDK sees the autopilot component's
-frames only, and its frames go to the autopilot's peer; the controller's own frames go to the peer
-of the component they are addressed to. Everything else is still recorded raw, then dropped and counted per link and
-reason (`rejected`), with a rate-limited warning in the recording's /events.
+What the controller acts on (the callback, MAVSDK and the link's liveness, `last_rx`) is only what
+the relay trusts: frames from the link's system, from one of the components the controller expects
+on that link (`Link.components`: the autopilot, and on a UAV link its rescue payload), from the peer
+of their component, and, with a signing key, signed with it and new (replay protection per link id,
+system and component). A system's components may sit on different sockets (the autopilot, PX4 or
+builtin, and the rescue payload beside it): each component's peer is the address of its first such
+frame; with a key, a signed frame from a new address moves that peer (an event in the recording),
+without one the peer stays. A frame of one component from the peer address of another component of
+the same system was routed through that one (PX4 forwards what it hears on its other links): it is
+a copy, neither a second sender nor a sign of life, and is dropped and counted (`forwarded`).
+MAVSDK sees the autopilot component's frames only, and its frames go to the autopilot's peer; the
+controller's own frames go to the peer of the component they are addressed to. Everything else is
+still recorded raw, then dropped and counted per link and reason (`rejected`), with a rate-limited
+warning in the recording's /events.
 """
 
 from __future__ import annotations
@@ -59,6 +64,8 @@ class Link:
     rejected: collections.Counter = field(default_factory=collections.Counter)  # reason -> frames
     peer_changes: int = 0
     others: set = field(default_factory=set)  # other addresses that sent well-formed frames of this system
+    components: frozenset = frozenset({AUTOPILOT_COMPID})  # the component ids the controller expects here
+    forwarded: int = 0  # frames of one component routed through another one's address (dropped)
 
     @property
     def peer(self) -> Optional[tuple]:
@@ -91,7 +98,17 @@ class Relay:
         self.rejected: dict[str, collections.Counter] = {}
         """Frames dropped per link name and reason; the relay keeps counting until it stops."""
 
-    def add(self, name: str, port: int, sysid: int, *, mavsdk: bool = False, host: str = "127.0.0.1") -> Link:
+    def add(
+        self,
+        name: str,
+        port: int,
+        sysid: int,
+        *,
+        mavsdk: bool = False,
+        host: str = "127.0.0.1",
+        components: tuple = (AUTOPILOT_COMPID,),
+    ) -> Link:
+        """Listen on `host`:`port` for system `sysid`, trusting its `components` only."""
         s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         s.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 22)
         try:
@@ -106,7 +123,14 @@ class Relay:
         parser = verifying_parser(
             self.signing_key, self.streams, srcSystem=CONTROLLER_SYSID, srcComponent=CONTROLLER_COMPID
         )
-        link = Link(name, s, sysid, parser=parser, encoder=mavlink.MAVLink(None, CONTROLLER_SYSID, CONTROLLER_COMPID))
+        link = Link(
+            name,
+            s,
+            sysid,
+            parser=parser,
+            encoder=mavlink.MAVLink(None, CONTROLLER_SYSID, CONTROLLER_COMPID),
+            components=frozenset(components),
+        )
         if self.signing_key is not None:
             enable_signing(link.encoder, self.signing_key, sign_outgoing=True)
         self._by_sock[s] = (link, "system")
@@ -230,7 +254,13 @@ class Relay:
                 self.reject(link, "not from the link's system")
                 continue
             comp = m.get_srcComponent()
+            if comp not in link.components:
+                self.reject(link, "not from a component the controller expects")
+                continue
             peer = link.peers.get(comp)
+            if peer is not None and addr != peer and any(a == addr for c, a in link.peers.items() if c != comp):
+                link.forwarded += 1  # routed by another component of this system: a copy
+                continue
             if peer is None:
                 link.peers[comp] = addr
                 self.recorder.log("info", f"{link.name}: component {comp} at {addr[0]}:{addr[1]}", name="relay")
@@ -251,7 +281,7 @@ class Relay:
             trusted.append(m)
         if not trusted:
             return
-        link.last_rx = time.monotonic()  # what a stranger sends keeps no system alive
+        link.last_rx = time.monotonic()  # only the expected components, from their peers, keep it alive
         to_mavsdk = [m for m in trusted if m.get_srcComponent() == AUTOPILOT_COMPID]
         if link.mavsdk is not None and link.mavsdk_port and to_mavsdk:
             try:

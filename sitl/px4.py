@@ -15,7 +15,8 @@ Those ports and the files ``/tmp/px4-sock-N`` and ``/tmp/px4_lock-N`` are fixed 
 instance number, so UAV i is instance i: one such run per host at a time (docs/px4.md).
 
 Each instance runs in its own process group and working folder; `stop()` ends the groups
-(SIGTERM, then SIGKILL) and removes the folders.
+(SIGTERM, then SIGKILL) and removes the folders, and the instance's ``/tmp`` files that PX4 made
+while it ran (PX4 leaves its command socket behind when it is stopped; `RUNTIME_FILES`).
 """
 
 from __future__ import annotations
@@ -74,6 +75,9 @@ OFFBOARD_STREAMS = {
     "NAV_CONTROLLER_OUTPUT": 1,
 }
 SPEED_PARAMS = ("MPC_XY_CRUISE", "MPC_XY_VEL_MAX")
+RUNTIME_FILES = ("/tmp/px4-sock-{n}", "/tmp/px4_lock-{n}")
+"""What PX4 makes per instance number outside its working folder: its command server's socket and
+its lock file."""
 DISARM_PREFLIGHT_S = 10.0  # PX4's COM_DISARM_PRFLT at 1×: disarm if no take-off follows an arm this soon
 
 
@@ -172,6 +176,7 @@ class Px4Sitl:
         self.limits: list[dict[str, float]] = []
         """Each instance's speed parameters as PX4 reports them (SPEED_PARAMS, m/s)."""
         self._bin: Optional[Path] = None
+        self._runtime: dict[Path, Optional[tuple]] = {}  # RUNTIME_FILES of the instances launched -> identity before
 
     def __enter__(self) -> "Px4Sitl":
         self.start()
@@ -224,6 +229,9 @@ class Px4Sitl:
                 wd = self.root / f"px4-{n}"
                 wd.mkdir()
                 log = wd / "px4.log"
+                for f in RUNTIME_FILES:
+                    path = Path(f.format(n=n))
+                    self._runtime[path] = _identity(path)
                 with open(log, "wb") as out:
                     self.procs.append(
                         subprocess.Popen(
@@ -320,9 +328,26 @@ class Px4Sitl:
         for p in self.procs:  # PX4's worker threads may outlive the main process in its group
             _signal_group(p, signal.SIGKILL)
         self.procs = []
+        for path, before in self._runtime.items():  # what PX4 made while it ran; a file it found stays
+            now = _identity(path)
+            if now is not None and now != before:
+                try:
+                    path.unlink()
+                except OSError:
+                    pass
+        self._runtime = {}
         if self.root is not None and not self.keep_workdir:
             shutil.rmtree(self.root, ignore_errors=True)
             self.root = None
+
+
+def _identity(path: Path) -> Optional[tuple]:
+    """(device, inode, modification time) of `path`, or None when there is none."""
+    try:
+        st = path.lstat()
+    except OSError:
+        return None
+    return (st.st_dev, st.st_ino, st.st_mtime_ns)
 
 
 def _signal_group(p: subprocess.Popen, sig: int) -> None:

@@ -106,7 +106,7 @@ class Vehicle(VehicleCommands, MavNode):
             clock=clock, geodesy=geodesy, param=self.params.value, home_enu=home_enu, on_item_reached=self._item_reached
         )
         self.telemetry = StreamServer(self, DEFAULT_STREAMS)
-        self.commands = CommandServer(self)
+        self.commands = CommandServer(self, answers_every_broadcast=True)  # the autopilot, as PX4's
         self.mission_server = MissionServer(self, self.flight, self._mission_current_msg)
         self.energy_used_wh: Optional[Callable[[], float]] = None
         """The mission energy (Wh, SPEC §6) when a rescue world accounts it; else a nominal battery drain."""

@@ -132,3 +132,30 @@ def test_an_instance_port_in_use_is_refused(capsys, monkeypatch):
     finally:
         s.close()
     assert "udp port 18571" in line and "in use" in line, line
+
+
+@pytest.mark.slow
+@pytest.mark.interop
+def test_a_stopped_instance_leaves_no_files_in_tmp():
+    """PX4 makes `/tmp/px4-sock-N` (its command server) and leaves it when stopped: `Px4Sitl.stop()`
+    removes it, and the lock file if PX4 made one."""
+    import os
+    from pathlib import Path
+
+    from sitl.px4 import RUNTIME_FILES, Px4Error, Px4Sitl
+
+    build = px4_build()
+    n = int(os.environ.get("RESCUE_PX4_CLI_INSTANCE", "6"))
+    sock, lock = (Path(f.format(n=n)) for f in RUNTIME_FILES)
+    lock_before = lock.exists()
+    sitl = Px4Sitl(build, [(47.397742, 8.545594, 488.0)], speed=5, first_instance=n)
+    try:
+        sitl.start()
+    except Px4Error as exc:
+        pytest.skip(f"PX4 instance {n} cannot start here: {exc}")
+    try:
+        assert sock.exists()  # PX4's own, while it runs
+    finally:
+        sitl.stop()
+    assert not sock.exists()
+    assert lock.exists() == lock_before

@@ -38,6 +38,7 @@ from controller.decision.slot import decide
 from mavlink_bridge.contract import (
     AIRSHIP_PORT_OFFSET,
     AIRSHIP_SYSID,
+    AUTOPILOT_COMPID,
     GATEWAY_PORT_OFFSET,
     GATEWAY_SYSID,
     PAYLOAD_COMPID,
@@ -100,7 +101,8 @@ class LiveController(LinkWatch, FlightPhases):
         self.tel.on_reject = self.relay.reject
         u = scenario.uav.count
         add = functools.partial(self.relay.add, host=listen_host)
-        self.uav_links = [add(f"uav{i}", uav_port(base_port, i), i + 1, mavsdk=True) for i in range(u)]
+        uav = (AUTOPILOT_COMPID, PAYLOAD_COMPID)  # the frames that keep a UAV link alive and move its slot
+        self.uav_links = [add(f"uav{i}", uav_port(base_port, i), i + 1, mavsdk=True, components=uav) for i in range(u)]
         self.gateway = add("ger-gateway", base_port + GATEWAY_PORT_OFFSET, GATEWAY_SYSID)
         self.airship = add("airship", base_port + AIRSHIP_PORT_OFFSET, AIRSHIP_SYSID)
         self.grid, self.cell_gers = self.tel.grid, self.tel.cell_gers

@@ -6,9 +6,13 @@ RESCUE_SLOT_STATUS, the standard position and mission messages, offload
 results). Once a slot's telemetry is complete (`ready`), `view` builds the
 same `WorldView` that training uses (one world, W = 1).
 
-An offload result counts only if it answers a command the controller sent (`expect`): the same
-task id, from that UAV's payload component, for that slot, with a finite non-negative latency and
-energies; any other is dropped and counted (`on_reject`).
+Each message counts from the component that serves it: a UAV's flight (position, landed state,
+arming and mode, mission progress) from its autopilot (component 1), its slot state and offload
+results from its rescue payload (`PAYLOAD_COMPID`), the GER network's and the slot's state from the
+gateway's own component, and only on the link of that system. An offload result counts only if it
+answers a command the controller sent (`expect`): the same task id, from that UAV's payload
+component, for that slot, with a finite non-negative latency and energies; any other is dropped and
+counted (`on_reject`).
 """
 
 from __future__ import annotations
@@ -82,16 +86,18 @@ class Telemetry:
     def on_message(self, link: Link, m) -> None:
         t = m.get_type()
         self.counts[t] += 1
-        sysid = m.get_srcSystem()
+        sysid, comp = m.get_srcSystem(), m.get_srcComponent()
         with self.lock:
-            if t in ("GLOBAL_POSITION_INT", "RESCUE_SLOT_STATUS"):
+            if t in ("GLOBAL_POSITION_INT", "RESCUE_SLOT_STATUS") and comp == AUTOPILOT_COMPID:
                 self.sim_ms = max(self.sim_ms, m.time_boot_ms)
             if 1 <= sysid <= len(self.uavs) and link.sysid == sysid:
                 if t == "RESCUE_OFFLOAD_RESULT":
                     self._result(link, sysid - 1, m)
-                else:
+                elif comp == PAYLOAD_COMPID:
+                    self._payload(sysid - 1, t, m)
+                elif comp == AUTOPILOT_COMPID:
                     self._uav(sysid - 1, t, m)
-            elif sysid == GATEWAY_SYSID:
+            elif sysid == GATEWAY_SYSID and link.sysid == sysid and comp == AUTOPILOT_COMPID:
                 if t == "RESCUE_GER_STATUS":
                     self.gers[m.ger_id] = (m.slot, m.x, m.y, m.available_hz, m.peak_hz, m.subarea)
                 elif t == "RESCUE_SUBAREA":
@@ -113,14 +119,10 @@ class Telemetry:
                 },
             )
 
-    def _uav(self, u: int, t: str, m) -> None:
+    def _payload(self, u: int, t: str, m) -> None:
+        """A frame of UAV `u`'s rescue payload: its state for the slot."""
         s = self.uavs[u]
-        if t == "GLOBAL_POSITION_INT":
-            s.lat, s.lon, s.rel_alt, s.amsl = m.lat * 1e-7, m.lon * 1e-7, m.relative_alt * 1e-3, m.alt * 1e-3
-            s.positions += 1
-            s.climb_rate = -m.vz * 1e-2
-            self.recorder.location(f"uav{u}", s.lat, s.lon, m.alt * 1e-3)
-        elif t == "RESCUE_UAV_STATE":
+        if t == "RESCUE_UAV_STATE":
             s.xy, s.state_slot = (m.x, m.y), m.slot
             s.battery_wh, s.tx_power_w, s.bandwidth_hz = m.battery_wh, m.tx_power_w, m.bandwidth_hz
             z = s.rel_alt if math.isfinite(s.rel_alt) else 0.0
@@ -128,9 +130,18 @@ class Telemetry:
                 s.track.append((m.x, m.y, z))
             if self.sim_ms - self._fleet_ms >= FLEET_EVERY_MS:
                 self._record_fleet()
+
+    def _uav(self, u: int, t: str, m) -> None:
+        """A frame of UAV `u`'s autopilot: its flight."""
+        s = self.uavs[u]
+        if t == "GLOBAL_POSITION_INT":
+            s.lat, s.lon, s.rel_alt, s.amsl = m.lat * 1e-7, m.lon * 1e-7, m.relative_alt * 1e-3, m.alt * 1e-3
+            s.positions += 1
+            s.climb_rate = -m.vz * 1e-2
+            self.recorder.location(f"uav{u}", s.lat, s.lon, m.alt * 1e-3)
         elif t == "EXTENDED_SYS_STATE":
             s.landed_state = m.landed_state
-        elif t == "HEARTBEAT" and m.get_srcComponent() == AUTOPILOT_COMPID:  # not the payload's
+        elif t == "HEARTBEAT":
             s.armed = bool(m.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
             s.mode = px4_decode_custom_mode(m.custom_mode)
         elif t == "MISSION_ITEM_REACHED":

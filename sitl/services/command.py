@@ -4,6 +4,14 @@ The ack goes to the sender (its system, component and UDP address); a command no
 service registered is UNSUPPORTED, one whose handler raises is FAILED. Handlers run
 under the system's lock and may append (message, to_sender) pairs to send after the ack.
 
+Only commands for this component are answered (`MavNode` drops the others before they get
+here): target_system its own or 0, target_component its own or 0 (broadcast). Several
+components of one system may hear one broadcast (a client that sends to every address it
+heard from), so a broadcast is answered only by a component that handles that command (for
+REQUEST_MESSAGE and SET_MESSAGE_INTERVAL: a message it provides, `mine`), except by the
+system's autopilot (`answers_every_broadcast`), which answers every one as PX4's does:
+UNSUPPORTED for a command it does not know.
+
 A parameter of ±inf is never a value, and NaN is one only where MAVLink lets it mean "not
 given": a command with an infinite parameter, or NaN in one its handler `needs`, is DENIED
 before the handler runs (a handler that still raises on a value is DENIED too, counted once
@@ -13,7 +21,7 @@ in the node's faults with no traceback).
 from __future__ import annotations
 
 import math
-from typing import Callable
+from typing import Callable, Optional
 
 from mavlink_bridge.dialect import rescue as mavlink
 
@@ -31,19 +39,41 @@ Handler = Callable[[tuple, int, list], int]
 class CommandServer:
     """COMMAND_LONG / COMMAND_INT for one `MavNode`; `register(command, handler)` per command."""
 
-    def __init__(self, node):
+    def __init__(self, node, *, answers_every_broadcast: bool = False):
         self.node = node
+        self.answers_every_broadcast = answers_every_broadcast
+        """The system's autopilot: a broadcast command it does not handle is UNSUPPORTED, not ignored."""
         self.handlers: dict[int, Handler] = {}
         self.needs: dict[int, tuple] = {}  # command -> indices of the parameters that must be finite
+        self.mine: dict[int, Callable[[tuple], bool]] = {}  # command -> whether a broadcast of it is ours
         self.received = 0
+        """Commands answered: those for this component (see the module docstring)."""
         self.acks_sent = 0
         node.on("COMMAND_LONG", self._h_command_long)
         node.on("COMMAND_INT", self._h_command_int)
 
-    def register(self, command: int, handler: Handler, needs: tuple = ()) -> None:
-        """Answer `command` with `handler`; `needs`: the parameter indices (0-based) it needs finite."""
+    def register(
+        self, command: int, handler: Handler, needs: tuple = (), mine: Optional[Callable[[tuple], bool]] = None
+    ) -> None:
+        """Answer `command` with `handler`; `needs`: the parameter indices (0-based) it needs finite;
+        `mine(params)`: whether a broadcast of it concerns this component (None: always)."""
         self.handlers[command] = handler
         self.needs[command] = tuple(needs)
+        if mine is not None:
+            self.mine[command] = mine
+
+    def answers(self, command: int, p: tuple, target_component: int) -> bool:
+        """Whether this component answers `command` with parameters `p` sent to `target_component`
+        (its own id or 0: `MavNode` drops the rest)."""
+        if target_component != 0 or self.answers_every_broadcast:
+            return True
+        if command not in self.handlers:
+            return False
+        mine = self.mine.get(command)
+        try:
+            return mine is None or bool(mine(p))
+        except (ValueError, OverflowError, TypeError):
+            return False
 
     def _h_command_long(self, msg, addr) -> None:
         self._run(
@@ -64,6 +94,8 @@ class CommandServer:
 
     def _run(self, msg, addr, command: int, p: tuple, frame: int) -> None:
         node = self.node
+        if not self.answers(command, p, msg.target_component):
+            return  # a broadcast for another component of this system
         self.received += 1
         reply: list = []
         handler = self.handlers.get(command)

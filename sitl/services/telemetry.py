@@ -107,13 +107,21 @@ class StreamServer:
 
     # -- commands -----------------------------------------------------------------------
     def serve_commands(self, commands) -> None:
-        """Answer MAV_CMD_SET_MESSAGE_INTERVAL and MAV_CMD_REQUEST_MESSAGE through `commands`."""
-        commands.register(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, self.cmd_set_message_interval, needs=(0, 1))
+        """Answer MAV_CMD_SET_MESSAGE_INTERVAL and MAV_CMD_REQUEST_MESSAGE through `commands`; a
+        broadcast of either is this system's only for a message it provides."""
+        commands.register(
+            mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, self.cmd_set_message_interval, needs=(0, 1), mine=self._provides
+        )
         commands.register(
             mavlink.MAV_CMD_REQUEST_MESSAGE,
             lambda p, frame, reply: self.reply_with(int(p[0]) if finite(p[0]) else -1, reply),
             needs=(0,),
+            mine=self._provides,
         )
+
+    def _provides(self, p) -> bool:
+        """Whether param1 of a command names a message this system builds."""
+        return finite(p[0]) and int(p[0]) in self.builders
 
     def cmd_set_message_interval(self, p, frame, reply) -> int:
         """param1 message id; param2 interval in µs, −1 off, 0 the default rate."""
