@@ -82,8 +82,8 @@ class RescuePayload:
         self.world.offload(self, msg, addr)
 
     def reject(self, msg, addr) -> None:
-        """RESCUE_OFFLOAD_RESULT REJECTED for command `msg`, to its sender."""
-        self.link.send(
+        """RESCUE_OFFLOAD_RESULT REJECTED for command `msg`, to its sender (from any thread)."""
+        self.link.queue(
             self.mav.rescue_offload_result_encode(
                 msg.task_id,
                 msg.slot,

@@ -41,6 +41,7 @@ slot's GER availability (S27). Energies also drive each UAV's BATTERY_STATUS.
 
 from __future__ import annotations
 
+import collections
 import functools
 import logging
 import threading
@@ -119,6 +120,11 @@ class MissionWorld:
         self.payloads: list = []  # the UAVs' rescue payloads, index u
         self.payload_nodes: list = []  # their MAVLink components
         self.lock = threading.RLock()
+        """Held by the physics thread while it steps; no protocol thread ever waits for it: commands
+        arrive through `_commands`, and the streams read the snapshots `_publish` leaves."""
+        self._commands: collections.deque = collections.deque()  # (payload, RESCUE_OFFLOAD_COMMAND, addr)
+        self._gers: tuple = ()  # (slot, f_j of every GER): what RESCUE_GER_STATUS reports
+        self._visited = np.zeros(0, dtype=bool)  # what RESCUE_SUBAREA reports
         self.tasks: dict[int, Task] = {}  # uav index -> this slot's task
         self._first_command: Optional[tuple[float, float]] = None  # (simulated, wall) time of the slot's first
         self._running = False
@@ -144,6 +150,14 @@ class MissionWorld:
         from .scene import BulletScene
 
         self.scene = BulletScene(self.world)  # pybullet DIRECT: the solids, GERs, airship and UAVs
+        self._publish()
+
+    def _publish(self) -> None:
+        """Copies of what the streams report, replaced whole (one reference each): the gateway's I/O
+        thread reads them without the lock, so a long physics step never delays its frames."""
+        w = self.world
+        self._gers = (w.slot, w.ger_available_hz[0].copy())
+        self._visited = w.visited[0].copy()
 
     def attach(self, vehicles: list, payloads: list) -> None:
         """Bind the fleet's UAVs (index u = sysid − 1) to this world: their payload components
@@ -178,9 +192,7 @@ class MissionWorld:
 
     def ger_status_msgs(self, mav, t_ms: int) -> list:
         w = self.world
-        with self.lock:
-            avail = w.ger_available_hz[0].copy()
-            slot = w.slot
+        slot, avail = self._gers
         out = []
         j_count = self.scenario.ger.count
         for j in range(j_count):
@@ -206,8 +218,7 @@ class MissionWorld:
     def subarea_msgs(self, mav) -> list:
         w = self.world
         b_count = w.grid.count
-        with self.lock:
-            visited = w.visited[0].copy()
+        visited = self._visited
         return [
             mav.rescue_subarea_encode(b, b_count, float(w.data_bits[0, b]), float(w.intensity[0, b]), int(visited[b]))
             for b in range(b_count)
@@ -249,41 +260,47 @@ class MissionWorld:
 
     # -- commands -----------------------------------------------------------------------
     def offload(self, payload, msg, addr) -> None:
-        """RESCUE_OFFLOAD_COMMAND from the I/O thread of UAV `payload.uav`'s payload."""
+        """RESCUE_OFFLOAD_COMMAND from the I/O thread of UAV `payload.uav`'s payload: handled by the
+        physics thread at its next step (the I/O thread goes on at once, whatever the step costs)."""
+        self._commands.append((payload, msg, addr))
+
+    def _offload(self, payload, msg, addr) -> None:
+        """One queued command, in the physics thread with the lock held."""
         u = payload.uav
         w = self.world
         k_max = w.k_max
-        with self.lock:
-            # a repeated command (the controller re-sends until it has a result): one task, one result
-            last = self._last_result.get(u)
-            if last is not None and last[0] == msg.task_id:
-                payload.send(last[1], addr)
-                return
-            if u in self.tasks and self.tasks[u].task_id == msg.task_id:
-                return
-            ok = (
-                not w.done
-                and msg.slot == w.slot
-                and not self._running
-                and u not in self.tasks
-                and 0 <= msg.subarea < w.grid.count
-                and 0 <= msg.candidate <= k_max
-                and np.isfinite(msg.local_share)
-                and 0.0 <= msg.local_share <= 1.0
-            )
-            if ok and msg.candidate < k_max:
-                ok = w.cell_gers[msg.subarea, msg.candidate] >= 0
-            if not ok:
-                payload.reject(msg, addr)
-                return
-            self.tasks[u] = Task(u, msg.task_id, msg.slot, msg.subarea, msg.candidate, float(msg.local_share), addr)
-            if self._first_command is None:
-                self._first_command = (self.clock.time, time.monotonic())
+        # a repeated command (the controller re-sends until it has a result): one task, one result
+        last = self._last_result.get(u)
+        if last is not None and last[0] == msg.task_id:
+            payload.queue(last[1], addr)
+            return
+        if u in self.tasks and self.tasks[u].task_id == msg.task_id:
+            return
+        ok = (
+            not w.done
+            and msg.slot == w.slot
+            and not self._running
+            and u not in self.tasks
+            and 0 <= msg.subarea < w.grid.count
+            and 0 <= msg.candidate <= k_max
+            and np.isfinite(msg.local_share)
+            and 0.0 <= msg.local_share <= 1.0
+        )
+        if ok and msg.candidate < k_max:
+            ok = w.cell_gers[msg.subarea, msg.candidate] >= 0
+        if not ok:
+            payload.reject(msg, addr)
+            return
+        self.tasks[u] = Task(u, msg.task_id, msg.slot, msg.subarea, msg.candidate, float(msg.local_share), addr)
+        if self._first_command is None:
+            self._first_command = (self.clock.time, time.monotonic())
 
     # -- physics ------------------------------------------------------------------------
     def step(self, dt: float) -> None:
         """One physics step (sim seconds), after the vehicles moved."""
         with self.lock:
+            while self._commands:
+                self._offload(*self._commands.popleft())
             for p in self.payloads:
                 p.sample()
             if not self._running and self.tasks:
@@ -438,6 +455,7 @@ class MissionWorld:
             energy_wh[0, u] = t.energy_j / energy.J_PER_WH
         end_xy = np.array([[pos[0], pos[1]] for pos in (p.position() for p in self.payloads)])[None]
         self.world.commit(areas, end_xy, energy_wh)
+        self._publish()
         # the scene's UAV bodies follow slot by slot (they never block a ray: only solids do)
         self.scene.set_uav_positions(np.array([p.position() for p in self.payloads]))
         for u, v in enumerate(self.vehicles):

@@ -1,8 +1,10 @@
-"""Fixtures shared by the test modules: free ports for the systems a test runs."""
+"""Fixtures shared by the test modules: free ports for the systems a test runs, and a busy machine."""
 
 from __future__ import annotations
 
 import socket
+import subprocess
+import sys
 
 import pytest
 from ports import free_port_block
@@ -27,3 +29,22 @@ def port_block():
         raise RuntimeError(f"no free block of {below + above} ports that this run has not used")
 
     return allocate
+
+
+HOGS = 4
+"""CPU hogs beside a test that asks for `cpu_hogs`: more than this machine's 2 cores."""
+
+
+@pytest.fixture
+def cpu_hogs(request):
+    """K pure-Python busy loops (nice 0) beside the test, K from its `hogs(K)` marker or `HOGS`: the
+    busy machine users run this beside. Stopped after the test. Yields K."""
+    marker = request.node.get_closest_marker("hogs")
+    k = marker.args[0] if marker else HOGS
+    procs = [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(k)]
+    try:
+        yield k
+    finally:
+        for proc in procs:
+            proc.kill()
+            proc.wait()

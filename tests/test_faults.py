@@ -18,7 +18,7 @@ import pytest
 from mcap.reader import make_reader
 from ports import free_port_block
 
-from controller.live.liveness import StallClock, all_silent, silent_uavs
+from controller.live.liveness import DEAD_AFTER_S, PeerClock, StallClock, all_silent, peer_seconds, silent_uavs
 from mavlink_bridge.contract import DEFAULT_BASE_PORT, DEFAULT_GCS, port_plan, uav_port
 from mavlink_bridge.replay import summarise
 
@@ -36,6 +36,34 @@ def test_one_silent_link_among_heard_ones_is_lost():
     assert silent_uavs([95.0, 95.1], [95.05], [True, True], now, awake_since=0.0, lost_after_s=1.5) == []
     # never heard (0) and already lost UAVs are not judged
     assert silent_uavs([0.0, 90.0], [99.9], [True, False], now, awake_since=0.0, lost_after_s=1.5) == []
+
+
+def test_a_silent_uav_is_judged_in_its_peers_own_time():
+    now = 100.0
+    # uav1 silent 6 s of wall time (past lost_after_s = 5) while uav0 and the gateway were heard
+    args = ([99.9, 94.0], [99.95], [True, True], now, 0.0, 5.0)
+    assert silent_uavs(*args) == [(1, 6.0)]
+    # ...but the starved SITL ran only 3 s of its own time meanwhile: slow, not lost
+    assert silent_uavs(*args, peer_s=[0.1, 3.0]) == []
+    # the SITL ran on (5.5 s at its usual pace): lost
+    assert silent_uavs(*args, peer_s=[0.1, 5.5]) == [(1, 6.0)]
+
+
+def test_peer_seconds_are_the_clocks_advance_at_its_usual_pace():
+    # a SITL at 200x: 1000 simulated seconds are 5 s of its usual time
+    assert peer_seconds(1_000_000.0, [0.0, 500_000.0], pace=200.0) == [5.0, 2.5]
+    assert peer_seconds(1_000.0, [0.0], pace=float("nan")) is None
+
+
+def test_peer_clock_notes_where_the_clock_stood_at_each_links_last_frame():
+    clock = PeerClock(2)
+    assert clock.silences(0.0, None, [0.0, 0.0]) is None  # no slot status yet
+    assert clock.silences(10.0, 0.0, [10.0, 10.0]) is None  # the pace is known after some wall time
+    # 10 s later the clock stands at 2000 s (pace 200); uav0 was heard just now, uav1 last at t = 10 s
+    assert clock.silences(20.0, 2_000_000.0, [20.0, 10.0]) == [0.0, 10.0]
+    # then the SITL is starved: 10 s more of wall time bring only 200 s more of its time, so its pace
+    # since it was first heard is 2200 s / 20 s = 110, and uav1's 2200 s of silence are 20 s of it
+    assert clock.silences(30.0, 2_200_000.0, [30.0, 10.0]) == [0.0, 20.0]
 
 
 def test_all_silent_waits_for_this_process_to_be_awake():
@@ -288,9 +316,9 @@ def test_a_killed_sitl_ends_connect_promptly_naming_the_silent_systems(tmp_path)
     text = "".join(err.lines)
     assert run.returncode == 1, text[-3000:]
     last = text.strip().splitlines()[-1]
-    assert "no frame for 4 s of wall time from uav0, uav1, ger-gateway, airship" in last, last
+    assert f"no frame for {DEAD_AFTER_S:g} s of wall time from uav0, uav1, ger-gateway, airship" in last, last
     print(f"the controller exited {took:.1f} s after the SITL was killed")
-    assert took < 60, took  # 4 s of silence plus the shutdown; a generous bound for a busy machine
+    assert took < 60, took  # dead_after_s of silence plus the shutdown; a generous bound for a busy machine
     assert summarise(tmp_path / "c.mcap")["complete"]
 
 

@@ -52,7 +52,7 @@ from sitl.model.legs import plan_legs
 from sitl.model.scenario import Scenario
 from sitl.model.view import WorldView
 
-from .liveness import LossSettings, StallClock
+from .liveness import LossSettings, PeerClock, StallClock
 from .mavsdk_calls import LiveError, free_udp_port, leg_items, retry, route_mavsdk_logs
 from .phases import FlightPhases
 from .slots import LiveSummary, SlotPlan, SlotRecord, offload_target
@@ -113,6 +113,7 @@ class LiveController(LinkWatch, FlightPhases):
         self.stalls = StallClock(loss.stall_s)
         self._watching = False  # the dead-peer rule applies once every system has been found
         self._rx_at_loss: dict[int, float] = {}
+        self.peer_clock = PeerClock(u)  # the SITL's own time, by which a silent UAV is judged
         self._crowded: set[str] = set()  # links on which a second address sends the link's system
         self._clock0: Optional[tuple[float, int]] = None  # (wall, simulated ms) when the world was checked
         self.visited = np.zeros((1, self.grid.count), dtype=bool)

@@ -1,32 +1,39 @@
-"""Which peers are lost: a link's own silence, judged against the other links and this process's stalls.
+"""Which peers are lost: a link's own silence, judged against the other links, the peer's own clock and
+this process's stalls.
 
-A busy machine stalls whole processes. When the controller is stopped (SIGSTOP, a
-swapped-out page, a CPU-starved host), every link falls silent at once, and when
-it resumes the relay thread reads the frames that queued in the sockets meanwhile.
-Neither is a loss. So a UAV is lost only when
+A busy machine slows programs down; it must never make one of them lost. Three programs share the
+cores here: the controller, the SITL (or PX4) and whatever else runs. So a UAV is lost only when
 
-- it has been silent for `lost_after_s` while another link was heard (its silence
-  measured against the freshest link, not against the wall clock), and
-- this process has been awake for `lost_after_s` since its last stall (so the relay
-  has had the time to read what queued up during the stall).
+- it has been silent for `lost_after_s` of wall time while another link was heard (its silence
+  measured against the freshest link, not against the wall clock: a stalled relay is no loss);
+- its peer went on meanwhile: the SITL's clock, as the other links report it, advanced by
+  `lost_after_s` of its own time at its usual pace (`peer_seconds`). A SITL that a loaded machine
+  starves runs slower, and its silent UAV is judged in that slower time; a SITL stopped whole
+  (SIGSTOP) loses nobody;
+- this process has been awake for `lost_after_s` since its last stall (so the relay has had the
+  time to read what queued up during the stall).
 
-Every peer silent at once while this process is awake is a different failure: the
-SITL (or the network) is gone. `dead_after_s` of that ends the run.
+`lost_after_s` is 5 s: about five missed heartbeats at MAVLink's 1 Hz, as MAVLink's heartbeat
+rule has it and as ArduPilot's GCS failsafe (FS_GCS_TIMEOUT, 5 s) and PX4's (COM_DL_LOSS_T, 10 s)
+judge their ground stations; never less than a few seconds of wall time, however fast the SITL runs.
 
-A stall is a gap longer than `stall_s` between two ticks of a clock thread, or
-between two checks: both stop when the process stops, and the first to resume
-notices the gap.
+Every peer silent at once while this process is awake is a different failure: the SITL (or the
+network) is gone. `dead_after_s` of that ends the run.
+
+A stall is a gap longer than `stall_s` between two ticks of a clock thread, or between two
+checks: both stop when the process stops, and the first to resume notices the gap.
 """
 
 from __future__ import annotations
 
+import math
 import threading
 import time
 from dataclasses import dataclass
 from typing import Callable, Sequence
 
-LOST_AFTER_S = 1.5  # wall: a UAV silent this long, while others are heard, is lost
-DEAD_AFTER_S = 4.0  # wall: every peer silent this long, with this process awake, ends the run
+LOST_AFTER_S = 5.0  # wall and peer time: a UAV silent this long, while others are heard, is lost
+DEAD_AFTER_S = 6.0  # wall: every peer silent this long, with this process awake, ends the run
 STALL_S = 0.5  # wall: a gap this long between two ticks of this process is a stall
 
 
@@ -79,6 +86,39 @@ class StallClock:
             self.note()
 
 
+def peer_seconds(clock_ms: float, clock_at_ms: Sequence[float], pace: float) -> list[float] | None:
+    """How much of the peer's own time each UAV has been silent for: the peer clock's advance since
+    the UAV's last frame (`clock_at_ms`, the clock then; `clock_ms`, now), in seconds at the
+    clock's usual pace (`pace`, simulated seconds per wall second). None while the pace is unknown."""
+    if not (pace > 0 and math.isfinite(pace)):
+        return None
+    return [(clock_ms - at) / 1000.0 / pace for at in clock_at_ms]
+
+
+class PeerClock:
+    """The SITL's clock as its frames carry it (the GER gateway's RESCUE_SLOT_STATUS time_boot_ms),
+    where it stood at each UAV link's last frame, and its usual pace: simulated seconds per wall
+    second since it was first heard."""
+
+    def __init__(self, links: int):
+        self.at_rx: list[float | None] = [None] * links
+        self._seen = [0.0] * links
+        self._start: tuple[float, float] | None = None
+
+    def silences(self, now: float, clock_ms: float | None, last_rx: Sequence[float]) -> list[float] | None:
+        """Each UAV's silence in the SITL's own time (`peer_seconds`), or None before the clock is known."""
+        if clock_ms is None:
+            return None
+        if self._start is None:
+            self._start = (now, clock_ms)
+        for i, t in enumerate(last_rx):
+            if t != self._seen[i] or self.at_rx[i] is None:
+                self._seen[i], self.at_rx[i] = t, clock_ms
+        wall = now - self._start[0]
+        pace = (clock_ms - self._start[1]) / 1000.0 / wall if wall > 0 else math.nan
+        return peer_seconds(clock_ms, self.at_rx, pace)
+
+
 def silent_uavs(
     last_rx: Sequence[float],
     others_rx: Sequence[float],
@@ -86,11 +126,13 @@ def silent_uavs(
     now: float,
     awake_since: float,
     lost_after_s: float,
+    peer_s: Sequence[float] | None = None,
 ) -> list[tuple[int, float]]:
     """(index, seconds silent) of the alive UAVs that are lost by the rules of the module docstring.
 
     last_rx: each UAV link's last frame (monotonic s, 0 = never heard: not judged);
-    others_rx: the other links' (the GER gateway's, the airship's).
+    others_rx: the other links' (the GER gateway's, the airship's);
+    peer_s: each UAV's silence in its peer's own time (`peer_seconds`), or None where it is not known.
     """
     heard = [t for t in (*last_rx, *others_rx) if t > 0]
     if not heard:
@@ -100,6 +142,8 @@ def silent_uavs(
     for i, t in enumerate(last_rx):
         if not alive[i] or t <= 0:
             continue
+        if peer_s is not None and peer_s[i] <= lost_after_s:
+            continue  # the peer itself has not gone on that long: slow, not lost
         if freshest - t > lost_after_s and now - max(t, awake_since) > lost_after_s:
             out.append((i, now - t))
     return out

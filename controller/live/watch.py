@@ -22,14 +22,16 @@ class LinkWatch:
         now = time.monotonic()
         awake = self.stalls.note()
         others = [self.gateway.last_rx, self.airship.last_rx]
-        for i, silent in silent_uavs(
-            [l.last_rx for l in self.uav_links], others, self.alive, now, awake, self.loss.lost_after_s
-        ):
+        last_rx = [l.last_rx for l in self.uav_links]
+        st = self.tel.slot_status
+        peer_s = self.peer_clock.silences(now, None if st is None else st.time_boot_ms, last_rx)
+        for i, silent in silent_uavs(last_rx, others, self.alive, now, awake, self.loss.lost_after_s, peer_s):
             self.alive[i] = False
             self._rx_at_loss[i] = self.uav_links[i].last_rx
             self.lost[f"uav{i}"] = {"slot": len(self.records), "silent_s": round(silent, 3)}
             msg = (
-                f"uav{i} lost: silent for {silent:.2f} s wall while the other links were heard, at slot "
+                f"uav{i} lost: silent for {silent:.2f} s wall ({peer_s[i] if peer_s else math.nan:.1f} s of the "
+                f"SITL's time) while the other links were heard, at slot "
                 f"{len(self.records)}; re-planning over {int(self.alive.sum())} UAVs"
             )
             self.recorder.log("warning", msg)
