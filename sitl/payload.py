@@ -83,7 +83,7 @@ class RescuePayload:
 
     def reject(self, msg, addr) -> None:
         """RESCUE_OFFLOAD_RESULT REJECTED for command `msg`, to its sender (from any thread)."""
-        self.link.queue(
+        self.link.post(
             self.mav.rescue_offload_result_encode(
                 msg.task_id,
                 msg.slot,

@@ -192,3 +192,14 @@ def test_the_run_summary_tells_lost_from_re_admitted_and_a_lost_uav_had_no_task(
     assert "slot model s: the same episode in the slot model, without the --fail faults" in out
     assert "no task" in out
     assert "; lost: uav1 (slot 1); lost and re-admitted: uav0 (slot 0, back at slot 1)" in out
+
+
+def test_autopilots_slower_than_the_speed_up_asked_are_named():
+    from controller.cli.run import _slow_autopilots
+
+    assert (
+        _slow_autopilots([4.9, 3.1, float("nan")], 5.0)
+        == "autopilot clocks slower than the speed-up asked (5×): uav1 3.1×"
+    )
+    assert _slow_autopilots([4.9, 4.6], 5.0) == ""
+    assert _slow_autopilots([1.0], None) == ""  # run --connect: the speed-up is the SITL's own

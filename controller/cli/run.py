@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import math
 from pathlib import Path
 from typing import Optional
 
@@ -144,7 +145,7 @@ def run(
     finally:
         if display is not None:
             display.stop()
-    _print_run(res, json_out, faults=bool(fail))
+    _print_run(res, json_out, faults=bool(fail), asked=speedup if sitl else None)
     if res.interrupted:
         if signals.received:
             err.print(f"rescue-ctl: run stopped by {signals.name()}", markup=False, highlight=False)
@@ -188,7 +189,13 @@ def _losses(lost: dict) -> str:
     )
 
 
-def _print_run(res, json_out: bool, faults: bool = False) -> None:
+def _slow_autopilots(speeds: list, asked: float | None) -> str:
+    """A line naming the autopilots whose clocks ran below 90 % of the speed-up asked, or ""."""
+    slow = [f"uav{i} {v:.3g}×" for i, v in enumerate(speeds) if asked and math.isfinite(v) and v < 0.9 * asked]
+    return f"autopilot clocks slower than the speed-up asked ({asked:g}×): {', '.join(slow)}" if slow else ""
+
+
+def _print_run(res, json_out: bool, faults: bool = False, asked: float | None = None) -> None:
     """The summary table and lines; `faults`: the run injected --fail faults (the slot model has none)."""
     s = res.summary
     if json_out:
@@ -233,6 +240,9 @@ def _print_run(res, json_out: bool, faults: bool = False) -> None:
             markup=False,
             highlight=False,
         )
+        slow = _slow_autopilots(s.autopilot_speed, asked)
+        if slow:
+            out.print(slow, markup=False, highlight=False)
     print(
         f"recording{' (kept)' if res.error else ''}: {res.record}"
         if res.record

@@ -225,6 +225,7 @@ class LiveController(LinkWatch, FlightPhases):
             {},
             self.relay.rejected,
             speed,
+            self.tel.autopilot_speeds(),
         )
 
     def sim_speed(self) -> float:

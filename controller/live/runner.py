@@ -239,6 +239,7 @@ def run_episode(
                     frames,
                     controller.relay.rejected,
                     controller.sim_speed(),
+                    controller.tel.autopilot_speeds(),
                 )
             summary.frames = frames
         if proc is not None and proc.returncode not in (0, -signal.SIGTERM) and not (interrupted or killed):

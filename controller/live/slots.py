@@ -77,6 +77,8 @@ class LiveSummary:
     """Frames dropped per link and reason (untrusted, or offload results for no task sent)."""
     sim_speed: float = math.nan
     """Simulated seconds per wall second, as the SITL's clock (time_boot_ms) ran during the episode."""
+    autopilot_speed: list = field(default_factory=list)
+    """Per UAV: its autopilot's clock in simulated seconds per wall second (a PX4 may run slower)."""
 
     @property
     def mean_latency_s(self) -> float:
@@ -102,6 +104,7 @@ class LiveSummary:
             "tasks": self.task_counts(),
             "wall_s": self.wall_s,
             "sim_speed": self.sim_speed,
+            "autopilot_speed": self.autopilot_speed,
             "frames": self.frames,
             "rejected": self.rejected,
         }

@@ -20,6 +20,7 @@ from __future__ import annotations
 import collections
 import math
 import threading
+import time
 from dataclasses import dataclass, field
 from typing import Optional
 
@@ -41,6 +42,8 @@ FLEET_EVERY_MS = 1000
 class UavTelemetry:
     lat: float = math.nan
     lon: float = math.nan
+    clock: Optional[tuple] = None
+    """(wall, time_boot_ms) of its autopilot's first GLOBAL_POSITION_INT, then of its latest."""
     rel_alt: float = math.nan
     amsl: float = math.nan
     xy: Optional[tuple] = None
@@ -135,6 +138,8 @@ class Telemetry:
         """A frame of UAV `u`'s autopilot: its flight."""
         s = self.uavs[u]
         if t == "GLOBAL_POSITION_INT":
+            wall = time.monotonic()
+            s.clock = (s.clock or (wall, m.time_boot_ms))[:2] + (wall, m.time_boot_ms)
             s.lat, s.lon, s.rel_alt, s.amsl = m.lat * 1e-7, m.lon * 1e-7, m.relative_alt * 1e-3, m.alt * 1e-3
             s.positions += 1
             s.climb_rate = -m.vz * 1e-2
@@ -149,6 +154,14 @@ class Telemetry:
         elif t == "MISSION_CURRENT":  # streamed: a lost MISSION_ITEM_REACHED still ends the leg
             if m.mission_state == mavlink.MISSION_STATE_COMPLETE:
                 s.mission_complete = True
+
+    def autopilot_speeds(self) -> list[float]:
+        """Each UAV's autopilot clock (its GLOBAL_POSITION_INT time_boot_ms) in simulated seconds per
+        wall second since it was first heard; NaN for one heard once or never. A PX4 or a SITL that
+        cannot keep up with the speed-up asked runs slower: this says how much."""
+        with self.lock:
+            marks = [s.clock for s in self.uavs]
+        return [(c[3] - c[1]) / 1000.0 / (c[2] - c[0]) if c is not None and c[2] > c[0] else math.nan for c in marks]
 
     def record_fleet(self) -> None:
         """Write the fleet's scene and transforms now (slot starts, offloads, landing)."""

@@ -203,6 +203,13 @@ class MavNode:
         """From any thread: have the I/O thread send msg (to addr, or to all)."""
         self._events.append((msg, addr))
 
+    def post(self, msg, addr=None) -> None:
+        """Send msg now from the I/O thread (or a node without one), through the queue from any other."""
+        if self._thread is None or threading.current_thread() is self._thread:
+            self.send(msg, addr)
+        else:
+            self.queue(msg, addr)
+
     def _next_due(self, now: float) -> float:
         dues = [d for d in (s.next_due() for s in self._services) if d is not None]
         return min(dues, default=now + 0.05)
