@@ -53,7 +53,10 @@ class Fleet:
     (the PX4 SITL instance number of each UAV) the autopilots are PX4s started
     elsewhere (`sitl.px4`): no builtin vehicles, and each payload listens where its
     PX4 sends the onboard-payload link (14030 + instance) and takes its position from
-    there. Use as a context manager or call `start()` / `stop()`.
+    there. With `external="ardupilot"` those autopilots are ArduCopter SITL instances (`sitl.ardupilot`),
+    which send the payload's link to the same port from a port of their own and announce their home
+    only once: the payload waits for their first position fix instead. Use as a context manager or
+    call `start()` / `stop()`.
     """
 
     def __init__(
@@ -78,6 +81,7 @@ class Fleet:
         lockstep: bool = False,
         px4_instances: Optional[list[int]] = None,
         link_faults=None,
+        external: str = "px4",
     ):
         if not 1 <= count <= 254:
             raise ValueError(f"count must be in 1..254, got {count}")
@@ -87,6 +91,7 @@ class Fleet:
         self.lockstep = lockstep
         self.rescue_world = None
         self.px4_instances = px4_instances
+        self.external = external
         if scenario is not None:  # the rescue world: GER gateway, airship, offload execution
             from .rescue_world import MissionWorld
 
@@ -147,7 +152,7 @@ class Fleet:
                         geodesy=self.geodesy,
                         home=(*home, 0.0),
                         local_port=PX4_PAYLOAD_REMOTE + n,
-                        autopilot_addr=("127.0.0.1", PX4_PAYLOAD_LOCAL + n),
+                        autopilot_addr=("127.0.0.1", PX4_PAYLOAD_LOCAL + n) if external == "px4" else None,
                         **kw,
                     )
                 self.payloads.append(node)
@@ -184,15 +189,18 @@ class Fleet:
         self._thread.start()
 
     def _wait_for_autopilots(self, timeout_s: float = 60.0) -> None:
-        """Until every PX4 has set its home (its estimator holds a global position: it can arm)."""
+        """Until every PX4 has set its home (its estimator holds a global position: it can arm), or every
+        ArduPilot has sent a position fix (it set its home before: `sitl.ardupilot` waits for that)."""
         deadline = time.monotonic() + timeout_s
-        while not all(p.autopilot_position.home_seen for p in self.payloads):
+
+        def ready(p) -> bool:
+            return p.autopilot_position.home_seen or (self.external == "ardupilot" and p.autopilot_position.fixes > 0)
+
+        while not all(ready(p) for p in self.payloads):
             if time.monotonic() > deadline:
-                late = [f"uav{i}" for i, p in enumerate(self.payloads) if not p.autopilot_position.home_seen]
-                raise Px4Error(
-                    f"no home position from the PX4 of {', '.join(late)} within {timeout_s:g} s "
-                    f"on udp {PX4_PAYLOAD_REMOTE}+i"
-                )
+                late = [f"uav{i}" for i, p in enumerate(self.payloads) if not ready(p)]
+                what = "home position from the PX4" if self.external == "px4" else "position from the ArduPilot"
+                raise Px4Error(f"no {what} of {', '.join(late)} within {timeout_s:g} s on udp {PX4_PAYLOAD_REMOTE}+i")
             time.sleep(0.1)
 
     def stop(self) -> None:

@@ -33,7 +33,7 @@ def no_build(tmp_path):
 @pytest.mark.parametrize(
     "args, fragment",
     [
-        (["sitl", "--autopilot", "ardupilot"], "use one of builtin, px4, px4-external"),
+        (["sitl", "--autopilot", "betaflight"], "use one of builtin, px4, px4-external, ardupilot, ardupilot-external"),
         (["sitl", "--px4", "{nb}"], "--px4 applies to --autopilot px4"),
         (["sitl", "--autopilot", "px4", "--scenario", "px4-tiny", "--px4", "{nb}"], "no PX4 SITL build there"),
         (["sitl", "--autopilot", "px4", "--scenario", "tiny", "--px4", str(SHARED)], "beyond a PX4 quad"),

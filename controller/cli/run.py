@@ -55,8 +55,15 @@ def run(
         None,
         help="MAVLink 2 signing on the controller↔vehicle links (passphrase or 64 hex digits); passed to the SITL.",
     ),
-    autopilot: str = typer.Option("builtin", help="With --sitl: builtin, or px4 (a PX4 SITL per UAV, docs/px4.md)."),
+    autopilot: str = typer.Option(
+        "builtin",
+        help="With --sitl: builtin, px4 (a PX4 SITL per UAV, docs/px4.md) or ardupilot (an ArduCopter SITL per "
+        "UAV, docs/ardupilot.md).",
+    ),
     px4: Optional[Path] = typer.Option(None, help="PX4 SITL build folder for --autopilot px4 ($RESCUE_PX4_DIR)."),
+    ardupilot: Optional[Path] = typer.Option(
+        None, help="ArduCopter SITL build folder for --autopilot ardupilot ($RESCUE_ARDUPILOT_DIR)."
+    ),
 ) -> None:
     """Fly one rescue episode through real MAVLink, record it to MCAP, print a summary."""
     import time as _time
@@ -64,6 +71,7 @@ def run(
     from rich.live import Live
 
     from controller.live.runner import RunOptions, run_episode
+    from sitl.ardupilot import ArduPilotError
     from sitl.px4 import Px4Error
 
     from .checks import base_port_room, connect_address, new_file, ports_free, tcp_port_free
@@ -88,7 +96,13 @@ def run(
         raise UsageProblem("--fail needs --sitl (faults are injected in the SITL)")
     signing(signing_key)
     build = check_autopilot(
-        "builtin" if autopilot == "builtin" or not sitl else autopilot, px4, scn, speedup, base_port, signing_key
+        "builtin" if autopilot == "builtin" or not sitl else autopilot,
+        px4,
+        scn,
+        speedup,
+        base_port,
+        signing_key,
+        ardupilot,
     )
     make = _policy_factory(policy, scn, seed)
     make()  # a bad checkpoint fails here, before anything starts
@@ -140,7 +154,7 @@ def run(
             autopilot=autopilot,
         )
         res = run_episode(options, on_status=on_status, log=log)
-    except Px4Error as exc:  # a PX4 build that does not start: the user's to fix
+    except (Px4Error, ArduPilotError) as exc:  # a PX4 or ArduPilot build that does not start: the user's to fix
         raise UsageProblem(str(exc)) from None
     finally:
         if display is not None:

@@ -34,8 +34,15 @@ def sitl_command(
     lockstep: bool = typer.Option(False, help="Fixed physics steps (deterministic results for the same commands)."),
     physics_hz: float = typer.Option(20.0, help="Physics and flight-control rate, steps per simulated second."),
     bind: str = typer.Option("127.0.0.1", help="Address the systems bind; 0.0.0.0 exposes them to the network."),
-    autopilot: str = typer.Option("builtin", help="builtin, px4 (PX4 SITL per UAV) or px4-external (docs/px4.md)."),
+    autopilot: str = typer.Option(
+        "builtin",
+        help="builtin, px4 (PX4 SITL per UAV), px4-external (docs/px4.md), ardupilot (ArduCopter SITL per UAV) "
+        "or ardupilot-external (docs/ardupilot.md).",
+    ),
     px4: Optional[Path] = typer.Option(None, help="PX4 SITL build folder for --autopilot px4 ($RESCUE_PX4_DIR)."),
+    ardupilot: Optional[Path] = typer.Option(
+        None, help="ArduCopter SITL build folder for --autopilot ardupilot ($RESCUE_ARDUPILOT_DIR)."
+    ),
     link_loss: float = typer.Option(0.0, help="Bad radio: drop each datagram, each way, with this probability."),
     link_dup: float = typer.Option(0.0, help="Bad radio: send a datagram twice with this probability."),
     link_reorder: float = typer.Option(0.0, help="Bad radio: swap a datagram with the next with this probability."),
@@ -47,6 +54,7 @@ def sitl_command(
 
     from controller.live.px4 import px4_autopilots
     from mavlink_bridge.contract import AIRSHIP_PORT_OFFSET, AIRSHIP_SYSID, GATEWAY_PORT_OFFSET, GATEWAY_SYSID, uav_port
+    from sitl.ardupilot import ArduPilotError
     from sitl.fleet import PARENT_ENV, Fleet, end_with_parent
     from sitl.model.world import uav_start_positions
     from sitl.px4 import Px4Error
@@ -63,7 +71,8 @@ def sitl_command(
     api = _host_port("--api-host", f"{api_host}:{base_port}")[0]
     base_port_room(base_port, scn.uav.count, gcs_addr)
     failures = _failures(fail, scn.uav.count, scn.episode.slots)
-    build = check_autopilot(autopilot, px4, scn, speedup, base_port, signing_key)
+    build = check_autopilot(autopilot, px4, scn, speedup, base_port, signing_key, ardupilot)
+    family = "ardupilot" if autopilot.startswith("ardupilot") else "px4"
     faults = link_faults(link_loss, link_dup, link_reorder, link_seed)
     z = scn.zone
     fleet = Fleet(
@@ -83,6 +92,7 @@ def sitl_command(
         bind_host=bind,
         px4_instances=px4_instances(autopilot, scn),
         link_faults=faults,
+        external=family,
     )
 
     def stop(signum, frame):  # SIGTERM ends the run as Ctrl-C does
@@ -92,7 +102,7 @@ def sitl_command(
     end_with_parent(os.environ.get(PARENT_ENV))
     to_gcs = f", GCS → udp {gcs_addr[0]}:{gcs_addr[1]}" if gcs_addr else ""
     try:
-        with px4_autopilots(build, scn, speedup), fleet:
+        with px4_autopilots(build, scn, speedup, family), fleet:
             print(
                 f"sitl: scenario {scn.name}, seed {seed}, {scn.uav.count} UAVs, {scn.ger.count} GERs, "
                 f"speed-up {speedup:g}",
@@ -100,7 +110,7 @@ def sitl_command(
             )
             for i in range(scn.uav.count):
                 print(
-                    f"  uav{i}: sysid {i + 1} ({'PX4 quadrotor' if autopilot == 'builtin' else f'PX4 SITL instance {i}'}),"
+                    f"  uav{i}: sysid {i + 1} ({_autopilot_name(autopilot, i)}),"
                     f" API link → udp {api}:{uav_port(base_port, i)}{to_gcs}",
                     flush=True,
                 )
@@ -114,7 +124,7 @@ def sitl_command(
             )
             print("  connect MAVSDK with udpin://0.0.0.0:" + str(base_port) + "; Ctrl-C to stop", flush=True)
             fleet.serve_forever()
-    except Px4Error as exc:  # a PX4 that does not start, or never holds a position: the build is not usable
+    except (Px4Error, ArduPilotError) as exc:  # an autopilot that does not start, or never holds a position
         raise UsageProblem(str(exc)) from None
     finally:
         if stats is not None:  # checked at the start; the folder may still vanish during the run
@@ -123,3 +133,9 @@ def sitl_command(
             except OSError as exc:
                 print(f"sitl: --stats {stats}: not written ({exc.strerror})", file=sys.stderr, flush=True)
     print("sitl: stopped", flush=True)
+
+
+def _autopilot_name(autopilot: str, i: int) -> str:
+    if autopilot == "builtin":
+        return "PX4 quadrotor"
+    return f"{'ArduCopter' if autopilot.startswith('ardupilot') else 'PX4'} SITL instance {i}"

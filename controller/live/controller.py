@@ -6,7 +6,9 @@ UAV i's link on 127.0.0.1:(base+i) is forwarded to MAVSDK on a private port,
 and every datagram in both directions goes to the MCAP recorder. Standard
 services go through MAVSDK (Action, MissionRaw); the `rescue` dialect (GER
 status, offload commands and results, energy queues) goes through a pymavlink
-link on the same socket (the split is documented in docs/mavlink.md).
+link on the same socket (the split is documented in docs/mavlink.md). What differs between
+autopilot families (PX4, ArduPilot: modes, take-off, missions, a leg's end) is
+`controller.live.autopilots`'s, chosen per UAV from its HEARTBEAT.
 
 Each slot the controller builds the same `WorldView` that training uses from
 telemetry (`controller.live.telemetry`), makes the slot's decision with
@@ -53,7 +55,8 @@ from sitl.model.scenario import Scenario
 from sitl.model.view import WorldView
 
 from .liveness import LossSettings, PeerClock, StallClock
-from .mavsdk_calls import LiveError, free_udp_port, leg_items, retry, route_mavsdk_logs
+from .mav_protocol import Replies
+from .mavsdk_calls import LiveError, free_udp_port, route_mavsdk_logs
 from .phases import FlightPhases
 from .slots import LiveSummary, SlotPlan, SlotRecord, offload_target
 from .telemetry import Telemetry
@@ -62,7 +65,6 @@ from .watch import LinkWatch
 RESEND_S = 1.0  # wall: an offload command without a result is sent again after this long
 RESULT_GRACE_S = 5.0  # wall: how long results may still come once the SITL's slot stopped running
 MIN_WAIT_S = 20.0  # wall: no wait gives up sooner, however fast the SITL runs (twice the SITL's slot grace)
-LEG_END_M = 15.0  # a leg has ended once its last item is reached within this of its end (PX4's NAV_ACC_RAD is 10 m)
 
 
 class LiveController(LinkWatch, FlightPhases):
@@ -99,6 +101,9 @@ class LiveController(LinkWatch, FlightPhases):
         self.tel = Telemetry(scenario, recorder)
         self.relay = Relay(recorder, self.tel.on_message, signing_key)
         self.tel.on_reject = self.relay.reject
+        self.replies = Replies()  # the autopilots' answers to the controller's own commands (`mav_protocol`)
+        self.tel.on_reply = self.replies
+        self.families: dict = {}  # UAV index -> its autopilot family (`autopilots`), from its HEARTBEAT
         u = scenario.uav.count
         add = functools.partial(self.relay.add, host=listen_host)
         uav = (AUTOPILOT_COMPID, PAYLOAD_COMPID)  # the frames that keep a UAV link alive and move its slot
@@ -241,6 +246,7 @@ class LiveController(LinkWatch, FlightPhases):
             link.mavsdk_port = port
             await sdk.add_any_connection(f"udpin://127.0.0.1:{port}")
         systems = await self._discover(sdk)
+        await self._families(systems)
         await self._check_world()
         self._clock0 = (time.monotonic(), self.tel.sim_ms)
         self._watching = True
@@ -298,27 +304,18 @@ class LiveController(LinkWatch, FlightPhases):
     async def _start_legs(self, plan: SlotPlan, systems: dict) -> tuple[dict, dict]:
         """Upload and start every leg at once, so that one UAV's MAVSDK retries do not delay the others.
         Returns, per UAV flying, the index of its leg's last item and the leg's end (ENU)."""
-        from mavsdk.asyncio.plugins.mission_raw import MissionRawAsync
-
         legs, ends = {}, {}
         areas, share = plan.areas, plan.share
 
         async def start_leg(n: int, i: int) -> None:
             path = plan.legs.path[0, n, 0]
-            items = leg_items(self.geodesy, self.scn.uav.altitude_m, path, plan.legs.speed[0, n, 0])
-            self.tel.leg_uploading(i)
-            mis = MissionRawAsync(systems[i])
             try:
-                await retry(lambda: mis.upload_mission(items), f"upload the leg of uav{i}")
-                await retry(mis.start_mission, f"start the leg of uav{i}")
-                # frames are relayed in order: every MISSION_CURRENT seen from here on is about this leg
-                self.tel.leg_started(i)
-                await self._leg_started(i, mis)
+                last = await self.families[i].start_leg(self, i, systems[i], path, plan.legs.speed[0, n, 0])
             except LiveError:
                 if self.alive[i]:
                     raise
                 return  # lost meanwhile: its task fails ("uav lost"), the others fly on
-            legs[i] = len(items) - 1
+            legs[i] = last
             ends[i] = path[-1]
             self._status(
                 i, area=str(int(areas[0, i])), target=plan.names[i], share=f"{share[0, i]:.3f}", state="flying"
@@ -369,14 +366,14 @@ class LiveController(LinkWatch, FlightPhases):
         return sent
 
     def _near(self, i: int, xy) -> bool:
-        """Whether UAV i is within LEG_END_M of `xy` (ENU). A leg's end is where the UAV is, not only what it
-        reported: PX4 repeats MISSION_ITEM_REACHED for a while, and a repeat about the previous leg's last
-        item can arrive after the next leg started."""
+        """Whether UAV i is within its autopilot family's `leg_end_m` of `xy` (ENU). A leg's end is where the
+        UAV is, not only what it reported: PX4 repeats MISSION_ITEM_REACHED for a while, and a repeat about
+        the previous leg's last item can arrive after the next leg started."""
         u = self.tel.uavs[i]
         if not (math.isfinite(u.lat) and math.isfinite(u.lon)):
             return False
         e, n, _ = self.geodesy.to_enu(u.lat, u.lon, self.geodesy.h0)
-        return math.hypot(e - float(xy[0]), n - float(xy[1])) <= LEG_END_M
+        return math.hypot(e - float(xy[0]), n - float(xy[1])) <= self.families[i].leg_end_m
 
     def _tasks_running(self, slot: int) -> bool:
         st = self.tel.slot_status

@@ -1,8 +1,9 @@
-"""PX4 SITL instances as the UAVs' autopilots (`--autopilot px4`): their homes and their start-up.
+"""PX4 (`--autopilot px4`) or ArduCopter (`--autopilot ardupilot`) SITL instances as the UAVs'
+autopilots: their homes and their start-up.
 
-The checks of the command line's `--autopilot` and `--px4` are `controller.cli.autopilot`'s;
-here is what the live run needs once they passed: the scenario's start positions as PX4 homes,
-and the instances started for the length of a block.
+The checks of the command line's `--autopilot`, `--px4` and `--ardupilot` are
+`controller.cli.autopilot`'s; here is what the live run needs once they passed: the scenario's
+start positions as the instances' homes, and the instances started for the length of a block.
 """
 
 from __future__ import annotations
@@ -22,19 +23,26 @@ def homes_geodetic(scn) -> list[tuple[float, float, float]]:
     return [geo.to_geodetic(float(x), float(y), 0.0) for x, y in uav_start_positions(scn)]
 
 
-def px4_sitl(build: Optional[Path], scn, speedup: float):
-    """The PX4 instances for the UAVs of `scn` from `build`, not yet started (None without a build)."""
+def px4_sitl(build: Optional[Path], scn, speedup: float, family: str = "px4"):
+    """The PX4 (`family` "px4") or ArduCopter ("ardupilot") instances for the UAVs of `scn` from `build`,
+    not yet started (None without a build)."""
+    if build is None:
+        return None
+    if family == "ardupilot":
+        from sitl.ardupilot import ArduPilotSitl
+
+        return ArduPilotSitl(build, homes_geodetic(scn), speed=speedup, v_max=scn.uav.v_max)
     from sitl.px4 import Px4Sitl
 
-    return None if build is None else Px4Sitl(build, homes_geodetic(scn), speed=speedup, v_max=scn.uav.v_max)
+    return Px4Sitl(build, homes_geodetic(scn), speed=speedup, v_max=scn.uav.v_max)
 
 
 @contextlib.contextmanager
-def px4_autopilots(build: Optional[Path], scn, speedup: float):
-    """PX4 instances for the UAVs of `scn` while the block runs (nothing when `build` is None); a PX4
-    that does not start, or never holds a position, raises `sitl.px4.Px4Error` (the build is not usable:
-    the command line answers it as bad input)."""
-    px4 = px4_sitl(build, scn, speedup)
+def px4_autopilots(build: Optional[Path], scn, speedup: float, family: str = "px4"):
+    """PX4 or ArduCopter instances for the UAVs of `scn` while the block runs (nothing when `build` is
+    None); one that does not start, or never holds a position, raises `sitl.px4.Px4Error` or
+    `sitl.ardupilot.ArduPilotError` (the build is not usable: the command line answers it as bad input)."""
+    px4 = px4_sitl(build, scn, speedup, family)
     if px4 is None:
         yield None
         return

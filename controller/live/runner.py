@@ -96,6 +96,7 @@ class RunOptions:
     live_port: Optional[int] = None
     signing_secret: Optional[str] = None
     px4_build: Optional[Path] = None
+    """The autopilots' SITL build to start: PX4's, or ArduPilot's when `autopilot` is "ardupilot"."""
     autopilot: str = "builtin"
     sitl_args: tuple = ()
     """More options for the SITL child (e.g. its bad radio, `--link-loss …`)."""
@@ -120,9 +121,10 @@ def run_episode(
     """Start the SITL (a child process) and the controller, fly, record; always close the recording.
 
     `o.make_policy()` gives a fresh policy: one for the live run, one for the slot-model comparison.
-    With `o.px4_build`, PX4 SITL instances (`sitl.px4`) fly the UAVs: started here, before the
-    controller, and stopped after the SITL child (which runs the payloads, gateway and airship
-    beside them: `--autopilot px4-external`).
+    With `o.px4_build`, PX4 SITL instances (`sitl.px4`), or ArduCopter ones (`sitl.ardupilot`) with
+    `o.autopilot` "ardupilot", fly the UAVs: started here, before the controller, and stopped after
+    the SITL child (which runs the payloads, gateway and airship beside them: `--autopilot
+    px4-external` or `ardupilot-external`).
     """
     import json
     import os
@@ -133,7 +135,8 @@ def run_episode(
 
     from mavlink_bridge.recorder import Recorder, summary_message
 
-    px4 = px4_sitl(o.px4_build, o.scenario, o.speedup)
+    family = "ardupilot" if o.autopilot.startswith("ardupilot") else "px4"
+    px4 = px4_sitl(o.px4_build, o.scenario, o.speedup, family)
     if px4 is not None:  # before the recording: a build that does not start (Px4Error) is the user's to fix
         px4.start()
     try:
@@ -162,7 +165,8 @@ def run_episode(
     interrupted = False
     controller = None
     if px4 is not None:
-        recorder.log("info", f"PX4 SITL: {len(px4.procs)} instances from {o.px4_build}, speed factor {o.speedup:g}")
+        name = "ArduCopter" if family == "ardupilot" else "PX4"
+        recorder.log("info", f"{name} SITL: {len(px4.procs)} instances from {o.px4_build}, speed factor {o.speedup:g}")
     try:
         from mavlink_bridge.signing import signing_key
 
@@ -292,8 +296,8 @@ def sitl_child_args(o: RunOptions, stats_path: Path) -> list[str]:
     args += list(o.sitl_args)
     if o.signing_secret:
         args += ["--signing-key", o.signing_secret]
-    if o.autopilot != "builtin":  # the PX4 instances run already: the child adds what flies beside them
-        args += ["--autopilot", "px4-external"]
+    if o.autopilot != "builtin":  # the autopilots run already: the child adds what flies beside them
+        args += ["--autopilot", "ardupilot-external" if o.autopilot.startswith("ardupilot") else "px4-external"]
     return args
 
 

@@ -58,6 +58,8 @@ class UavTelemetry:
     positions: int = 0  # GLOBAL_POSITION_INT frames received
     climb_rate: float = math.nan  # m/s up, from GLOBAL_POSITION_INT.vz
     mode: tuple = (0, 0)  # PX4 (main, sub) mode of the autopilot's HEARTBEAT
+    custom_mode: int = 0  # the HEARTBEAT's custom_mode as sent (ArduPilot's mode number)
+    autopilot: int = -1  # the HEARTBEAT's MAV_AUTOPILOT (its family: `controller.live.autopilots`)
     track: list = field(default_factory=list)
 
 
@@ -78,6 +80,8 @@ class Telemetry:
         self.results: dict[int, object] = {}
         self.expected: dict[int, tuple] = {}  # task id -> (UAV index, slot) of the command sent
         self.on_reject = lambda link, reason: None
+        self.on_reply = lambda uav, m: None
+        """Each command and mission reply of a UAV's autopilot (`mav_protocol.Replies`), from the relay thread."""
         self.sim_ms = 0  # the latest simulated time (time_boot_ms) any system reported
         self.counts = collections.Counter()
         # what the 3D scene shows besides positions: the subarea each UAV serves, and where each
@@ -149,11 +153,14 @@ class Telemetry:
         elif t == "HEARTBEAT":
             s.armed = bool(m.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
             s.mode = px4_decode_custom_mode(m.custom_mode)
+            s.custom_mode, s.autopilot = m.custom_mode, m.autopilot
         elif t == "MISSION_ITEM_REACHED":
             s.reached = max(s.reached, m.seq)
         elif t == "MISSION_CURRENT":  # streamed: a lost MISSION_ITEM_REACHED still ends the leg
             if m.mission_state == mavlink.MISSION_STATE_COMPLETE:
                 s.mission_complete = True
+        elif t in ("COMMAND_ACK", "MISSION_REQUEST_INT", "MISSION_REQUEST", "MISSION_ACK"):
+            self.on_reply(u, m)
 
     def autopilot_speeds(self) -> list[float]:
         """Each UAV's autopilot clock (its GLOBAL_POSITION_INT time_boot_ms) in simulated seconds per
