@@ -56,6 +56,8 @@ def one_run(scenario: str, args, out: Path, k: int) -> dict:
         live = [(r["areas"], r["target"], r["local_share"]) for r in s["slots"]]
         model = [(m["area"], m["target"], m["local_share"]) for m in res["slot_model"]]
         row.update(lost=sorted(s["lost"]), same=live == model and bool(live), speed=round(s["sim_speed"], 1))
+        if res["error"]:
+            row["error"] = res["error"]
     except (json.JSONDecodeError, KeyError, TypeError):
         row.update(error=proc.stderr.strip().splitlines()[-1:] or ["?"])
     if record.exists():
