@@ -18,7 +18,15 @@ import pytest
 from mcap.reader import make_reader
 from ports import free_port_block
 
-from controller.live.liveness import DEAD_AFTER_S, PeerClock, StallClock, all_silent, peer_seconds, silent_uavs
+from controller.live.liveness import (
+    DEAD_AFTER_S,
+    LOST_AFTER_S,
+    PeerClock,
+    StallClock,
+    all_silent,
+    peer_seconds,
+    silent_uavs,
+)
 from mavlink_bridge.contract import DEFAULT_BASE_PORT, DEFAULT_GCS, port_plan, uav_port
 from mavlink_bridge.replay import summarise
 
@@ -199,7 +207,7 @@ def _events(record: Path) -> list[bytes]:
 @pytest.mark.slow
 @pytest.mark.interop
 def test_a_stalled_controller_declares_no_uav_lost(tmp_path):
-    """SIGSTOP of the controller for 3 s (twice LOST_AFTER_S) while its legs fly: every link falls
+    """SIGSTOP of the controller for twice LOST_AFTER_S while its legs fly: every link falls
     silent at once and the sockets queue up; nothing is lost and the decisions stay the slot model's."""
     base = free_port_block(above=4, below=10)
     proc = subprocess.Popen(
@@ -212,7 +220,7 @@ def test_a_stalled_controller_declares_no_uav_lost(tmp_path):
     try:
         assert err.wait_for("slot 0: legs started", 120), "".join(err.lines)[-3000:]
         os.kill(proc.pid, signal.SIGSTOP)  # the controller only: its SITL child flies on
-        time.sleep(3.0)
+        time.sleep(2 * LOST_AFTER_S)
         os.kill(proc.pid, signal.SIGCONT)
         proc.wait(timeout=300)
     finally:
@@ -495,8 +503,8 @@ def test_twenty_percent_loss_dup_and_reorder_give_the_loss_free_figures(tmp_path
 @pytest.mark.slow
 @pytest.mark.interop
 def test_a_uav_silent_for_a_while_is_lost_then_readmitted(tmp_path):
-    """uav1's link blacked out for 3 s during slot 0's legs (an external proxy drops everything
-    both ways): uav1 is lost, its task fails and its subarea stays unvisited; heard again, it is
+    """uav1's link blacked out for LOST_AFTER_S + 3 s during slot 0's legs (an external proxy drops
+    everything both ways): uav1 is lost, its task fails and its subarea stays unvisited; heard again, it is
     re-admitted at slot 1 and flies the rest of the episode."""
     base, outer = free_port_block(above=4, below=10), free_port_block(above=4, below=10)
     sitl = subprocess.Popen(
@@ -526,7 +534,7 @@ def test_a_uav_silent_for_a_while_is_lost_then_readmitted(tmp_path):
     err, stdout = _Lines(run.stderr), _Lines(run.stdout)
     try:
         assert err.wait_for("slot 0: legs started", 120), "".join(err.lines)[-3000:]
-        px.blackout["uav1"] = time.monotonic() + 3.0
+        px.blackout["uav1"] = time.monotonic() + LOST_AFTER_S + 3.0  # lost after LOST_AFTER_S, back in slot 0
         run.wait(timeout=300)
     finally:
         for p in (sitl, run):
