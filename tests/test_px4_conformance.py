@@ -332,6 +332,7 @@ async def _mavsdk_flight(port: int, out: dict) -> dict:
     from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
     from mavsdk.asyncio.plugins.action import ActionAsync
     from mavsdk.asyncio.plugins.mission_raw import MissionItem, MissionRawAsync
+    from mavsdk.asyncio.plugins.param import ParamAsync
     from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
 
     out["steps"] = []
@@ -381,6 +382,9 @@ async def _mavsdk_flight(port: int, out: dict) -> dict:
             (a.x, a.y, a.z, a.command) for a in items
         ]
         await act.set_takeoff_altitude(10.0)
+        # MAVSDK passes the altitude on to PX4 (MIS_TAKEOFF_ALT) only once it has identified PX4, and
+        # may otherwise send it in NAV_TAKEOFF's param7, which PX4 reads as AMSL: set it itself
+        await ParamAsync(system).set_param_float("MIS_TAKEOFF_ALT", 10.0)
         await act.arm()
         await act.takeoff()
         step("taking off")
